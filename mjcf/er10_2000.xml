@@ -74,7 +74,7 @@
         <geom name="link1_visual_shoulder" class="visual" type="cylinder" size="0.15 0.16"
               pos="0.17 0 0.504" zaxis="0 1 0" material="blue"/>
         <geom name="link1_collision" class="collision" type="capsule" size="0.18"
-              fromto="0 0 0.20 0 0 0.36"/>
+              fromto="0 0 0.27 0 0 0.36"/>
         <geom name="link1_collision_shoulder" class="collision" type="capsule" size="0.15"
               fromto="0.17 -0.16 0.504 0.17 0.16 0.504"/>
 

@@ -31,6 +31,8 @@
 
   <asset>
     <model name="er10_2000" file="er10_2000.xml"/>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.65 0.78" rgb2="0.15 0.18 0.25"
+             width="512" height="512"/>
     <texture name="floor_grid" type="2d" builtin="checker" rgb1="0.80 0.80 0.78" rgb2="0.70 0.70 0.68"
              width="512" height="512"/>
     <material name="floor" texture="floor_grid" texrepeat="8 8" reflectance="0.05"/>

@@ -43,7 +43,8 @@ __all__ = [
 ]
 
 #: Folder holding the MJCF files; ``TEXTILE_MJX_MJCF_DIR`` overrides it.
-MJCF_DIR = Path(os.environ.get("TEXTILE_MJX_MJCF_DIR", Path(__file__).resolve().parent.parent / "mjcf"))
+_REPO_MJCF = Path(__file__).resolve().parent.parent / "mjcf"
+MJCF_DIR = Path(os.environ.get("TEXTILE_MJX_MJCF_DIR", _REPO_MJCF))
 CELL_XML = MJCF_DIR / "textile_cell.xml"
 ARM_XML = MJCF_DIR / "er10_2000.xml"
 #: Prefix the cell gives every element of the attached arm.

@@ -1,0 +1,42 @@
+# textile_mjx: two commands do all the setup on a fresh machine: `make train` and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+EXP    ?= em_sac
+export MUJOCO_GL ?= osmesa
+
+.PHONY: setup train test test-slow lint bench view picture clean
+
+setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python >= 3.11 needed, found " + sys.version.split()[0]'
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $@
+
+train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n]
+	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS))
+
+test: setup  ## the default (fast) test suite
+	$(PY) -m pytest
+
+test-slow: setup  ## every test, the slow ones included
+	$(PY) -m pytest -m ''
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+bench: setup  ## benchmarks -> BENCHMARKS.md
+	$(PY) -m textile_mjx.bench
+
+view: setup  ## MuJoCo viewer on the cell (needs a display)
+	$(PY) -m textile_mjx view
+
+picture: setup  ## offscreen render of the cell -> docs/cell.png
+	$(PY) -m textile_mjx picture --out docs/cell.png
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
