@@ -1,0 +1,43 @@
+"""Command line: experiment validation, the honest 'not available' exit, viewer and picture."""
+
+import numpy as np
+import pytest
+
+from textile_mjx import cli, render, scene
+
+
+def test_twelve_experiments_are_named():
+    assert len(cli.EXPERIMENTS) == 12
+    assert {"ppo", "ea_sac", "em_sac", "em_td3"} <= set(cli.EXPERIMENTS)
+
+
+def test_train_says_not_available_and_fails(capsys):
+    assert cli.main(["train", "em_sac"]) == cli.NOT_AVAILABLE
+    assert "not available yet" in capsys.readouterr().err
+
+
+def test_unknown_experiment_lists_the_valid_ones(capsys):
+    assert cli.main(["train", "em_sacc"]) == 1
+    err = capsys.readouterr().err
+    assert "em_sacc" in err and all(name in err for name in cli.EXPERIMENTS)
+
+
+def test_view_without_display_says_how(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert cli.main(["view"]) == 1
+    assert "make picture" in capsys.readouterr().err
+
+
+def test_picture_shows_the_arm_where_it_is():
+    cell = scene.load_scene()
+    try:
+        home = render.render_frame(cell, size=(120, 160))
+    except render.RenderError as err:
+        pytest.skip(f"no offscreen GL backend here: {err}")
+    moved = render.render_frame(cell, qpos=cell.task.home_qpos + [0.8, 0, 0, 0, 0, 0],
+                                size=(120, 160))
+    assert home.shape == (120, 160, 3) and home.dtype == np.uint8
+    assert home.std() > 10  # not a blank frame
+    changed = np.abs(home.astype(int) - moved.astype(int)).sum(-1) > 30
+    assert 0.005 < changed.mean() < 0.5  # the arm moved, the cell did not
