@@ -126,7 +126,7 @@ def solution_entropy(f: ArrayLike, temperature: ArrayLike = 1.0) -> jax.Array:
 
     ``P = softmax(-f / T)`` (a Boltzmann distribution: lower cost, higher probability) and
     ``f5 = -sum_i P_i log P_i``, computed from ``log_softmax`` so extreme or infinite costs
-    neither overflow nor give NaN (an infinite cost gets probability 0).
+    neither overflow nor give NaN (a ``+inf`` cost gets probability 0; ``f`` must be > -inf).
 
     Args:
         f: ``(..., m)`` objective values (e.g. Eq 22) of ``m >= 1`` candidates; leading
@@ -148,9 +148,13 @@ def solution_entropy(f: ArrayLike, temperature: ArrayLike = 1.0) -> jax.Array:
     if f.ndim < 1 or f.shape[-1] < 1:
         raise ValueError(f"f must have shape (..., m) with m >= 1, got shape {f.shape}")
     check_scalar(temperature, "temperature")
-    logp = jax.nn.log_softmax(-f / temperature, axis=-1)
+    # Shift by the best value *before* scaling: the best candidate's logit is then exactly 0
+    # however XLA rewrites the division, so huge f cannot leave a spurious offset.
+    shifted = f - jax.lax.stop_gradient(jnp.min(f, axis=-1, keepdims=True))
+    logp = jax.nn.log_softmax(-shifted / temperature, axis=-1)
     p = jnp.exp(logp)
-    return -jnp.sum(p * jnp.where(p > 0, logp, 0.0), axis=-1)
+    h = -jnp.sum(p * jnp.where(p > 0, logp, 0.0), axis=-1)
+    return jnp.maximum(h, 0.0)  # no -0.0 or rounding below 0 for a one-hot P
 
 
 def miego_objective(f: ArrayLike, f5: ArrayLike, w: ArrayLike) -> jax.Array:

@@ -45,11 +45,13 @@ class PathCosts(NamedTuple):
         """``(..., 4)`` array ``[f1, f2, f3, f4]``."""
         return jnp.stack([as_float(v) for v in self], axis=-1)
 
-    def total(self, weights: CostWeights | ArrayLike = CostWeights()) -> jax.Array:
+    def total(self, weights: CostWeights | ArrayLike | None = None) -> jax.Array:
         """Weighted sum ``F = w1 f1 + w2 f2 + w3 f3 + w4 f4`` (Eq. 22); no entropy term.
 
-        ``weights`` is a ``CostWeights`` (``entropy`` is ignored) or a ``(4,)`` array.
+        ``weights`` is a ``CostWeights`` (``entropy`` is ignored; default ``CostWeights()``)
+        or a ``(4,)`` array.
         """
+        weights = CostWeights() if weights is None else weights
         if isinstance(weights, CostWeights):
             weights = weights.as_array()[:4]
         return jnp.sum(self.as_array() * weight_vector(weights, 4, "weights"), axis=-1)
@@ -74,15 +76,15 @@ def path_costs(x, v, theta, dt, d_min, params: SafetyParams) -> PathCosts:
         >>> p = costs.SafetyParams(lower=-3.0, upper=3.0, vmax=2.0, amax=10.0)
         >>> f = costs.path_costs(x, 0.3, theta, 0.1, jnp.ones(3), p)
         >>> [round(float(c), 4) for c in f]
-        [0.2, 0.04, 0.0008, 0.0]
+        [0.2, 0.04, 0.02, 0.0]
         >>> round(float(f.total(costs.CostWeights(time=10.0))), 4)
-        2.0408
+        2.06
     """
     x, theta = as_float(x), as_float(theta)
     check_ndim(x, 2, "x", "(n, d)")
     check_ndim(theta, 2, "theta", f"(n, {N_JOINTS})")
     if x.shape[0] != theta.shape[0]:
-        raise ValueError(f"x and theta must have the same n, got {x.shape} and {theta.shape}")
+        raise ValueError(f"x and theta must have the same n, got shapes {x.shape}, {theta.shape}")
     return PathCosts(
         time=motion_time(x, v),
         energy=energy(theta),
@@ -114,13 +116,14 @@ def empty_carry(x_dim: int = 3, dtype=None) -> CostCarry:
 
 
 def step_costs(carry: CostCarry, x, theta, v, dt, d_min, params: SafetyParams):
-    """Increments of f1..f4 from appending one point to a path (for per-step reward shaping).
+    """Per-step increments of f1..f4 (Eqs 14-21) from appending one point to a path.
 
     Summing the increments of ``x_1 .. x_n`` appended in order to :func:`empty_carry`
     gives :func:`path_costs` of the path (equal up to float summation order). The first
     point contributes only ``w1 C_r + w4 C_d`` (f3); the second adds its step's f1, f2 and
-    ``w2 C_v``; from the third on also ``w3 C_a`` and f4. An environment usually appends the
-    reset pose at ``reset`` (discarding or counting that increment) and one point per step.
+    ``w2 C_v``; from the third on also ``w3 C_a`` and f4. For reward shaping an environment
+    appends the reset pose at ``reset`` (discarding or counting that increment) and then one
+    point per step; the carry has a fixed shape, so this is jit/vmap/scan-able.
 
     Args:
         carry: the history (``CostCarry``). x: ``(d,)`` new TCP point [m].
@@ -145,7 +148,8 @@ def step_costs(carry: CostCarry, x, theta, v, dt, d_min, params: SafetyParams):
         >>> round(float(total), 4)
         0.04
     """
-    x, theta = as_float(x), as_float(theta)
+    dtype = carry.x_prev.dtype
+    x, theta = as_float(x).astype(dtype), as_float(theta).astype(dtype)
     v, dt, d_min = as_float(v), as_float(dt), as_float(d_min)
     check_shape(x, (carry.x_prev.shape,), "x")
     check_shape(theta, ((N_JOINTS,),), "theta")

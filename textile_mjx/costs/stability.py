@@ -16,7 +16,7 @@ from textile_mjx.costs._util import (
 
 
 def stability(theta_prev: ArrayLike, theta: ArrayLike, k: ArrayLike, d: ArrayLike) -> jax.Array:
-    """Solution-stability measure S (Eq. 12): ``sigmoid(k (J - d))``, ``J = ||theta - theta_prev||``.
+    """Solution stability S (Eq. 12): ``sigmoid(k (J - d))``, ``J = ||theta - theta_prev||_2``.
 
     ``J`` is the Euclidean norm of the change of the IK solution over one step; S is near 0 for
     small changes and near 1 for jumps (e.g. an IK branch flip). Batched over leading axes.
