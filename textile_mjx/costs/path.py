@@ -30,7 +30,14 @@ from textile_mjx.costs.safety import (
 
 
 class PathCosts(NamedTuple):
-    """The four MIEGO path objectives (Eqs 14-21), a pytree of equal-shape arrays."""
+    """The four MIEGO path objectives f1..f4 (Eqs 14-21), a pytree of equal-shape arrays.
+
+    Example:
+        >>> from textile_mjx import costs
+        >>> f = costs.PathCosts(time=2.0, energy=1.0, safety=0.5, smoothness=0.1)
+        >>> round(float(f.total(costs.CostWeights(smoothness=10.0))), 4)
+        4.5
+    """
 
     time: jax.Array
     """f1, motion time [s] (Eq 14)."""
@@ -94,7 +101,16 @@ def path_costs(x, v, theta, dt, d_min, params: SafetyParams) -> PathCosts:
 
 
 class CostCarry(NamedTuple):
-    """History that :func:`step_costs` needs: the last two TCP points and configurations."""
+    """History for :func:`step_costs` (Eqs 14-21): the last two TCP points and configurations.
+
+    A fixed-shape pytree, so it can live in an environment's state and be vmapped.
+
+    Example:
+        >>> from textile_mjx import costs
+        >>> carry = costs.empty_carry(3)
+        >>> carry.x_prev.shape, carry.theta_prev.shape, int(carry.count)
+        ((3,), (6,), 0)
+    """
 
     x_prev: jax.Array
     """``(d,)`` last TCP point x_i [m]."""
@@ -109,10 +125,37 @@ class CostCarry(NamedTuple):
 
 
 def empty_carry(x_dim: int = 3, dtype=None) -> CostCarry:
-    """A carry holding no points yet (zeros, ``count = 0``); ``dtype`` defaults to float."""
+    """An empty :class:`CostCarry` for :func:`step_costs` (Eqs 14-21): no points yet.
+
+    Args:
+        x_dim: length ``d`` of a TCP point (3 for positions [m]).
+        dtype: float dtype of the carry; defaults to JAX's default float (float32 unless x64).
+
+    Returns:
+        A ``CostCarry`` of zeros with ``count = 0``.
+
+    Example:
+        >>> from textile_mjx import costs
+        >>> int(costs.empty_carry(3).count)
+        0
+    """
     dtype = jnp.result_type(float) if dtype is None else dtype
     zx, zt = jnp.zeros((x_dim,), dtype), jnp.zeros((N_JOINTS,), dtype)
     return CostCarry(zx, zx, zt, zt, jnp.zeros((), jnp.int32))
+
+
+def _step_safety(carry: CostCarry, theta, dt, d_min, params: SafetyParams) -> jax.Array:
+    """The f3 increment: C_r, C_d of the new point, C_v once 2 points, C_a once 3 exist."""
+    w = weight_vector(params.w, 4, "params.w")
+    qvel = (theta - carry.theta_prev) / dt
+    qacc = (qvel - (carry.theta_prev - carry.theta_prev2) / dt) / dt
+    terms = jnp.stack([
+        range_cost(theta, params.lower, params.upper, params.sigma),
+        jnp.where(carry.count >= 1, velocity_cost(qvel, params.vmax), 0.0),
+        jnp.where(carry.count >= 2, acceleration_cost(qacc, params.amax), 0.0),
+        distance_cost(d_min, params.d_safe, params.delta),
+    ])
+    return jnp.sum(w * terms)
 
 
 def step_costs(carry: CostCarry, x, theta, v, dt, d_min, params: SafetyParams):
@@ -155,21 +198,12 @@ def step_costs(carry: CostCarry, x, theta, v, dt, d_min, params: SafetyParams):
     check_shape(theta, ((N_JOINTS,),), "theta")
     for name, val in (("v", v), ("dt", dt), ("d_min", d_min)):
         check_scalar(val, name)
-    w = weight_vector(params.w, 4, "params.w")
     has1, has2 = carry.count >= 1, carry.count >= 2
     step = theta - carry.theta_prev
-    qvel = step / dt
-    qacc = (qvel - (carry.theta_prev - carry.theta_prev2) / dt) / dt
-    terms = jnp.stack([
-        range_cost(theta, params.lower, params.upper, params.sigma),
-        jnp.where(has1, velocity_cost(qvel, params.vmax), 0.0),
-        jnp.where(has2, acceleration_cost(qacc, params.amax), 0.0),
-        distance_cost(d_min, params.d_safe, params.delta),
-    ])
     inc = PathCosts(
         time=jnp.where(has1, safe_norm(x - carry.x_prev) / jnp.where(has1, v, 1.0), 0.0),
         energy=jnp.where(has1, jnp.sum(abs0(step)), 0.0),
-        safety=jnp.sum(w * terms),
+        safety=_step_safety(carry, theta, dt, d_min, params),
         smoothness=jnp.where(
             has2, jnp.sum(jnp.square(x - 2.0 * carry.x_prev + carry.x_prev2)), 0.0
         ),
