@@ -295,6 +295,9 @@ def test_path_costs_and_weights_pytrees(dtype):
     expected = float(np.dot(w.as_array()[:4], f.as_array()))
     np.testing.assert_allclose(f.total(w), expected, rtol=1e-5)
     np.testing.assert_allclose(costs.miego_objective(f, 0.4, w), expected - 0.1, rtol=1e-5)
+    two = jnp.stack([f.as_array(), 2 * f.as_array()])  # (m, 4) candidates, one shared f5
+    np.testing.assert_allclose(costs.miego_objective(two, 0.4, w),
+                               [expected - 0.1, 2 * expected - 0.1], rtol=1e-5)
     batch_w = jax.tree.map(lambda a: jnp.asarray([a, 2 * a], dtype), w)
     out = jax.vmap(costs.miego_objective, in_axes=(None, None, 0))(f, 0.4, batch_w)
     np.testing.assert_allclose(out, [expected - 0.1, 2 * (expected - 0.1)], rtol=1e-5)

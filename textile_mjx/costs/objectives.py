@@ -162,7 +162,8 @@ def miego_objective(f: ArrayLike, f5: ArrayLike, w: ArrayLike) -> jax.Array:
 
     Args:
         f: ``(..., 4)`` objectives ``[f1, f2, f3, f4]`` (or a ``PathCosts``).
-        f5: ``(...,)`` solution entropy (same leading shape as ``f``) [nats].
+        f5: solution entropy [nats]: a scalar (e.g. the entropy of the candidate set that
+            ``f`` holds) or an array of ``f``'s leading shape ``(...,)``.
         w: ``(5,)`` weights ``[w1..w5]`` (or a ``CostWeights``).
 
     Returns:
@@ -180,5 +181,5 @@ def miego_objective(f: ArrayLike, f5: ArrayLike, w: ArrayLike) -> jax.Array:
     f, f5 = as_float(f), as_float(f5)
     w = weight_vector(w, 5, "w")
     check_last(f, 4, "f", "(..., 4)")
-    check_shape(f5, (f.shape[:-1],), "f5")
+    check_shape(f5, ((), f.shape[:-1]), "f5")
     return jnp.sum(f * w[:4], axis=-1) - w[4] * f5
