@@ -128,9 +128,11 @@ EDGE = ("motion_time", "energy", "smoothness", "range_cost", "distance_cost", "s
         "stability")
 J = SimpleNamespace(**{name: jax.jit(getattr(costs, name)) for name in EDGE})
 G = SimpleNamespace(**{name: jax.jit(jax.grad(getattr(costs, name))) for name in EDGE})
-JIT = {name: jax.jit(fn) for name, (fn, _, _) in CASES.items()}
-GRAD = {name: jax.jit(jax.grad(fn, argnums=tuple(range(len(make(np.random.default_rng(0), 3))))))
-        for name, (fn, _, make) in CASES.items()}
+VALUE_AND_GRAD = {
+    name: jax.jit(jax.value_and_grad(fn, argnums=tuple(range(len(make(np.random.default_rng(0),
+                                                                       3))))))
+    for name, (fn, _, make) in CASES.items()
+}
 
 
 @pytest.fixture(params=["float32", "float64"])
@@ -162,23 +164,17 @@ def fd_grad(ref, args, i, eps=1e-6):
 
 
 @pytest.mark.parametrize(("case", "n"), PARAMS)
-def test_value_matches_reference(case, n, dtype):
+def test_value_and_grad_match_reference(case, n, dtype):
+    """Value against the reference; gradient against its central finite differences."""
     _, ref, make = CASES[case]
     args = make(np.random.default_rng(n), n)
-    out = JIT[case](*cast(args, dtype))
+    out, grads = VALUE_AND_GRAD[case](*cast(args, dtype))
     assert out.dtype == jnp.dtype(dtype) and out.shape == ()
     np.testing.assert_allclose(float(out), ref(*args), **TOL[dtype])
-
-
-@pytest.mark.parametrize(("case", "n"), PARAMS)
-def test_grad_matches_finite_differences(case, n, dtype):
-    _, ref, make = CASES[case]
-    args = make(np.random.default_rng(10 + n), n)
-    grads = GRAD[case](*cast(args, dtype))
+    tol = dict(rtol=2e-5, atol=1e-6) if dtype == "float64" else dict(rtol=2e-3, atol=2e-4)
     for i, g in enumerate(grads):
-        assert np.all(np.isfinite(g)), (case, i)
-        np.testing.assert_allclose(g, fd_grad(ref, args, i), rtol=2e-5 if dtype == "float64"
-                                   else 2e-3, atol=1e-6 if dtype == "float64" else 2e-4)
+        assert g.dtype == jnp.dtype(dtype) and np.all(np.isfinite(g)), (case, i)
+        np.testing.assert_allclose(g, fd_grad(ref, args, i), **tol, err_msg=f"{case} arg {i}")
 
 
 @pytest.mark.parametrize("case", list(CASES))
