@@ -68,9 +68,8 @@ def test_docstring_examples(module):
 
 def test_readme_section_runs():
     root = pathlib.Path(__file__).resolve().parents[1]
-    readme = (root / "README.md").read_text() if (root / "README.md").exists() else ""
+    text = (root / "README.md").read_text()
     title = "## Using the costs from your own code"
-    text = readme if title in readme else (root / "docs/costs_readme_section.md").read_text()
     section = text[text.index(title):].split("\n## ")[0]
     blocks = re.findall(r"```python\n(.*?)```", section, re.S)
     assert blocks
