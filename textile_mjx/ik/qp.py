@@ -1,0 +1,176 @@
+"""Box-constrained convex QP, exact in a fixed number of steps, differentiable, in pure JAX.
+
+Solves ``min_x 1/2 x^T H x + c^T x  s.t.  lower <= x <= upper`` for one small problem
+(``H`` (n, n) symmetric positive definite, ``c``, ``lower``, ``upper`` (n,)); ``jax.vmap`` it
+for batches. Both IK limits of a hinge chain are boxes, so this is the whole IK QP.
+
+Method: a primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds, warm-started at
+the clipped unconstrained minimiser. Each of the ``iterations`` steps (a ``lax.fori_loop``, no
+Python control flow on traced values) checks the multipliers of the working set (releasing
+the most negative one), solves the equality-constrained sub-problem by an unrolled Cholesky
+factorisation of the free block, and moves to it or to the first bound it hits (adding that
+bound). Once optimal a step changes nothing. With exact arithmetic it terminates in finitely
+many steps with the exact KKT point, like daqp; ``converged`` reports a final KKT check.
+
+Differentiation: implicit, through the final active set. The solution is recomputed outside
+the loop as ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, ``x_A`` = its bounds, with the active set held
+fixed (``stop_gradient``): that is the KKT system's solution as a smooth function of
+``(H, c, lower, upper)``, so ordinary autodiff of one small solve gives the exact derivative
+wherever strict complementarity holds, at the cost of one solve (unrolling the loop would
+differentiate through the active-set switches and cost ``iterations`` solves).
+
+Example:
+    >>> import jax.numpy as jnp
+    >>> from textile_mjx.ik.qp import solve_box_qp
+    >>> sol = solve_box_qp(jnp.eye(2), jnp.array([-2.0, 0.5]), -jnp.ones(2), jnp.ones(2))
+    >>> sol.x.tolist(), bool(sol.converged)
+    ([1.0, -0.5], True)
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["DEFAULT_ITERATIONS", "QPSolution", "cholesky_solve", "masked_solve", "solve_box_qp"]
+
+#: Active-set steps; 6-joint IK problems need at most a few (see tests/test_ik_qp.py).
+DEFAULT_ITERATIONS = 12
+
+
+class QPSolution(NamedTuple):
+    """Box-QP solution: ``x`` (n,), the active bounds ``at_lower``/``at_upper`` (n,) bool and
+    ``converged`` (scalar bool, the KKT conditions hold at ``x`` to rounding)."""
+
+    x: jax.Array
+    at_lower: jax.Array
+    at_upper: jax.Array
+    converged: jax.Array
+
+
+def cholesky_solve(m: jax.Array, b: jax.Array) -> jax.Array:
+    """Solve ``m x = b`` for a small SPD ``m`` (n, n) by an unrolled Cholesky factorisation.
+
+    Pivots are floored at ``eps * max(diag m)``, so a (numerically) singular ``m`` gives a large
+    but finite ``x``. Element-wise code: under ``vmap`` it fuses into one kernel.
+    """
+    n = m.shape[-1]
+    floor = jnp.finfo(m.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(m)))
+    low = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = m[j, j] - sum((low[j][k] ** 2 for k in range(j)), start=jnp.zeros((), m.dtype))
+        d = jnp.sqrt(jnp.maximum(s, floor))
+        low[j][j] = d
+        for i in range(j + 1, n):
+            t = m[i, j] - sum(
+                (low[i][k] * low[j][k] for k in range(j)), start=jnp.zeros((), m.dtype)
+            )
+            low[i][j] = t / d
+    y = [None] * n
+    for i in range(n):
+        y[i] = (
+            b[i] - sum((low[i][k] * y[k] for k in range(i)), start=jnp.zeros((), m.dtype))
+        ) / low[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (
+            y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), start=jnp.zeros((), m.dtype))
+        ) / low[i][i]
+    return jnp.stack(x)
+
+
+def masked_solve(h: jax.Array, c: jax.Array, free: jax.Array, fixed: jax.Array) -> jax.Array:
+    """Minimiser of the QP with ``x_i = fixed_i`` where ``~free`` (n,) and ``x_F`` unconstrained."""
+    both = free[:, None] & free[None, :]
+    m = jnp.where(both, h, jnp.eye(h.shape[0], dtype=h.dtype))
+    xa = jnp.where(free, 0.0, fixed)
+    rhs = jnp.where(free, -(c + h @ xa), fixed)
+    return cholesky_solve(m, rhs)
+
+
+class _State(NamedTuple):
+    x: jax.Array
+    at_lo: jax.Array
+    at_hi: jax.Array
+    stationary: jax.Array  # x minimises the QP on the current working set
+    done: jax.Array
+
+
+def _tolerance(h, c, x):
+    eps = jnp.finfo(h.dtype).eps
+    return (
+        1e3
+        * eps
+        * (jnp.max(jnp.abs(h)) * jnp.maximum(jnp.max(jnp.abs(x)), 1.0) + jnp.max(jnp.abs(c)))
+    )
+
+
+def _step(h, c, lo, hi, s: _State) -> _State:
+    n = c.shape[0]
+    idx = jnp.arange(n)
+    g = h @ s.x + c
+    lam = jnp.where(s.at_lo, g, jnp.where(s.at_hi, -g, jnp.inf))
+    negative = lam < -_tolerance(h, c, s.x)
+    optimal = s.stationary & ~jnp.any(negative)
+    release = s.stationary & negative
+    at_lo, at_hi = s.at_lo & ~release, s.at_hi & ~release
+    free = ~(at_lo | at_hi)
+    target = masked_solve(h, c, free, jnp.where(at_lo, lo, hi))
+    p = target - s.x
+    t_lo = jnp.where(free & (p < 0), (lo - s.x) / jnp.where(p < 0, p, -1.0), jnp.inf)
+    t_hi = jnp.where(free & (p > 0), (hi - s.x) / jnp.where(p > 0, p, 1.0), jnp.inf)
+    t = jnp.maximum(jnp.minimum(t_lo, t_hi), 0.0)
+    b = jnp.argmin(t)
+    blocked = t[b] < 1.0
+    hit = blocked & (idx == b)
+    hit_lo, hit_hi = hit & (t_lo <= t_hi), hit & (t_lo > t_hi)
+    x = jnp.where(blocked, s.x + t[b] * p, target)
+    x = jnp.where(hit_lo, lo, jnp.where(hit_hi, hi, x))
+    new = _State(x, at_lo | hit_lo, at_hi | hit_hi, ~blocked, jnp.zeros((), bool))
+    stop = s.done | optimal
+    keep = lambda a, b_: jnp.where(stop, a, b_)  # noqa: E731
+    return _State(
+        keep(s.x, new.x),
+        keep(s.at_lo, new.at_lo),
+        keep(s.at_hi, new.at_hi),
+        keep(s.stationary, new.stationary),
+        stop,
+    )
+
+
+def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
+    g = h @ x + c
+    tol = _tolerance(h, c, x)
+    free = ~(at_lo | at_hi)
+    stat = jnp.all(jnp.where(free, jnp.abs(g) <= tol, True))
+    sign = jnp.all(jnp.where(at_lo, g >= -tol, True) & jnp.where(at_hi, g <= tol, True))
+    feas = jnp.all((x >= lo - tol) & (x <= hi + tol))
+    return stat & sign & feas
+
+
+def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QPSolution:
+    """Solve ``min 1/2 x^T h x + c^T x`` s.t. ``lower <= x <= upper`` (see the module docstring).
+
+    Args:
+        h: (n, n) symmetric positive definite Hessian.
+        c: (n,) linear term.
+        lower, upper: (n,) bounds with ``lower <= upper`` (may be +-inf).
+        iterations: fixed number of active-set steps (static).
+
+    Returns:
+        :class:`QPSolution`; ``x`` is differentiable in all four inputs.
+    """
+    hs, cs, ls, us = (jax.lax.stop_gradient(a) for a in (h, c, lower, upper))
+    n = cs.shape[0]
+    x_unc = masked_solve(hs, cs, jnp.ones(n, bool), jnp.zeros(n, cs.dtype))
+    x0 = jnp.clip(x_unc, ls, us)
+    at_lo, at_hi = x_unc <= ls, (x_unc >= us) & ~(x_unc <= ls)
+    s0 = _State(x0, at_lo, at_hi, ~jnp.any(at_lo | at_hi), jnp.zeros((), bool))
+    s = jax.lax.fori_loop(0, iterations, lambda _, st: _step(hs, cs, ls, us, st), s0)
+    free = ~(s.at_lo | s.at_hi)
+    x = masked_solve(h, c, free, jnp.where(s.at_lo, lower, upper))
+    x = jnp.clip(x, lower, upper)
+    ok = _kkt_ok(hs, cs, ls, us, jax.lax.stop_gradient(x), s.at_lo, s.at_hi)
+    return QPSolution(x, s.at_lo, s.at_hi, ok)
