@@ -1,0 +1,221 @@
+"""Signed distances [m] from line segments to boxes and hollow cylinders, in pure JAX.
+
+The building blocks of :mod:`textile_mjx.clearance` (capsule = segment + radius). Both functions
+find the closest segment parameter t* in [0, 1] under ``stop_gradient`` and re-evaluate the SDF
+at t*, so gradients follow the envelope theorem (exact where the SDF is smooth in t at t*, i.e.
+outside the obstacle); norms are NaN-safe at zero. Inside a box the minimum sits at a kink, where
+t* is kept differentiable instead (see ``_interior_t``); inside the spool's material the gradient
+is that of the SDF piece active at t*, a one-sided derivative.
+
+* :func:`segment_box_distance` is exact. The squared exterior distance along the segment is a
+  convex piecewise quadratic in t; its derivative is monotone, piecewise linear, with 6
+  breakpoints (the slab planes), so its sign at {0, 1, breakpoints} brackets the root between two
+  consecutive breakpoints and one linear interpolation gives t* (no sort, no iteration). Inside,
+  the SDF is max_i(|p_i(t)| - h_i), piecewise linear: its minimum is at an end or at one of the
+  15 crossings of its 6 lines, all of which are evaluated. About 1.1 kFLOP per pair.
+* :func:`segment_annulus_distance` samples and refines: the annulus is not convex. Its SDF is
+  exact (a rectangle in the meridian plane) and the solid cylinder's convex SDF bounds it from
+  below by at most r_in, which confines t* to an interval; that interval is split where the
+  segment passes closest to the axis (each half crosses the wall at most once), and each half is
+  sampled and refined by golden section. About 2 kFLOP per pair with 16 samples and 12 steps.
+
+Example:
+    >>> import jax.numpy as jnp
+    >>> from textile_mjx import sdf
+    >>> a, b = jnp.array([2.0, -1.0, 0.0]), jnp.array([2.0, 1.0, 0.0])
+    >>> float(sdf.segment_box_distance(a, b, jnp.ones(3)))
+    1.0
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["segment_annulus_distance", "segment_box_distance"]
+
+_INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
+_LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
+_LINE_I, _LINE_J = _LINE_I.astype(np.int32), _LINE_J.astype(np.int32)
+
+
+def _safe_norm(v: jax.Array) -> jax.Array:
+    """Euclidean norm over the last axis, with a zero (not NaN) gradient at the origin."""
+    n2 = jnp.sum(v * v, axis=-1)
+    ok = n2 > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+
+def _box_sdf(p: jax.Array, half: jax.Array) -> jax.Array:
+    q = jnp.abs(p) - half
+    return _safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+
+def _slope(c, d, half, t):
+    """g'(t) / 2 of the squared exterior distance g at t (..., k) along p(t) = c + d t."""
+    p = c[..., None, :] + d[..., None, :] * t[..., :, None]
+    return jnp.sum(d[..., None, :] * jnp.sign(p) * jnp.maximum(jnp.abs(p) - half[..., None, :],
+                                                               0.0), axis=-1)
+
+
+def _exterior_t(c, d, half):
+    """Minimiser in [0, 1] of the exterior distance along p(t) = c + d t (box frame), exact."""
+    safe_d = jnp.where(d == 0, 1.0, d)
+    cuts = jnp.concatenate([(half - c) / safe_d, (-half - c) / safe_d], axis=-1)
+    cuts = jnp.where(jnp.concatenate([d, d], axis=-1) == 0, 0.0, cuts)
+    ends = jnp.concatenate([jnp.zeros_like(cuts[..., :1]), jnp.ones_like(cuts[..., :1])], -1)
+    ts = jnp.clip(jnp.concatenate([ends, cuts], axis=-1), 0.0, 1.0)
+    slope = _slope(c, d, half, ts)
+    lo = jnp.max(jnp.where(slope <= 0, ts, 0.0), axis=-1)
+    hi = jnp.min(jnp.where(slope >= 0, ts, 1.0), axis=-1)
+    s = _slope(c, d, half, jnp.stack([lo, hi], axis=-1))
+    den = s[..., 1] - s[..., 0]
+    frac = jnp.clip(jnp.where(den > 0, -s[..., 0] / jnp.where(den > 0, den, 1.0), 0.0), 0.0, 1.0)
+    return lo + (hi - lo) * frac
+
+
+def _interior_t(c, d, half):
+    """Minimiser of max_k (alpha_k t + beta_k), the 6 lines sigma p_i(t) - h_i, and its value.
+
+    The minimiser is an end or a crossing of two lines, chosen without gradient; the chosen
+    crossing is then recomputed differentiably in (c, d, half), so the depth's gradient follows
+    the crossing as it moves (the exact derivative at the kink).
+    """
+    alpha = jnp.concatenate([d, -d], axis=-1)
+    beta = jnp.concatenate([c - half, -c - half], axis=-1)
+
+    def crossing(i, j):
+        den = jnp.take_along_axis(alpha, j, -1) - jnp.take_along_axis(alpha, i, -1)
+        num = jnp.take_along_axis(beta, i, -1) - jnp.take_along_axis(beta, j, -1)
+        return jnp.where(den == 0, 0.0, num / jnp.where(den == 0, 1.0, den))
+
+    sg = jax.lax.stop_gradient
+    line_i = jnp.broadcast_to(_LINE_I, alpha.shape[:-1] + _LINE_I.shape)
+    line_j = jnp.broadcast_to(_LINE_J, alpha.shape[:-1] + _LINE_J.shape)
+    cross = sg(crossing(line_i, line_j))
+    ends = jnp.concatenate([jnp.zeros_like(cross[..., :1]), jnp.ones_like(cross[..., :1])], -1)
+    cand = jnp.clip(jnp.concatenate([ends, cross], -1), 0.0, 1.0)
+    worst = jnp.max(sg(alpha)[..., None, :] * cand[..., :, None] + sg(beta)[..., None, :], -1)
+    k = jnp.argmin(worst, axis=-1)[..., None]
+    pair = jnp.maximum(k - 2, 0)
+    t = jnp.clip(crossing(jnp.take(_LINE_I, pair), jnp.take(_LINE_J, pair)), 0.0, 1.0)
+    t = jnp.where(k < 2, k.astype(t.dtype), t)[..., 0]
+    return t, jnp.min(worst, axis=-1)
+
+
+@jax.jit
+def segment_box_distance(a: jax.Array, b: jax.Array, half: jax.Array) -> jax.Array:
+    """Signed distance [m] from segments a-b to boxes centred at the origin, axis-aligned.
+
+    Args:
+        a, b: (..., 3) segment end points in the box frame [m] (a == b is a point).
+        half: (..., 3) box half sizes [m].
+
+    Returns:
+        (...,) min over the segment of the box SDF: exact, negative inside (penetration depth).
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> d = segment_box_distance(jnp.array([2.0, -1, 0]), jnp.array([2.0, 1, 0]), jnp.ones(3))
+        >>> float(d)
+        1.0
+    """
+    d = b - a
+    sg = jax.lax.stop_gradient
+    t_out = sg(_exterior_t(sg(a), sg(d), sg(half)))
+    t_in, depth = _interior_t(a, d, half)
+    t = jnp.where(depth <= 0, t_in, t_out)
+    return _box_sdf(a + t[..., None] * d, half)
+
+
+def _annulus_sdf(p, dims, solid=False):
+    """SDF of the meridian rectangle [r_in, r_out] x [z0, z1] (solid: no hole, convex)."""
+    rho, z = _safe_norm(p[..., :2]), p[..., 2]
+    radial = rho - dims[1] if solid else jnp.abs(rho - 0.5 * (dims[0] + dims[1])) - 0.5 * (
+        dims[1] - dims[0])
+    q = jnp.stack([radial, jnp.abs(z - 0.5 * (dims[2] + dims[3])) - 0.5 * (dims[3] - dims[2])], -1)
+    return _safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+
+def _golden(f, lo, hi, iters):
+    x1, x2 = hi - _INV_PHI * (hi - lo), lo + _INV_PHI * (hi - lo)
+
+    def step(_, s):
+        lo, hi, x1, x2, f1, f2 = s
+        left = f1 < f2
+        lo, hi = jnp.where(left, lo, x1), jnp.where(left, x2, hi)
+        n1 = jnp.where(left, hi - _INV_PHI * (hi - lo), x2)
+        n2 = jnp.where(left, x1, lo + _INV_PHI * (hi - lo))
+        fn = f(jnp.where(left, n1, n2))
+        return lo, hi, n1, n2, jnp.where(left, fn, f2), jnp.where(left, f1, fn)
+
+    _, _, x1, x2, f1, f2 = jax.lax.fori_loop(0, iters, step, (lo, hi, x1, x2, f(x1), f(x2)))
+    return jnp.where(f1 < f2, x1, x2), jnp.minimum(f1, f2)
+
+
+def _bisect(inside, out, inn, iters):
+    """Outer end of a bracket of the boundary of ``inside`` (true at inn) between out and inn."""
+
+    def step(_, s):
+        mid = 0.5 * (s[0] + s[1])
+        ok = inside(mid)
+        return jnp.where(ok, s[0], mid), jnp.where(ok, mid, s[1])
+
+    return jax.lax.fori_loop(0, iters, step, (out, inn))[0]
+
+
+def _sample_refine(f, lo, hi, samples, iters):
+    """Best of ``samples`` uniform samples of f on [lo, hi], refined by golden section."""
+    grid = lo + (hi - lo) * jnp.linspace(0.0, 1.0, samples, dtype=lo.dtype)
+    vals = f(grid)
+    k = jnp.argmin(vals)
+    t, v = _golden(f, grid[jnp.maximum(k - 1, 0)], grid[jnp.minimum(k + 1, samples - 1)], iters)
+    return jnp.where(v < vals[k], t, grid[k]), jnp.minimum(v, vals[k])
+
+
+@functools.partial(jax.jit, static_argnames=("samples", "iters"))
+def segment_annulus_distance(a, b, dims, samples: int = 16, iters: int = 12) -> jax.Array:
+    """Signed distance [m] from segment a-b to a hollow cylinder about the z axis.
+
+    The minimiser lies where the solid cylinder's SDF (a convex lower bound, found by golden
+    section) is below the annulus SDF at the solid minimiser: an interval, bracketed by
+    bisection, split at the point closest to the axis; each half is sampled, then refined.
+    Error vs a dense float64 search < 2e-5 m (16 samples, 12 steps), < 0.5 mm with 8 and 8.
+
+    Args:
+        a, b: (3,) segment end points in the cylinder frame [m].
+        dims: (4,) r_in, r_out, z_bottom, z_top [m]: the meridian rectangle.
+        samples, iters: samples of the interval; golden-section and bisection steps.
+
+    Returns:
+        () min of the annulus SDF over the segment (negative inside the material).
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> dims = jnp.array([0.035, 0.11, 0.0, 0.28])
+        >>> a, b = jnp.array([-1.0, 0, 0.38]), jnp.array([1.0, 0, 0.38])
+        >>> round(float(segment_annulus_distance(a, b, dims)), 6)
+        0.1
+    """
+    c, d, dm = (jax.lax.stop_gradient(x) for x in (a, b - a, dims))
+
+    def f(t, solid=False):
+        return _annulus_sdf(c + t[..., None] * d, dm, solid)
+
+    zero, one = jnp.zeros((), c.dtype), jnp.ones((), c.dtype)
+    t_solid = _golden(lambda t: f(t, solid=True), zero, one, iters)[0]
+    u = f(t_solid)
+
+    def low(t):
+        return f(t, solid=True) <= u
+
+    lo, hi = _bisect(low, zero, t_solid, iters), _bisect(low, one, t_solid, iters)
+    dxy = jnp.sum(d[:2] * d[:2])
+    t_axis = jnp.clip(-jnp.sum(c[:2] * d[:2]) / jnp.where(dxy > 0, dxy, 1.0), lo, hi)
+    t1, f1 = _sample_refine(f, lo, t_axis, (samples + 1) // 2, iters)
+    t2, f2 = _sample_refine(f, t_axis, hi, (samples + 1) // 2, iters)
+    t = jax.lax.stop_gradient(jnp.where(f1 < f2, t1, t2))
+    return _annulus_sdf(a + t * (b - a), dims)
