@@ -1,0 +1,76 @@
+"""The box active-set QP against daqp (float64), its KKT flag, and its implicit gradient."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import qpsolvers
+
+from textile_mjx.ik import qp
+
+N, NV = 300, 6
+
+
+@pytest.fixture(scope="module")
+def problems():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(N, NV, NV))
+    h = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(NV)
+    c = 3.0 * rng.normal(size=(N, NV))
+    lo, hi = -rng.uniform(0, 1, (N, NV)), rng.uniform(0, 1, (N, NV))
+    lo[:20], hi[:20] = -np.inf, np.inf  # unconstrained problems too
+    return h, c, lo, hi
+
+
+def _daqp(h, c, lo, hi):
+    g = np.vstack([np.eye(NV), -np.eye(NV)])
+    hh = np.hstack([np.where(np.isinf(hi), 1e30, hi), np.where(np.isinf(lo), 1e30, -lo)])
+    return qpsolvers.solve_qp(h, c, g, hh, solver="daqp")
+
+
+def test_matches_daqp_float64(problems):
+    with jax.enable_x64(True):
+        sol = jax.jit(jax.vmap(qp.solve_box_qp))(*map(jnp.asarray, problems))
+        ref = np.stack([_daqp(*(p[i] for p in problems)) for i in range(N)])
+        np.testing.assert_allclose(sol.x, ref, atol=1e-9)
+        assert bool(jnp.all(sol.converged))
+        active = np.asarray(sol.at_lower | sol.at_upper).sum(1)
+        assert (active >= 3).sum() > N // 2  # mostly hard problems
+
+
+def test_too_few_iterations_are_flagged(problems):
+    with jax.enable_x64(True):
+        sol = jax.jit(jax.vmap(lambda *a: qp.solve_box_qp(*a, iterations=2)))(
+            *map(jnp.asarray, problems))
+        ref = np.stack([_daqp(*(p[i] for p in problems)) for i in range(N)])
+        wrong = np.abs(np.asarray(sol.x) - ref).max(1) > 1e-8
+        assert wrong.any()
+        assert not np.any(wrong & np.asarray(sol.converged))  # a wrong answer is never "converged"
+
+
+def test_gradient_matches_finite_differences(problems):
+    h, c, lo, hi = (p[25:30] for p in problems)
+    with jax.enable_x64(True):
+        w = jnp.asarray(np.random.default_rng(1).normal(size=NV))
+        f = jax.jit(lambda hm, cv, lv, uv: qp.solve_box_qp(0.5 * (hm + hm.T), cv, lv, uv).x @ w)
+        grad = jax.jit(jax.grad(f, argnums=(0, 1, 2, 3)))
+        for i in range(5):
+            args = tuple(jnp.asarray(a[i]) for a in (h, c, lo, hi))
+            grads = grad(*args)
+            eps = 1e-6
+            rng = np.random.default_rng(i)
+            for k, g in enumerate(grads):
+                d = rng.normal(size=args[k].shape)
+                plus = list(args)
+                minus = list(args)
+                plus[k] = args[k] + eps * d
+                minus[k] = args[k] - eps * d
+                fd = (f(*plus) - f(*minus)) / (2 * eps)
+                np.testing.assert_allclose(jnp.sum(g * d), fd, rtol=1e-5, atol=1e-7)
+
+
+def test_singular_hessian_stays_finite():
+    h = jnp.zeros((NV, NV)).at[0, 0].set(1.0)  # rank one
+    sol = qp.solve_box_qp(h, jnp.ones(NV), -jnp.ones(NV), jnp.ones(NV))
+    assert bool(jnp.all(jnp.isfinite(sol.x)))
+    np.testing.assert_allclose(sol.x, -np.ones(NV), atol=1e-6)
