@@ -1,0 +1,36 @@
+"""``python -m textile_mjx.bench [--only NAME ...] [--out BENCHMARKS.md] [--quick]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from textile_mjx import bench
+from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m textile_mjx.bench", description=__doc__)
+    parser.add_argument("--only", nargs="*", default=None, help="benchmarks to run (default all)")
+    parser.add_argument("--out", default="BENCHMARKS.md", help="markdown file to update")
+    parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    args = parser.parse_args(argv)
+    names = args.only or sorted(bench.REGISTRY)
+    unknown = [n for n in names if n not in bench.REGISTRY]
+    if unknown:
+        parser.error(f"unknown benchmark(s) {unknown}; registered: {sorted(bench.REGISTRY)}")
+    out = Path(args.out)
+    doc = out.read_text() if out.exists() else ""
+    kind = bench.device_kind()
+    for name in names:
+        section = bench.REGISTRY[name](args.quick)
+        block = bench.render(section)
+        doc = bench.merge(doc, name, kind, block)
+        out.write_text(doc)
+        print(block)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
