@@ -1,0 +1,190 @@
+"""The reach environment: jit, random policies, native-MuJoCo agreement, routes, Gymnasium."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from textile_mjx import envs, scene
+from textile_mjx.envs import reach
+
+BATCH, ROLLOUT = 128, 800  # 128 x 800 = 102 400 random-policy steps per variant
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return scene.load_scene()
+
+
+@functools.cache
+def _env(name, **overrides):
+    return envs.make(name, **dict(overrides))
+
+
+def _rollout(env, key, batch, length, bias=0.0):
+    """Random policy (uniform actions, optionally biased toward B) with auto-reset, scanned."""
+
+    def policy(state, k):
+        a = jax.random.uniform(k, (3,), minval=-1.0, maxval=1.0)
+        toward = state.info["target"] - state.info["tcp"]
+        return a + bias * toward / (jnp.linalg.norm(toward) + 1e-6)
+
+    def one(key):
+        k0, k1 = jax.random.split(key)
+        s0 = env.reset(k0)
+
+        def body(carry, k):
+            s = carry
+            ka, kr = jax.random.split(k)
+            s = env.step(s, policy(s, ka))
+            out = (s.info["qpos"], s.info["spool_pos"], s.metrics["d_min"],
+                   s.metrics["collision"], s.reward, s.obs)
+            s_new = env.reset(kr)
+            s = jax.tree.map(lambda a, b: jnp.where(s.done > 0, a, b), s_new, s)
+            return s, out
+
+        return jax.lax.scan(body, s0, jax.random.split(k1, length))[1]
+
+    return jax.jit(jax.vmap(one))(jax.random.split(key, batch))
+
+
+@pytest.fixture(scope="module")
+def em_rollout():
+    env = _env("reach_em")
+    return env, _rollout(env, jax.random.PRNGKey(1), BATCH, ROLLOUT, bias=0.7)
+
+
+def test_registry_and_named_errors():
+    assert envs.names() == ("reach", "reach_ea", "reach_em")
+    with pytest.raises(envs.UnknownEnvError, match="reach_ea"):
+        envs.make("reach_xx")
+    with pytest.raises(envs.UnknownConfigKeyError, match="max_step"):
+        envs.make("reach", max_stp=0.01)
+    with pytest.raises(envs.InvalidConfigError):
+        envs.make("reach", max_step=-0.01)
+
+
+@pytest.mark.parametrize("name,obs_size", [("reach", 7), ("reach_ea", 13), ("reach_em", 13)])
+def test_every_variant_jits_reset_and_step(name, obs_size):
+    env = _env(name)
+    state = env.jit_reset(jax.random.PRNGKey(0))
+    assert state.obs.shape == (obs_size,) and env.observation_size == obs_size
+    np.testing.assert_allclose(state.obs[:3], state.info["tcp"])
+    state = env.jit_step(state, jnp.array([-1.0, 0.0, 0.0]))
+    assert np.isfinite(float(state.reward)) and float(state.done) == 0.0
+
+
+def test_action_is_scaled_by_norm():
+    a = jnp.array([1.0, 1.0, 1.0])
+    np.testing.assert_allclose(jnp.linalg.norm(reach.scale_action(a, 0.03)), 0.03, rtol=1e-6)
+    np.testing.assert_allclose(reach.scale_action(jnp.array([0.5, 0, 0]), 0.03), [0.015, 0, 0])
+
+
+def test_random_policy_has_no_nan_and_respects_limits(cell, em_rollout):
+    _, (q, _, d_min, _, r, obs) = em_rollout
+    assert q.shape[0] * q.shape[1] >= 100_000
+    for x in (q, d_min, r, obs):
+        assert np.all(np.isfinite(np.asarray(x)))
+    assert np.all(q >= cell.task.joint_lower - 1e-5) and np.all(q <= cell.task.joint_upper + 1e-5)
+
+
+def test_collision_flag_and_clearance_agree_with_native_mujoco(cell, em_rollout):
+    _, (q, spool, d_min, collision, _, _) = em_rollout
+    q, spool = np.asarray(q).reshape(-1, 6), np.asarray(spool).reshape(-1, 3)
+    d_min, collision = np.asarray(d_min).ravel(), np.asarray(collision).ravel()
+    pick = np.random.default_rng(0).choice(len(q), size=10_000, replace=False)
+    model, data = cell.model, mujoco.MjData(cell.model)
+    agree, errors, n_collide = 0, [], 0
+    fromto = np.zeros(6)
+    for i in pick:
+        data.qpos[cell.ids.arm_qpos] = q[i]
+        data.mocap_pos[cell.ids.spool_mocap] = spool[i]
+        mujoco.mj_forward(model, data)
+        hit = any(c.dist < 0 for c in data.contact[: data.ncon])
+        n_collide += hit
+        agree += hit == bool(collision[i] > 0)
+        if not hit and len(errors) < 1500:
+            ref = min(mujoco.mj_geomDistance(model, data, g, e, 10.0, fromto)
+                      for g in cell.ids.arm_collision_geoms for e in cell.ids.env_geoms)
+            errors.append(abs(ref - d_min[i]))
+    assert agree / len(pick) >= 0.999, (agree, n_collide)
+    assert n_collide > 0  # the biased random policy does reach the obstacles
+    assert max(errors) <= 5e-3
+
+
+def _drive(env, waypoints, key, max_steps=200):
+    """Feed actions that move the TCP along ``waypoints`` (k, 3); returns the final state."""
+    step = env.jit_step
+    state = env.jit_reset(key)
+    i = 0
+    for _ in range(max_steps):
+        tcp = np.asarray(state.info["tcp"])
+        while i < len(waypoints) - 1 and np.linalg.norm(waypoints[i] - tcp) < 2e-3:
+            i += 1
+        delta = (waypoints[i] - tcp) / env.cfg.max_step
+        state = step(state, jnp.asarray(delta, jnp.float32))
+        if float(state.done):
+            break
+    return state
+
+
+def test_paper_route_as_actions_succeeds(cell):
+    env = _env("reach")
+    state = env.jit_reset(jax.random.PRNGKey(3))
+    b = np.asarray(state.info["target"])
+    a = cell.task.A
+    route = np.array([a, [1.10, a[1], a[2]], [1.10, b[1], a[2]], [b[0], b[1], a[2]], b])
+    final = _drive(env, route, jax.random.PRNGKey(3))
+    assert float(final.metrics["success"]) == 1.0 and float(final.metrics["collision"]) == 0.0
+
+
+def test_straight_line_policy_collides(cell):
+    env = _env("reach")
+    state = env.jit_reset(jax.random.PRNGKey(3))
+    line = np.array([cell.task.A, np.asarray(state.info["target"])])
+    final = _drive(env, line, jax.random.PRNGKey(3))
+    assert float(final.metrics["collision"]) == 1.0
+
+
+def test_non_finite_action_is_flagged_not_propagated():
+    env = _env("reach_ea")
+    state = env.jit_reset(jax.random.PRNGKey(0))
+    state = env.jit_step(state, jnp.array([jnp.nan, 0.0, 0.0]))
+    assert float(state.metrics["bad_action"]) == 1.0
+    assert np.all(np.isfinite(np.asarray(state.obs)))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(state, jnp.zeros(4))
+
+
+def test_gymnasium_adapter_passes_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    from textile_mjx.envs.gym_adapter import NonFiniteActionError, TextileReachGym
+
+    g = TextileReachGym(env=_env("reach_ea"))
+    check_env(g, skip_render_check=True)
+    g.reset(seed=0)
+    with pytest.raises(NonFiniteActionError):
+        g.step(np.array([np.inf, 0, 0], np.float32))
+
+
+def test_pipeline_state_is_the_mjx_arm(cell):
+    env = _env("reach")
+    state = env.jit_reset(jax.random.PRNGKey(5))
+    d = reach.mjx_data(env, state.pipeline_state)
+    np.testing.assert_allclose(d.site_xpos[cell.ids.tcp_site], state.info["tcp"], atol=1e-5)
+
+
+def test_physics_mode_tracks_the_kinematic_target(cell):
+    env = _env("reach", mode="physics", start_noise=0.0)
+    state = env.jit_reset(jax.random.PRNGKey(0))
+    assert type(state.pipeline_state).__name__ == "Data"
+    for action in [[-1.0, 0.0, 0.0]] * 3 + [[0.0, 0.0, 0.0]] * 3:
+        state = env.jit_step(state, jnp.asarray(action))
+    # the servos lag the set point within a step and settle once the actions stop
+    assert float(state.metrics["tracking_error"]) < 2e-3
+    np.testing.assert_allclose(state.info["tcp"], cell.task.A + [-0.09, 0, 0], atol=0.01)
+    assert float(state.metrics["d_min"]) > 0 and float(state.done) == 0.0

@@ -1,0 +1,156 @@
+"""Configuration of the reach task (trajectory segment 1 of Section 6.2): one frozen dataclass.
+
+Every scale of the reward, the termination tolerances, the IK budget and the physics options
+live here, with their units; :func:`default_config` gives the values for the three variants
+(``base``, ``ea``, ``em``) and :func:`replace` changes fields with a named error for unknown keys.
+
+Base reward per step (all terms in "steps of progress", so a full 0.03 m step straight toward B
+earns about +1)::
+
+    r_base = progress_scale * (|TCP_{t-1} - B| - |TCP_t - B|)
+             + reach_bonus * success - collision_penalty * collision
+             - limit_penalty * at_joint_limit - time_penalty
+
+EA (Eq. 13): ``r = r_base - alpha * S`` with ``S = sigmoid(k (||theta_t - theta_{t-1}|| - d))``
+(Eq. 12). EM (Eq. 25): ``r = r_EA - cost_scale * sum_i w_i * delta f_i`` with the per-step
+increments of f1..f4 from :func:`textile_mjx.costs.step_costs`; the entropy term (f5) lives in
+the agent.
+
+Example:
+    >>> from textile_mjx.envs import config
+    >>> cfg = config.default_config("ea")
+    >>> cfg.variant, cfg.max_step, cfg.episode_length
+    ('ea', 0.03, 120)
+    >>> config.replace(cfg, alpha=0.2).alpha
+    0.2
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "MODES",
+    "VARIANTS",
+    "InvalidConfigError",
+    "ReachConfig",
+    "UnknownConfigKeyError",
+    "default_config",
+    "replace",
+]
+
+VARIANTS = ("base", "ea", "em")
+MODES = ("kinematic", "physics")
+
+
+class InvalidConfigError(ValueError):
+    """A config value is out of its valid range."""
+
+
+class UnknownConfigKeyError(KeyError):
+    """A config key does not exist; the message lists the valid keys."""
+
+
+@dataclass(frozen=True)
+class ReachConfig:
+    """Reach task A -> B (segment 1), SI units: angles in rad (``_deg``: degrees), time in s."""
+
+    variant: str = "base"  # base | ea | em (observation and reward)
+    mode: str = "kinematic"  # kinematic: qpos <- IK; physics: position servos + mjx.step
+    # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
+    max_step: float = 0.03
+    episode_length: int = 120  # time limit in steps (>= 2 x the 50-step minimum of |A - B|)
+    start_noise: float = 0.01  # half width of the uniform perturbation of the start TCP around A
+    control_dt: float = 0.1  # duration of one env step; joint motion <= Table 2 speed x control_dt
+    # IK: K differential steps per env step (textile_mjx.ik.solve.solve_to_target)
+    ik_steps: int = 4
+    reset_ik_steps: int = 8  # from home to the perturbed start (|perturbation| <= 1.8 cm)
+    ik_posture_cost: float = 1e-3
+    ik_lm_damping: float = 1e-2
+    # termination
+    success_tolerance: float = 0.01  # TCP within this of B ...
+    success_angle_deg: float = 5.0  # ... and the tool within this of vertical-down
+    joint_limit_margin: float = float(np.deg2rad(0.5))  # "at a joint limit" within this margin
+    # base reward
+    progress_scale: float = 1.0 / 0.03  # per metre of progress toward B
+    reach_bonus: float = 10.0
+    collision_penalty: float = 10.0
+    limit_penalty: float = 5.0
+    time_penalty: float = 0.01
+    # EA (Eqs 12-13)
+    alpha: float = 0.0
+    stability_k: float = 20.0  # [1/rad]
+    stability_d: float = 0.15  # [rad], centre of the sigmoid
+    # EM (Eq 25): weights of f1..f4 increments, and the safety sub-cost parameters (Eq 16-20)
+    cost_scale: float = 0.0
+    w_time: float = 1.0  # f1 increment [s]
+    w_energy: float = 1.0  # f2 increment [rad]
+    w_safety: float = 0.1  # f3 increment
+    w_smooth: float = 100.0  # f4 increment [m^2]
+    safety_sigma: float = 0.3  # C_r width [rad]
+    max_joint_acc_factor: float = 5.0  # a_max = factor x v_max [1/s]
+    d_safe: float = 0.05  # C_d safe distance [m]
+    d_delta: float = 0.01  # C_d slope [m]
+    safety_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    # clearance: leave the spool out when the TCP is inside the insertion cylinder above its hole
+    insertion_radius: float = 0.02
+    # physics mode
+    physics_substeps: int = 50  # mjx.step calls per env step (control_dt / model timestep)
+    gravity_compensation: bool = True  # feed qfrc_bias forward, as an industrial servo does
+
+    def __post_init__(self):
+        _validate(self)
+
+
+def _validate(cfg: ReachConfig) -> None:
+    if cfg.variant not in VARIANTS:
+        raise InvalidConfigError(f"variant {cfg.variant!r} is not one of {VARIANTS}")
+    if cfg.mode not in MODES:
+        raise InvalidConfigError(f"mode {cfg.mode!r} is not one of {MODES}")
+    positive = ("max_step", "control_dt", "success_tolerance", "success_angle_deg",
+                "progress_scale", "stability_k", "safety_sigma", "max_joint_acc_factor",
+                "d_delta")
+    for name in positive:
+        if not getattr(cfg, name) > 0:
+            raise InvalidConfigError(f"{name} must be > 0, got {getattr(cfg, name)!r}")
+    for name in ("episode_length", "ik_steps", "reset_ik_steps", "physics_substeps"):
+        value = getattr(cfg, name)
+        if not (isinstance(value, int) and value >= 1):
+            raise InvalidConfigError(f"{name} must be an integer >= 1, got {value!r}")
+    non_negative = ("start_noise", "reach_bonus", "collision_penalty", "limit_penalty",
+                    "time_penalty", "alpha", "cost_scale", "w_time", "w_energy", "w_safety",
+                    "w_smooth", "joint_limit_margin", "insertion_radius", "ik_posture_cost",
+                    "ik_lm_damping", "d_safe")
+    for name in non_negative:
+        if not getattr(cfg, name) >= 0:
+            raise InvalidConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
+    if len(cfg.safety_weights) != 4:
+        raise InvalidConfigError("safety_weights must hold 4 weights (w1..w4 of Eq 16)")
+
+
+_VARIANT_DEFAULTS = {
+    "base": {},
+    "ea": {"alpha": 0.5},
+    "em": {"alpha": 0.5, "cost_scale": 1.0},
+}
+
+
+def default_config(variant: str = "base", **overrides) -> ReachConfig:
+    """The default config of ``variant`` (``base``, ``ea`` or ``em``) with ``overrides`` applied."""
+    if variant not in VARIANTS:
+        raise InvalidConfigError(f"variant {variant!r} is not one of {VARIANTS}")
+    return replace(ReachConfig(variant=variant, **_VARIANT_DEFAULTS[variant]), **overrides)
+
+
+def replace(cfg: ReachConfig, **changes) -> ReachConfig:
+    """A copy of ``cfg`` with ``changes``; an unknown key raises :class:`UnknownConfigKeyError`."""
+    valid = {f.name for f in dataclasses.fields(ReachConfig)}
+    unknown = sorted(set(changes) - valid)
+    if unknown:
+        raise UnknownConfigKeyError(
+            f"unknown config key(s) {unknown}; valid keys: {', '.join(sorted(valid))}"
+        )
+    return dataclasses.replace(cfg, **changes)

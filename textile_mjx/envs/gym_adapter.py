@@ -1,0 +1,85 @@
+"""Gymnasium adapter: one environment on the CPU, NumPy in and out, the very same task.
+
+It wraps the jitted ``reset``/``step`` of a :class:`~textile_mjx.envs.reach.ReachEnv`, so
+stable-baselines3 and other Gymnasium users train on exactly the dynamics, rewards and
+terminations of the JAX agents. ``terminated`` is success, collision or a joint limit;
+``truncated`` is the time limit. ``info`` carries the step's metrics as Python floats.
+
+Example:
+    >>> import numpy as np
+    >>> from textile_mjx.envs.gym_adapter import TextileReachGym
+    >>> env = TextileReachGym("reach_ea")
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, obs.dtype
+    ((13,), dtype('float32'))
+    >>> obs, r, terminated, truncated, info = env.step(np.array([-1.0, 0.0, 0.0], np.float32))
+    >>> bool(terminated or truncated), round(info["d_min"], 2) > 0
+    (False, True)
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import jax
+import numpy as np
+
+from textile_mjx import envs
+
+__all__ = ["NonFiniteActionError", "TextileReachGym"]
+
+
+class NonFiniteActionError(ValueError):
+    """An action with NaN or inf entries was given to the Gymnasium adapter."""
+
+
+class TextileReachGym(gym.Env):
+    """Gymnasium view of a registered reach environment (``envs.names()``)."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, name: str = "reach", render_mode: str | None = None, env=None,
+                 **overrides):
+        self.env = envs.make(name, **overrides) if env is None else env
+        self.render_mode = render_mode
+        n = self.env.observation_size
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.env.action_size,), np.float32)
+        self._reset, self._step = self.env.jit_reset, self.env.jit_step
+        self._state = None
+        self._key = jax.random.PRNGKey(0)
+
+    def reset(self, *, seed: int | None = None, options=None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._key = jax.random.PRNGKey(seed)
+        self._key, key = jax.random.split(self._key)
+        self._state = self._reset(key)
+        return np.asarray(self._state.obs, np.float32), self._info()
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, np.float32)
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise NonFiniteActionError(f"action has non-finite entries: {action}")
+        self._state = self._step(self._state, action)
+        m = self._state.metrics
+        terminated = bool(m["success"] or m["collision"] or m["at_limit"])
+        truncated = bool(self._state.done) and not terminated
+        obs = np.asarray(self._state.obs, np.float32)
+        return obs, float(self._state.reward), terminated, truncated, self._info()
+
+    def _info(self) -> dict:
+        return {k: float(v) for k, v in self._state.metrics.items()}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from textile_mjx import render
+
+        st = self._state
+        return render.render_frame(self.env.cell, qpos=np.asarray(st.info["qpos"]),
+                                   spool_pos=np.asarray(st.info["spool_pos"]), size=(480, 640))

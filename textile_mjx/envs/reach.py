@@ -1,0 +1,249 @@
+"""The reach task A -> B (trajectory segment 1, Section 6.2) as a batched, jit-able environment.
+
+The API is Brax's (``brax.envs.base.Env``): ``reset(rng) -> State`` and
+``step(state, action) -> State`` with ``State(pipeline_state, obs, reward, done, metrics, info)``,
+so Brax's wrappers (``VmapWrapper``, ``EpisodeWrapper``, ``AutoResetWrapper``) and training
+pieces apply. One step (kinematic mode, the default)::
+
+    a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|)      (norm <= max_step = 0.03 m)
+    target = TCP + dTCP, tool vertical-down, yaw following the target's azimuth
+    q' = K differential IK steps (QP, joint range and Table 2 speed x control_dt)
+    link poses from the chain kinematics -> clearance d_min (analytic, differentiable)
+    obs, reward (base / EA / EM), done (success | collision | joint limit | time limit)
+
+In physics mode q' is the set point of the position servos and ``mjx.step`` runs
+``physics_substeps`` times (gravity fed forward); the measured qpos is the new state.
+
+``pipeline_state`` is the MuJoCo state: :class:`ArmState` (qpos, mocap_pos) in kinematic mode,
+the full ``mjx.Data`` in physics mode; :func:`mjx_data` turns either into ``mjx.Data`` for
+viewers and renderers, so every consumer sees the same arm.
+
+Example:
+    >>> import jax, jax.numpy as jnp
+    >>> from textile_mjx import envs
+    >>> env = envs.make("reach_ea")
+    >>> state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    >>> state.obs.shape, env.action_size
+    ((13,), 3)
+    >>> state = jax.jit(env.step)(state, jnp.array([-1.0, 0.0, 0.0]))
+    >>> bool(state.metrics["d_min"] > 0), bool(state.done)
+    (True, False)
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+from textile_mjx import clearance, costs, scene
+from textile_mjx.envs import reward
+from textile_mjx.envs.config import ReachConfig, default_config
+from textile_mjx.envs.kinematics import ArmKinematics
+from textile_mjx.ik import solve as ik
+
+__all__ = ["ArmState", "ReachEnv", "mjx_data", "observation", "scale_action", "tool_tilt"]
+
+
+class ArmState(NamedTuple):
+    """Kinematic-mode MuJoCo state: ``qpos`` (6,) [rad], ``mocap_pos`` (1, 3) spool origin [m]."""
+
+    qpos: jax.Array
+    mocap_pos: jax.Array
+
+
+def scale_action(action: jax.Array, max_step: float) -> jax.Array:
+    """TCP translation (3,) [m] of action ``a`` (3,): ``max_step * a / max(1, |a|)``."""
+    norm = jnp.sqrt(jnp.sum(action * action))
+    return max_step * action / jnp.maximum(1.0, norm)
+
+
+def tool_tilt(tcp_rot: jax.Array) -> jax.Array:
+    """Angle [rad] between the tool axis (TCP z, from ``tcp_rot`` (3, 3)) and world -z."""
+    return jnp.arccos(jnp.clip(-tcp_rot[2, 2], -1.0, 1.0))
+
+
+def observation(variant: str, tcp, theta, delta, done) -> jax.Array:
+    """Base (Eq. 7): ``[TCP, delta, Done]`` (7,); EA/EM (Eq. 9): ``[TCP, theta, delta, Done]``."""
+    done = jnp.asarray(done, tcp.dtype)[None]
+    if variant == "base":
+        return jnp.concatenate([tcp, delta, done])
+    return jnp.concatenate([tcp, theta, delta, done])
+
+
+def mjx_data(env: ReachEnv, pipeline_state):
+    """``mjx.Data`` (after kinematics) of a ``pipeline_state``, for viewers and renderers."""
+    from mujoco import mjx
+
+    if not isinstance(pipeline_state, ArmState):
+        return pipeline_state
+    mx = env.cell.mjx_model
+    d = mjx.make_data(mx).replace(qpos=pipeline_state.qpos, mocap_pos=pipeline_state.mocap_pos)
+    return mjx.kinematics(mx, d)
+
+
+class _Frame(NamedTuple):
+    """Everything a step derives from the arm's joint angles."""
+
+    tcp: jax.Array  # (3,)
+    tilt: jax.Array  # ()
+    clear: clearance.Clearance
+
+
+class ReachEnv(Env):
+    """Reach A -> B with the tool vertical-down (see the module docstring and ``config``)."""
+
+    def __init__(self, cfg: ReachConfig | None = None, cell: scene.Scene | None = None):
+        self.cfg = cfg = default_config() if cfg is None else cfg
+        self.cell = cell = scene.load_scene() if cell is None else cell
+        self.arm = ArmKinematics(cell)
+        self.clearance_model = clearance.build(cell)
+        self.ik_spec = ik.default_spec(cell, posture_cost=cfg.ik_posture_cost,
+                                       lm_damping=cfg.ik_lm_damping)
+        t = cell.task
+        self._lower, self._upper = np.asarray(t.joint_lower), np.asarray(t.joint_upper)
+        self._home = np.asarray(t.home_qpos)
+        self._yaw0 = float(np.arctan2(t.A[1], t.A[0]))
+        self.safety = costs.SafetyParams(
+            lower=t.joint_lower, upper=t.joint_upper, vmax=t.max_joint_speed,
+            amax=cfg.max_joint_acc_factor * t.max_joint_speed, sigma=cfg.safety_sigma,
+            d_safe=cfg.d_safe, delta=cfg.d_delta, w=cfg.safety_weights)
+        self._physics = None
+        if cfg.mode == "physics":
+            from textile_mjx.envs.physics import Physics
+
+            self._physics = Physics(cell, cfg)
+
+    @functools.cached_property
+    def jit_reset(self):
+        """``jax.jit(self.reset)``, compiled once per environment object."""
+        return jax.jit(self.reset)
+
+    @functools.cached_property
+    def jit_step(self):
+        """``jax.jit(self.step)``, compiled once per environment object."""
+        return jax.jit(self.step)
+
+    # ------------------------------------------------------------------ Brax Env interface
+    @property
+    def observation_size(self) -> int:
+        return 7 if self.cfg.variant == "base" else 13
+
+    @property
+    def action_size(self) -> int:
+        return 3
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        cfg, task = self.cfg, self.cell.task
+        k_b, k_a = jax.random.split(rng)
+        b = task.region_1.uniform(k_b)
+        start = jnp.asarray(task.A) + jax.random.uniform(k_a, (3,), minval=-1.0, maxval=1.0) * (
+            cfg.start_noise)
+        home = jnp.asarray(self._home, jnp.float32)
+        q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, home, self._target(start),
+                               home, horizon=1.0, steps=cfg.reset_ik_steps).q
+        spool = b - jnp.asarray(task.spool_to_B, jnp.float32)
+        frame = self._frame(q, spool, b)
+        carry, _ = costs.step_costs(costs.empty_carry(3), frame.tcp, q, 1.0, cfg.control_dt,
+                                    frame.clear.d_min, self.safety)
+        zero = jnp.zeros((), jnp.float32)
+        info = {"target": b, "spool_pos": spool, "tcp": frame.tcp, "qpos": q, "carry": carry,
+                "elapsed": jnp.zeros((), jnp.int32), "truncation": zero}
+        metrics = self._metrics(frame, zero, zero, zero, jnp.zeros((), bool),
+                                costs.PathCosts(zero, zero, zero, zero), zero)
+        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, 0.0)
+        return State(self._pipeline_init(q, spool), obs, zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg, info = self.cfg, state.info
+        if jnp.shape(action) != (3,):
+            raise ValueError(
+                f"action must have shape (3,) (vmap for a batch), got {jnp.shape(action)}")
+        bad_action = ~jnp.all(jnp.isfinite(action))
+        action = jnp.where(bad_action, 0.0, action)
+        q_prev, tcp_prev, b = info["qpos"], info["tcp"], info["target"]
+        target = tcp_prev + scale_action(action, cfg.max_step)
+        q_set = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, q_prev,
+                                   self._target(target), jnp.asarray(self._home, q_prev.dtype),
+                                   horizon=cfg.control_dt, steps=cfg.ik_steps).q
+        pipeline, q = self._pipeline_step(state.pipeline_state, q_set)
+        frame = self._frame(q, info["spool_pos"], b)
+        new = self._transition(state, pipeline, q, frame, bad_action)
+        new.metrics["tracking_error"] = jnp.max(jnp.abs(q_set - q))
+        return new
+
+    # ------------------------------------------------------------------ pieces of a step
+    def _target(self, pos: jax.Array):
+        yaw = jnp.arctan2(pos[1], pos[0]) - self._yaw0
+        return ik.tool_down_pose(pos, self.cell, yaw)
+
+    def _frame(self, q, spool, b) -> _Frame:
+        xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
+        inserting = jnp.linalg.norm(tcp[:2] - b[:2]) < self.cfg.insertion_radius
+        clear = clearance.clearance(self.clearance_model, xpos, xmat, spool, ~inserting)
+        return _Frame(tcp, tool_tilt(tcp_rot), clear)
+
+    def _flags(self, q, frame: _Frame, b):
+        cfg = self.cfg
+        margin = cfg.joint_limit_margin
+        at_limit = jnp.any((q <= self._lower + margin) | (q >= self._upper - margin))
+        dist = jnp.linalg.norm(frame.tcp - b)
+        tilt_ok = frame.tilt <= np.deg2rad(cfg.success_angle_deg)
+        success = (dist <= cfg.success_tolerance) & tilt_ok
+        return dist, success, frame.clear.d_min < 0.0, at_limit
+
+    def _transition(self, state, pipeline, q, frame: _Frame, bad_action) -> State:
+        cfg, info = self.cfg, state.info
+        b, q_prev = info["target"], info["qpos"]
+        dist, success, collision, at_limit = self._flags(q, frame, b)
+        dist_prev = jnp.linalg.norm(info["tcp"] - b)
+        # Eq 14 with the step's speed at Table 2's limits: f1 increment = its execution time
+        step_time = jnp.max(jnp.abs(q - q_prev) / jnp.asarray(self.cell.task.max_joint_speed))
+        speed = jnp.linalg.norm(frame.tcp - info["tcp"]) / jnp.maximum(step_time, 1e-6)
+        carry, inc = costs.step_costs(info["carry"], frame.tcp, q, speed, cfg.control_dt,
+                                      frame.clear.d_min, self.safety)
+        s = costs.stability(q_prev, q, cfg.stability_k, cfg.stability_d)
+        r_base = reward.base_reward(cfg, dist_prev, dist, success, collision, at_limit)
+        r = reward.total_reward(cfg, r_base, s, inc)
+        elapsed = info["elapsed"] + 1
+        terminal = success | collision | at_limit
+        timeout = elapsed >= cfg.episode_length
+        done = terminal | timeout
+        new_info = {**info, "tcp": frame.tcp, "qpos": q, "carry": carry, "elapsed": elapsed,
+                    "truncation": (timeout & ~terminal).astype(jnp.float32)}
+        joint_speed = jnp.abs(q - q_prev) / cfg.control_dt
+        metrics = self._metrics(frame, s, jnp.max(joint_speed), r_base, bad_action, inc,
+                                success.astype(jnp.float32))
+        metrics.update(collision=collision.astype(jnp.float32),
+                       at_limit=at_limit.astype(jnp.float32), distance=dist)
+        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, success)
+        return state.replace(pipeline_state=pipeline, obs=obs, reward=r,
+                             done=done.astype(jnp.float32), metrics=metrics, info=new_info)
+
+    def _metrics(self, frame, s, joint_speed, r_base, bad_action, inc, success):
+        zero = jnp.zeros((), jnp.float32)
+        return {"success": success, "collision": zero, "at_limit": zero, "distance": zero,
+                "d_min": frame.clear.d_min, "stability": s, "joint_speed": joint_speed,
+                "tilt": frame.tilt, "r_base": r_base, "bad_action": bad_action.astype(jnp.float32),
+                "f1": inc.time, "f2": inc.energy, "f3": inc.safety, "f4": inc.smoothness,
+                "tracking_error": zero}
+
+    # ------------------------------------------------------------------ kinematic / physics
+    def _pipeline_init(self, q, spool):
+        if self._physics is None:
+            return ArmState(q, spool[None])
+        return self._physics.init(q, spool)
+
+    def _pipeline_step(self, pipeline, q_set):
+        if self._physics is None:
+            return ArmState(q_set, pipeline.mocap_pos), q_set
+        data = self._physics.step(pipeline, q_set)
+        return data, self._physics.arm_qpos(data)
