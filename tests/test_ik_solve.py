@@ -106,7 +106,7 @@ def test_matches_mink_float32(step, cases, mink_v):
     v, sol, _ = step(*(jnp.asarray(a, jnp.float32) for a in cases))
     scale = np.maximum(np.abs(mink_v).max(1, keepdims=True), 1e-3)
     rel = np.abs(np.asarray(v, np.float64) - mink_v) / scale
-    assert np.quantile(rel.max(1), 0.99) <= 1e-3, np.sort(rel.max(1))[-10:]
+    assert rel.max() <= 1e-3, np.sort(rel.max(1))[-10:]
 
 
 def test_limits_as_constraint_match_bounds(cell):
