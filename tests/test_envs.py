@@ -188,3 +188,19 @@ def test_physics_mode_tracks_the_kinematic_target(cell):
     assert float(state.metrics["tracking_error"]) < 2e-3
     np.testing.assert_allclose(state.info["tcp"], cell.task.A + [-0.09, 0, 0], atol=0.01)
     assert float(state.metrics["d_min"]) > 0 and float(state.done) == 0.0
+
+
+def test_arm_body_poses_equal_mujoco(cell):
+    arm = _env("reach").arm
+    poses = jax.jit(jax.vmap(arm.body_poses))
+    rng = np.random.default_rng(4)
+    qs = rng.uniform(cell.task.joint_lower, cell.task.joint_upper, size=(64, 6))
+    xpos, xmat, tcp, tcp_rot = poses(jnp.asarray(qs, jnp.float32))
+    data = mujoco.MjData(cell.model)
+    for i, q in enumerate(qs):
+        data.qpos[cell.ids.arm_qpos] = q
+        mujoco.mj_kinematics(cell.model, data)
+        np.testing.assert_allclose(xpos[i], data.xpos[cell.ids.arm_bodies], atol=1e-5)
+        np.testing.assert_allclose(xmat[i].reshape(7, 9), data.xmat[cell.ids.arm_bodies], atol=1e-5)
+        np.testing.assert_allclose(tcp[i], data.site_xpos[cell.ids.tcp_site], atol=1e-5)
+        np.testing.assert_allclose(tcp_rot[i].ravel(), data.site_xmat[cell.ids.tcp_site], atol=1e-5)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from textile_mjx.ik import chain as chain_mod
@@ -42,46 +43,21 @@ class ArmKinematics:
         for b in cell.ids.arm_bodies:
             b = int(b)
             if b in joint_bodies:
-                self._source.append((joint_bodies.index(b), np.zeros(3), np.array([1.0, 0, 0, 0])))
+                self._source.append((joint_bodies.index(b), np.zeros(3), np.eye(3)))
                 continue
             parent = int(model.body_parentid[b])
             if parent not in joint_bodies or model.body_jntnum[b] != 0:
                 raise chain_mod.ChainError(f"arm body {model.body(b).name!r} is not a fixed "
                                            "child of a chain link")
             link = joint_bodies.index(parent)
-            self._source.append((link, model.body_pos[b].copy(), model.body_quat[b].copy()))
+            rot = np.empty(9)
+            mujoco.mju_quat2Mat(rot, model.body_quat[b])
+            self._source.append((link, model.body_pos[b].copy(), rot.reshape(3, 3)))
 
     def body_poses(self, q: jax.Array):
         """Poses at ``q`` (6,) [rad]: ``xpos`` (7, 3), ``xmat`` (7, 3, 3), TCP pos and rot."""
-        rots, poss, tcp_rot, tcp_pos = _link_frames(self.chain, q)
+        f = chain_mod.link_frames(self.chain, q)
         dt = q.dtype
-        xmat = jnp.stack([rots[i] @ jnp.asarray(_mat(quat), dt) for i, _, quat in self._source])
-        xpos = jnp.stack([poss[i] + rots[i] @ jnp.asarray(pos, dt) for i, pos, _ in self._source])
-        return xpos, xmat, tcp_pos, tcp_rot
-
-
-def _mat(quat: np.ndarray) -> np.ndarray:
-    import mujoco
-
-    out = np.empty(9)
-    mujoco.mju_quat2Mat(out, quat)
-    return out.reshape(3, 3)
-
-
-def _link_frames(chain, q):
-    dt = q.dtype
-    cast = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
-    rot, pos = jnp.eye(3, dtype=dt), jnp.zeros(3, dt)
-    rots, poss = [], []
-    for i in range(chain.n):
-        pos = pos + rot @ cast(chain.offset_pos[i])
-        rot = rot @ cast(chain.offset_rot[i])
-        anchor = cast(chain.anchor[i])
-        world_anchor = pos + rot @ anchor
-        theta = q[i] - cast(chain.qpos0[i])
-        k = cast(chain.axis_skew[i])
-        rot = rot @ (jnp.eye(3, dtype=dt) + jnp.sin(theta) * k + (1.0 - jnp.cos(theta)) * (k @ k))
-        pos = world_anchor - rot @ anchor
-        rots.append(rot)
-        poss.append(pos)
-    return rots, poss, rot @ cast(chain.tip_rot), pos + rot @ cast(chain.tip_pos)
+        xmat = jnp.stack([f.rot[i] @ jnp.asarray(rot, dt) for i, _, rot in self._source])
+        xpos = jnp.stack([f.pos[i] + f.rot[i] @ jnp.asarray(pos, dt) for i, pos, _ in self._source])
+        return xpos, xmat, f.site_pos, f.site_rot

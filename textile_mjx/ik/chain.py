@@ -33,7 +33,7 @@ import numpy as np
 
 from textile_mjx.ik.lie import Pose, mat_to_quat
 
-__all__ = ["Chain", "ChainError", "build_chain", "chain_kinematics"]
+__all__ = ["Chain", "ChainError", "LinkFrames", "build_chain", "chain_kinematics", "link_frames"]
 
 
 class ChainError(ValueError):
@@ -162,26 +162,48 @@ def chain_kinematics(chain: Chain, q: jax.Array) -> tuple[Pose, jax.Array]:
         (6, n): rows 0-2 the site point's linear velocity [m/rad], rows 3-5 the angular
         velocity [rad/rad], in world axes, column ``i`` = ``(a_i x (p_site - p_i), a_i)``.
     """
+    frames = link_frames(chain, q)
+    lin = jnp.cross(frames.axis, frames.site_pos - frames.anchor)
+    jac = jnp.concatenate([lin.T, frames.axis.T], axis=0)
+    return Pose(mat_to_quat(frames.site_rot), frames.site_pos), jac
+
+
+class LinkFrames(NamedTuple):
+    """World frames along the chain at one ``q`` (see :func:`link_frames`)."""
+
+    rot: jax.Array  # (n, 3, 3) body frames of the joint bodies (MuJoCo's xmat)
+    pos: jax.Array  # (n, 3) their origins (MuJoCo's xpos) [m]
+    axis: jax.Array  # (n, 3) hinge axes in the world
+    anchor: jax.Array  # (n, 3) hinge anchors in the world [m]
+    site_rot: jax.Array  # (3, 3) the end site's orientation
+    site_pos: jax.Array  # (3,) the end site's position [m]
+
+
+def link_frames(chain: Chain, q: jax.Array) -> LinkFrames:
+    """World frames of the chain's joint bodies, hinge axes/anchors and the end site at ``q`` (n,).
+
+    The body frames equal MuJoCo's ``xmat``/``xpos`` of the bodies that carry the hinges.
+    """
     # Rotation matrices and matrix products (not quaternion element algebra): XLA keeps the
     # products as separate ops, whereas fused element-wise chains got re-computed in every
     # consumer (a 10x larger program, 2x the compile time, and slower).
     dt = q.dtype
     cast = lambda x: jnp.asarray(x, dtype=dt)  # noqa: E731
     rot, pos = jnp.eye(3, dtype=dt), jnp.zeros(3, dt)
-    axes, anchors = [], []
+    out: dict[str, list] = {"rot": [], "pos": [], "axis": [], "anchor": []}
     for i in range(chain.n):
         pos = pos + rot @ cast(chain.offset_pos[i])
         rot = rot @ cast(chain.offset_rot[i])
         anchor = cast(chain.anchor[i])
         world_anchor = pos + rot @ anchor
-        axes.append(rot @ cast(chain.axis[i]))
-        anchors.append(world_anchor)
+        out["axis"].append(rot @ cast(chain.axis[i]))
+        out["anchor"].append(world_anchor)
         theta = q[i] - cast(chain.qpos0[i])
         k = cast(chain.axis_skew[i])
         rot = rot @ (jnp.eye(3, dtype=dt) + jnp.sin(theta) * k + (1.0 - jnp.cos(theta)) * (k @ k))
         pos = world_anchor - rot @ anchor
-    site_pos = pos + rot @ cast(chain.tip_pos)
-    site_rot = rot @ cast(chain.tip_rot)
-    a = jnp.stack(axes)  # (n, 3)
-    lin = jnp.cross(a, site_pos - jnp.stack(anchors))
-    return Pose(mat_to_quat(site_rot), site_pos), jnp.concatenate([lin.T, a.T], axis=0)
+        out["rot"].append(rot)
+        out["pos"].append(pos)
+    stacked = {k: jnp.stack(v) for k, v in out.items()}
+    return LinkFrames(**stacked, site_rot=rot @ cast(chain.tip_rot),
+                      site_pos=pos + rot @ cast(chain.tip_pos))
