@@ -21,7 +21,16 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-__all__ = ["REGISTRY", "Section", "device_kind", "machine_lines", "merge", "register", "render"]
+__all__ = [
+    "REGISTRY",
+    "Section",
+    "device_kind",
+    "machine_lines",
+    "merge",
+    "register",
+    "render",
+    "time_compiled",
+]
 
 
 @dataclass
@@ -45,6 +54,24 @@ def register(name: str):
         return fn
 
     return deco
+
+
+def time_compiled(fn, args, repeats: int) -> tuple[float, float]:
+    """(best seconds per call, XLA compile seconds) of ``jax.jit(fn)(*args)``, after a warm-up."""
+    import time
+
+    import jax
+
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best, compile_s
 
 
 def device_kind() -> str:
@@ -78,6 +105,7 @@ def machine_lines() -> list[str]:
         f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
         f"- command: `python -m textile_mjx.bench {' '.join(sys.argv[1:])}`".replace("  ", " "),
         f"- python {platform.python_version()}, jax {jax.__version__}",
+        "- load average at start (1/5/15 min): " + " / ".join(f"{x:.1f}" for x in os.getloadavg()),
     ]
 
 

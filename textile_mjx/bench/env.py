@@ -9,32 +9,15 @@ compile time is reported separately.
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from textile_mjx import clearance, envs
-from textile_mjx.bench import Section, register
+from textile_mjx.bench import Section, register, time_compiled
 from textile_mjx.ik import solve as ik
 
 BATCHES = (1, 64, 1024, 4096, 16384)
 GPU_EXTRA = (65536,)
-
-
-def _time(fn, args, repeats: int) -> tuple[float, float]:
-    """(best seconds per call, compile seconds) of ``jax.jit(fn)(*args)``."""
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best, compile_s
 
 
 def _states(env, n):
@@ -83,11 +66,11 @@ def env_bench(quick: bool = False) -> Section:
         env = envs.make("reach_ea", mode=mode)
         for n in sizes:
             states, actions = _states(env, n), _actions(n)
-            rows.append(_row(mode, "step", n, *_time(jax.vmap(env.step), (states, actions),
+            rows.append(_row(mode, "step", n, *time_compiled(jax.vmap(env.step), (states, actions),
                                                      repeats)))
             if mode == "kinematic":
                 for part, (fn, args) in _parts(env, states, actions).items():
-                    rows.append(_row(mode, part, n, *_time(fn, args, repeats)))
+                    rows.append(_row(mode, part, n, *time_compiled(fn, args, repeats)))
     cfg = envs.default_config("reach_ea")
     notes = [
         f"reach_ea, float32, random actions; IK = {cfg.ik_steps} differential steps per env step; "

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from textile_mjx import scene
-from textile_mjx.bench import Section, register
+from textile_mjx.bench import Section, register, time_compiled
 from textile_mjx.ik import lie, solve
 
 STEPS = 20
@@ -33,18 +33,9 @@ def _problem(cell, n: int):
 
 def _time_backend(cell, backend: str, n: int, repeats: int) -> tuple[float, float]:
     kin, spec = solve.cell_kinematics(cell, backend), solve.default_spec(cell)
-    fn = jax.jit(jax.vmap(lambda q, quat, pos: solve.solve_to_target(
-        kin, spec, q, lie.Pose(quat, pos), q, horizon=0.2, steps=STEPS).q))
-    args = _problem(cell, n)
-    t0 = time.perf_counter()
-    compiled = fn.lower(*args).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        best = min(best, time.perf_counter() - t0)
+    fn = jax.vmap(lambda q, quat, pos: solve.solve_to_target(
+        kin, spec, q, lie.Pose(quat, pos), q, horizon=0.2, steps=STEPS).q)
+    best, compile_s = time_compiled(fn, _problem(cell, n), repeats)
     return n * STEPS / best, compile_s
 
 

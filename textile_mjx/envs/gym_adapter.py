@@ -25,11 +25,28 @@ import numpy as np
 
 from textile_mjx import envs
 
-__all__ = ["NonFiniteActionError", "TextileReachGym"]
+__all__ = ["NonFiniteActionError", "TextileReachGym", "observation_bounds"]
 
 
 class NonFiniteActionError(ValueError):
     """An action with NaN or inf entries was given to the Gymnasium adapter."""
+
+
+#: Bound on |TCP| coordinates [m]: the arm (2.2 m from the shoulder at z = 1.0 m) stays inside.
+TCP_BOUND = 4.0
+
+
+def observation_bounds(env) -> tuple[np.ndarray, np.ndarray]:
+    """Finite (low, high) of the observation: TCP, [theta within the joint range], delta, Done."""
+    tcp, delta = np.full(3, TCP_BOUND), np.full(3, 2 * TCP_BOUND)
+    parts_lo, parts_hi = [-tcp], [tcp]
+    if env.observation_size == 13:
+        parts_lo.append(env.cell.task.joint_lower)
+        parts_hi.append(env.cell.task.joint_upper)
+    parts_lo += [-delta, [0.0]]
+    parts_hi += [delta, [1.0]]
+    return (np.concatenate(parts_lo).astype(np.float32),
+            np.concatenate(parts_hi).astype(np.float32))
 
 
 class TextileReachGym(gym.Env):
@@ -41,8 +58,8 @@ class TextileReachGym(gym.Env):
                  **overrides):
         self.env = envs.make(name, **overrides) if env is None else env
         self.render_mode = render_mode
-        n = self.env.observation_size
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        low, high = observation_bounds(self.env)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.env.action_size,), np.float32)
         self._reset, self._step = self.env.jit_reset, self.env.jit_step
         self._state = None
