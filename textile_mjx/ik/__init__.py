@@ -19,6 +19,15 @@ Example:
     (6,)
 """
 
+from textile_mjx.ik.analytic import (
+    BRANCH_LABELS,
+    AnalyticIK,
+    ArmGeometryError,
+    IKBranches,
+    build_analytic_ik,
+    cell_analytic_ik,
+    ik_branches,
+)
 from textile_mjx.ik.chain import Chain, ChainError, build_chain, chain_kinematics
 from textile_mjx.ik.kinematics import BACKENDS, KinematicsFn, UnknownBackendError, make_kinematics
 from textile_mjx.ik.lie import Pose, mat_to_quat, quat_to_mat
@@ -69,6 +78,9 @@ from textile_mjx.ik.tasks import (
 
 __all__ = [
     "BACKENDS",
+    "BRANCH_LABELS",
+    "AnalyticIK",
+    "ArmGeometryError",
     "Bounds",
     "Chain",
     "ChainError",
@@ -77,6 +89,7 @@ __all__ = [
     "DEFAULT_ITERATIONS",
     "DampingTask",
     "FrameTask",
+    "IKBranches",
     "IKSpec",
     "InvalidLimitError",
     "InvalidTaskError",
@@ -89,8 +102,10 @@ __all__ = [
     "UnknownBackendError",
     "VelocityLimit",
     "as_constraint",
+    "build_analytic_ik",
     "build_chain",
     "build_qp",
+    "cell_analytic_ik",
     "cell_kinematics",
     "chain_kinematics",
     "combine_bounds",
@@ -103,6 +118,7 @@ __all__ = [
     "frame_jacobian",
     "frame_objective",
     "frame_task",
+    "ik_branches",
     "integrate",
     "make_kinematics",
     "mat_to_quat",
