@@ -29,6 +29,7 @@ from textile_mjx.ik.analytic import (
     ik_branches,
 )
 from textile_mjx.ik.chain import Chain, ChainError, build_chain, chain_kinematics
+from textile_mjx.ik.global_solve import solve_global
 from textile_mjx.ik.kinematics import BACKENDS, KinematicsFn, UnknownBackendError, make_kinematics
 from textile_mjx.ik.lie import Pose, mat_to_quat, quat_to_mat
 from textile_mjx.ik.limits import (
@@ -128,6 +129,7 @@ __all__ = [
     "quat_to_mat",
     "solve_box_qp",
     "solve_from_seeds",
+    "solve_global",
     "solve_ik",
     "solve_ik_qp",
     "solve_to_target",
