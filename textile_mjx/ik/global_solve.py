@@ -6,31 +6,17 @@ solutions of :mod:`textile_mjx.ik.analytic` plus the start, so every reachable i
 has a seed at (or, clipped, next to) a solution, and picks among the reached results the one
 closest to the start -- the paper's answer to the "multiple-solution conflict" (Section 4,
 Fig. 3): prefer the solution whose joint change ``||theta_t - theta_{t-1}||`` (Eq. 12) is least.
-
-Example:
-    >>> import jax.numpy as jnp
-    >>> from textile_mjx import scene
-    >>> from textile_mjx.ik import analytic, global_solve, solve
-    >>> cell = scene.load_scene()
-    >>> kin, spec = solve.cell_kinematics(cell), solve.default_spec(cell)
-    >>> aik = analytic.cell_analytic_ik(cell)
-    >>> q0 = jnp.asarray(cell.task.home_qpos, jnp.float32)
-    >>> target = solve.tool_down_pose(jnp.asarray(cell.task.C, jnp.float32), cell)
-    >>> out = global_solve.solve_global(kin, spec, aik, q0, target, q0)
-    >>> bool(out.reached), out.q.shape
-    (True, (6,))
 """
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from textile_mjx.ik.analytic import AnalyticIK, ik_branches
 from textile_mjx.ik.kinematics import KinematicsFn
 from textile_mjx.ik.lie import Pose
-from textile_mjx.ik.solve import IKSpec, ReachResult, solve_to_target
+from textile_mjx.ik.solve import IKSpec, ReachResult, pick_best, refine_seeds
 
 __all__ = ["solve_global"]
 
@@ -89,11 +75,6 @@ def solve_global(
     branches = jnp.clip(ik_branches(aik, target, q_start).q, lo, hi)
     seeds = jnp.concatenate([branches, q_start[None]])
     postures = jnp.concatenate([branches, jnp.asarray(posture_target, dt)[None]])
-    out = jax.vmap(
-        lambda q0, qp: solve_to_target(kin, spec, q0, target, qp, horizon, steps, pos_tol, rot_tol)
-    )(seeds, postures)
+    out = refine_seeds(kin, spec, seeds, postures, target, horizon, steps, pos_tol, rot_tol)
     score = out.position_error / pos_tol + out.orientation_error / rot_tol
-    dist = jnp.linalg.norm(out.q - q_start, axis=1)
-    key = jnp.where(out.reached, dist, 1e6 + score)
-    best = jnp.argmin(jnp.where(out.finite & jnp.isfinite(key), key, jnp.inf))
-    return jax.tree.map(lambda a: a[best], out)
+    return pick_best(out, jnp.where(out.reached, jnp.linalg.norm(out.q - q_start, axis=1), score))

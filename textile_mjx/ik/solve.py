@@ -51,6 +51,8 @@ __all__ = [
     "pose_errors",
     "solve_ik",
     "solve_ik_qp",
+    "pick_best",
+    "refine_seeds",
     "solve_from_seeds",
     "solve_to_target",
     "tool_down_pose",
@@ -239,15 +241,23 @@ def solve_from_seeds(
     ``cell.task.home_qpos``) makes far targets reliable. Best = reached first, then the smallest
     ``position_error / pos_tol + orientation_error / rot_tol``.
     """
-    run = jax.vmap(
-        lambda q0: solve_to_target(
-            kin, spec, q0, target, posture_target, horizon, steps, pos_tol, rot_tol
-        )
-    )
-    out = run(seeds)
-    score = out.position_error / pos_tol + out.orientation_error / rot_tol
-    score = jnp.where(out.reached, score, score + 1e6)
-    best = jnp.argmin(jnp.where(out.finite & jnp.isfinite(score), score, jnp.inf))
+    postures = jnp.broadcast_to(jnp.asarray(posture_target), jnp.shape(seeds))
+    out = refine_seeds(kin, spec, seeds, postures, target, horizon, steps, pos_tol, rot_tol)
+    return pick_best(out, out.position_error / pos_tol + out.orientation_error / rot_tol)
+
+
+def refine_seeds(kin, spec, seeds, postures, target: Pose, horizon, steps, pos_tol,
+                 rot_tol) -> ReachResult:
+    """:func:`solve_to_target` from every seed (S, n) with its posture target (S, n), batched."""
+    return jax.vmap(
+        lambda q0, qp: solve_to_target(kin, spec, q0, target, qp, horizon, steps, pos_tol, rot_tol)
+    )(seeds, postures)
+
+
+def pick_best(out: ReachResult, key: jax.Array) -> ReachResult:
+    """The result (of S) with the smallest ``key`` (S,) among reached ones, else among finite."""
+    key = jnp.where(out.reached, key, key + 1e6)
+    best = jnp.argmin(jnp.where(out.finite & jnp.isfinite(key), key, jnp.inf))
     return jax.tree.map(lambda a: a[best], out)
 
 
