@@ -106,7 +106,7 @@ def test_collision_flag_and_clearance_agree_with_native_mujoco(cell, em_rollout)
         hit = any(c.dist < 0 for c in data.contact[: data.ncon])
         n_collide += hit
         agree += hit == bool(collision[i] > 0)
-        if not hit and len(errors) < 1500:
+        if not hit:
             ref = min(mujoco.mj_geomDistance(model, data, g, e, 10.0, fromto)
                       for g in cell.ids.arm_collision_geoms for e in cell.ids.env_geoms)
             errors.append(abs(ref - d_min[i]))

@@ -95,8 +95,9 @@ class ReachConfig:
     d_safe: float = 0.05  # C_d safe distance [m]
     d_delta: float = 0.01  # C_d slope [m]
     safety_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
-    # clearance: leave the spool out when the TCP is inside the insertion cylinder above its hole
-    insertion_radius: float = 0.02
+    # the safety cost (not the collision test) leaves the spool out while the TCP is within this
+    # horizontal distance of the hole's axis: the fingers (0.028 m) fit the hole (0.035 m)
+    insertion_radius: float = 0.005
     # physics mode
     physics_substeps: int = 50  # mjx.step calls per env step (control_dt / model timestep)
     gravity_compensation: bool = True  # feed qfrc_bias forward, as an industrial servo does

@@ -91,7 +91,8 @@ class _Frame(NamedTuple):
 
     tcp: jax.Array  # (3,)
     tilt: jax.Array  # ()
-    clear: clearance.Clearance
+    clear: clearance.Clearance  # every obstacle, the spool included: the collision test
+    d_cost: jax.Array  # () the clearance the safety cost sees (no spool while inserting)
 
 
 class ReachEnv(Env):
@@ -153,7 +154,7 @@ class ReachEnv(Env):
         spool = b - jnp.asarray(task.spool_to_B, jnp.float32)
         frame = self._frame(q, spool, b)
         carry, _ = costs.step_costs(costs.empty_carry(3), frame.tcp, q, 1.0, cfg.control_dt,
-                                    frame.clear.d_min, self.safety)
+                                    frame.d_cost, self.safety)
         zero = jnp.zeros((), jnp.float32)
         info = {"target": b, "spool_pos": spool, "tcp": frame.tcp, "qpos": q, "carry": carry,
                 "elapsed": jnp.zeros((), jnp.int32), "truncation": zero}
@@ -187,9 +188,11 @@ class ReachEnv(Env):
 
     def _frame(self, q, spool, b) -> _Frame:
         xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
+        cm = self.clearance_model
+        clear = clearance.clearance(cm, xpos, xmat, spool)
         inserting = jnp.linalg.norm(tcp[:2] - b[:2]) < self.cfg.insertion_radius
-        clear = clearance.clearance(self.clearance_model, xpos, xmat, spool, ~inserting)
-        return _Frame(tcp, tool_tilt(tcp_rot), clear)
+        others = jnp.min(clear.per_obstacle.at[cm.spool_obstacle].set(jnp.inf))
+        return _Frame(tcp, tool_tilt(tcp_rot), clear, jnp.where(inserting, others, clear.d_min))
 
     def _flags(self, q, frame: _Frame, b):
         cfg = self.cfg
@@ -209,7 +212,7 @@ class ReachEnv(Env):
         step_time = jnp.max(jnp.abs(q - q_prev) / jnp.asarray(self.cell.task.max_joint_speed))
         speed = jnp.linalg.norm(frame.tcp - info["tcp"]) / jnp.maximum(step_time, 1e-6)
         carry, inc = costs.step_costs(info["carry"], frame.tcp, q, speed, cfg.control_dt,
-                                      frame.clear.d_min, self.safety)
+                                      frame.d_cost, self.safety)
         s = costs.stability(q_prev, q, cfg.stability_k, cfg.stability_d)
         r_base = reward.base_reward(cfg, dist_prev, dist, success, collision, at_limit)
         r = reward.total_reward(cfg, r_base, s, inc)
