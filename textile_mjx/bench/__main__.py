@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from textile_mjx import bench
+from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "accuracy")
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
 
