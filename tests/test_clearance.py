@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from textile_mjx import clearance, native, scene, sdf
+from textile_mjx import clearance, native, sdf
 
 DIST_MAX = 10.0  # mj_geomDistance returns real distances below this
 N_RANDOM = 240
@@ -66,11 +66,6 @@ def ref_capsule_box(model, data, g_arm, g_box):
 
 # --------------------------------------------------------------------------------------
 # configurations and native references (module fixtures)
-
-
-@pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
 
 
 @pytest.fixture(scope="module")

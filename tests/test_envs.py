@@ -8,15 +8,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import envs, scene
+from textile_mjx import envs
 from textile_mjx.envs import reach
 
 BATCH, ROLLOUT = 128, 800  # 128 x 800 = 102 400 random-policy steps per variant
-
-
-@pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
 
 
 @functools.cache

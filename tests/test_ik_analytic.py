@@ -10,7 +10,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import scene
 from textile_mjx.ik import analytic, chain, global_solve, lie, solve
 
 N_CONTAIN = 1000  # configurations for the containment statistic
@@ -19,11 +18,6 @@ N_GLOBAL = 500  # start/target pairs of the global solve
 # Global solve budget (solve_global's defaults): 9 seeds (8 branches + the start), each refined
 # by 4 differential-IK QP steps over a 0.1 s horizon (Table 2 speed limits apply).
 HORIZON, STEPS = 0.1, 4
-
-
-@pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
 
 
 @pytest.fixture(scope="module")

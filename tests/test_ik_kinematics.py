@@ -8,13 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import scene
 from textile_mjx.ik import chain, kinematics, lie, tasks
-
-
-@pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
 
 
 @pytest.fixture(scope="module")

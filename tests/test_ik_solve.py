@@ -16,11 +16,6 @@ COSTS = dict(position_cost=1.0, orientation_cost=0.5, lm_damping=1e-2, posture_c
 
 
 @pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
-
-
-@pytest.fixture(scope="module")
 def spec(cell):
     return solve.default_spec(cell, **COSTS)
 

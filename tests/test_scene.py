@@ -17,11 +17,6 @@ B_PAPER = [0.7500, -1.3000, 1.2000]
 
 
 @pytest.fixture(scope="module")
-def cell():
-    return scene.load_scene()
-
-
-@pytest.fixture(scope="module")
 def follower(cell):
     return native.MinkFollower(cell)
 
