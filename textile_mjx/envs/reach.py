@@ -143,9 +143,16 @@ class ReachEnv(Env):
         return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
-        cfg, task = self.cfg, self.cell.task
         k_b, k_a = jax.random.split(rng)
-        b = task.region_1.uniform(k_b)
+        return self.reset_at(k_a, self.cell.task.region_1.uniform(k_b))
+
+    def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
+        """Reset with B given (3,) [m] (held-out evaluation); ``rng`` perturbs the start at A."""
+        cfg, task = self.cfg, self.cell.task
+        b = jnp.asarray(b, jnp.float32)
+        if jnp.shape(b) != (3,):
+            raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
+        k_a = rng
         start = jnp.asarray(task.A) + jax.random.uniform(k_a, (3,), minval=-1.0, maxval=1.0) * (
             cfg.start_noise)
         home = jnp.asarray(self._home, jnp.float32)

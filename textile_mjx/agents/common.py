@@ -1,0 +1,268 @@
+"""Pieces every trainer shares: batched collection with auto-reset, episode statistics,
+held-out evaluation, observation normalisation and the optimizer factory.
+
+The trainers (:mod:`.ppo`, :mod:`.sac`, :mod:`.td3`) all follow the :class:`Trainer` protocol:
+``init(key) -> state`` and ``update(state) -> (state, metrics)`` are pure functions of pytrees,
+so the runner jit-compiles them once and ``vmap``s them over seeds. ``update`` performs
+``updates_per_call`` updates (collection included) inside one ``lax.scan``.
+
+Auto-reset: every env that finishes during a collection is replaced by a fresh reset state from a
+*pool* drawn once per ``update`` (``vmap(env.reset)`` over new keys), so each episode gets its own
+spool position without paying a reset per env step. An env that finishes twice within one
+``update`` restarts from the same pool state the second time (harmless: the pool is redrawn at the
+next call).
+
+Transitions follow :class:`brax.training.types.Transition`: ``discount = 1 - done`` and
+``extras["state_extras"]["truncation"]`` (1 on a time-limit end), so bootstrapping treats a time
+limit as non-terminal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training import types
+from brax.training.acme import running_statistics, specs
+
+__all__ = [
+    "OPTIMIZERS",
+    "AgentConfigError",
+    "EpisodeStats",
+    "Trainer",
+    "auto_reset_step",
+    "check_config",
+    "episode_metrics",
+    "evaluate",
+    "held_out_targets",
+    "init_normalizer",
+    "make_optimizer",
+    "reset_pool",
+]
+
+#: Optimizer names accepted by every trainer config (``optimizer=...``).
+OPTIMIZERS = ("adam", "kfac")
+
+#: Seed of the held-out evaluation set (training resets draw from the trainer's own key stream).
+EVAL_SEED = 20240607
+
+
+class AgentConfigError(ValueError):
+    """An agent configuration value is invalid (raised before anything compiles)."""
+
+
+class Trainer(Protocol):
+    """What the runner needs from a trainer (see the module docstring)."""
+
+    env: Any
+    cfg: Any
+    env_steps_per_update: int  # env steps (over all parallel envs) consumed by one update()
+
+    def init(self, key: jax.Array) -> Any: ...
+
+    def update(self, state: Any) -> tuple[Any, dict[str, jax.Array]]: ...
+
+    def policy_params(self, state: Any) -> Any:
+        """``(normalizer_params, policy_params)``: everything :meth:`make_policy` needs."""
+
+    def make_policy(self, params: Any, deterministic: bool = True) -> Callable: ...
+
+
+# ----------------------------------------------------------------------------- validation
+def check_config(cfg: Any) -> None:
+    """Named errors for bad values of the fields every agent config has (before compiling)."""
+    positive_int = ("num_envs", "batch_size", "updates_per_call")
+    for name in positive_int:
+        if hasattr(cfg, name):
+            value = getattr(cfg, name)
+            if not (isinstance(value, (int, np.integer)) and value >= 1):
+                raise AgentConfigError(f"{name} must be an integer >= 1, got {value!r}")
+    if hasattr(cfg, "learning_rate") and not cfg.learning_rate > 0:
+        raise AgentConfigError(f"learning_rate must be > 0, got {cfg.learning_rate!r}")
+    if hasattr(cfg, "gamma") and not 0.0 < cfg.gamma <= 1.0:
+        raise AgentConfigError(f"gamma must be in (0, 1], got {cfg.gamma!r}")
+    if hasattr(cfg, "optimizer") and cfg.optimizer not in OPTIMIZERS:
+        raise AgentConfigError(f"optimizer {cfg.optimizer!r} is not one of {OPTIMIZERS}")
+    for name in ("hidden_sizes", "policy_hidden_sizes", "value_hidden_sizes"):
+        if hasattr(cfg, name):
+            sizes = getattr(cfg, name)
+            if not (len(sizes) >= 1 and all(isinstance(s, int) and s >= 1 for s in sizes)):
+                raise AgentConfigError(f"{name} must be positive integers, got {sizes!r}")
+
+
+def replace(cfg: Any, **changes) -> Any:
+    """``dataclasses.replace`` with a named error listing the valid fields for unknown keys."""
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    unknown = sorted(set(changes) - fields)
+    if unknown:
+        raise AgentConfigError(
+            f"unknown option(s) {unknown} for {type(cfg).__name__}; valid: {sorted(fields)}")
+    return dataclasses.replace(cfg, **changes)
+
+
+# ----------------------------------------------------------------------------- optimizers
+def make_optimizer(name: str, learning_rate: float, max_grad_norm: float | None = None,
+                   **kfac_options) -> optax.GradientTransformationExtraArgs:
+    """An optax optimizer by name; its ``update(grads, state, params, **extra)`` takes params.
+
+    ``"adam"`` ignores extra args (``kfac_factors``); ``"kfac"`` is
+    :func:`textile_mjx.optim.kfac` and uses them. ``max_grad_norm`` clips the global gradient
+    norm first (Adam only: K-FAC bounds its step with its own KL/norm constraint).
+    """
+    if name == "adam":
+        tx = optax.adam(learning_rate)
+        if max_grad_norm is not None:
+            tx = optax.chain(optax.clip_by_global_norm(max_grad_norm), tx)
+        return optax.with_extra_args_support(tx)
+    if name == "kfac":
+        from textile_mjx import optim
+
+        return optim.kfac(learning_rate, **kfac_options)
+    raise AgentConfigError(f"optimizer {name!r} is not one of {OPTIMIZERS}")
+
+
+# ----------------------------------------------------------------------------- normaliser
+def init_normalizer(obs_size: int):
+    """Running mean/std state of the observations (brax's ``running_statistics``)."""
+    return running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
+
+
+def update_normalizer(norm_state, obs: jax.Array, enabled: bool = True):
+    """Fold a batch of observations ``(..., obs_size)`` into the running statistics."""
+    if not enabled:
+        return norm_state
+    return running_statistics.update(norm_state, obs.reshape(-1, obs.shape[-1]))
+
+
+# ----------------------------------------------------------------------------- collection
+class EpisodeStats(NamedTuple):
+    """Per-env running return and length of the current episode."""
+
+    ret: jax.Array  # (num_envs,)
+    length: jax.Array  # (num_envs,)
+
+    @staticmethod
+    def zeros(num_envs: int) -> EpisodeStats:
+        return EpisodeStats(jnp.zeros(num_envs), jnp.zeros(num_envs))
+
+
+class EndedEpisodes(NamedTuple):
+    """What one vectorised env step says about the episodes it ended (per env)."""
+
+    done: jax.Array  # 1 where an episode ended at this step
+    ret: jax.Array  # its undiscounted return (valid where done)
+    length: jax.Array  # its length in steps
+    success: jax.Array  # 1 where it ended at B
+    collision: jax.Array  # 1 where it ended in a collision
+
+
+def reset_pool(env, key: jax.Array, num_envs: int):
+    """``num_envs`` fresh reset states (new spool positions) for auto-reset."""
+    return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+
+def auto_reset_step(env, state, action: jax.Array, pool, stats: EpisodeStats):
+    """Step a batch of envs; envs that finish restart from ``pool``.
+
+    Returns ``(state, stats, transition, ended)``: ``transition`` holds the observation before
+    and after the step (the terminal observation, not the reset one), ``ended`` the finished
+    episodes' statistics.
+    """
+    nxt = jax.vmap(env.step)(state, action)
+    done = nxt.done
+    ret = stats.ret + nxt.reward
+    length = stats.length + 1.0
+    ended = EndedEpisodes(done, ret, length, nxt.metrics["success"] * done,
+                          nxt.metrics["collision"] * done)
+    transition = types.Transition(
+        observation=state.obs, action=action, reward=nxt.reward, discount=1.0 - done,
+        next_observation=nxt.obs,
+        extras={"state_extras": {"truncation": nxt.info["truncation"]}})
+
+    def pick(fresh, cont):
+        mask = done.reshape(done.shape + (1,) * (cont.ndim - 1)) > 0
+        return jnp.where(mask, fresh, cont)
+
+    state = jax.tree_util.tree_map(pick, pool, nxt)
+    stats = EpisodeStats(ret * (1.0 - done), length * (1.0 - done))
+    return state, stats, transition, ended
+
+
+def episode_metrics(ended: EndedEpisodes) -> dict[str, jax.Array]:
+    """Mean return, length, success and collision rate of the episodes that ended (any shape).
+
+    With no finished episode the rates are NaN-free zeros and ``episodes`` is 0.
+    """
+    n = jnp.sum(ended.done)
+    denom = jnp.maximum(n, 1.0)
+    return {
+        "episodes": n,
+        "episode_return": jnp.sum(ended.ret * ended.done) / denom,
+        "episode_length": jnp.sum(ended.length * ended.done) / denom,
+        "success": jnp.sum(ended.success) / denom,
+        "collision": jnp.sum(ended.collision) / denom,
+    }
+
+
+# ----------------------------------------------------------------------------- evaluation
+def held_out_targets(env, n: int, seed: int = EVAL_SEED) -> jax.Array:
+    """``n`` fixed B positions in Region 1 from their own seed (never a training draw)."""
+    return env.cell.task.region_1.uniform(jax.random.PRNGKey(seed), (n,))
+
+
+def evaluate(env, policy: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
+    """Run one episode per target with ``policy(obs, key) -> action`` (deterministic policies
+    ignore the key), each to its end or the time limit, all in one ``lax.scan``.
+
+    Returns per-episode means: ``success`` (ended at B, collision-free by construction of the
+    termination), ``collision``, ``return``, ``length`` [steps], ``path_length`` [m] of the TCP,
+    ``stability`` (mean S), ``joint_speed`` (mean max joint speed [rad/s]), and the MIEGO path
+    costs ``f1``..``f4`` (sums of the per-step increments).
+    """
+    n = targets.shape[0]
+    k_reset, k_act = jax.random.split(key)
+    state = jax.vmap(env.reset_at)(jax.random.split(k_reset, n), targets)
+    zeros = jnp.zeros(n)
+    acc0 = {"alive": jnp.ones(n), "success": zeros, "collision": zeros, "return": zeros,
+            "length": zeros, "path_length": zeros, "stability": zeros, "joint_speed": zeros,
+            "f1": zeros, "f2": zeros, "f3": zeros, "f4": zeros}
+
+    def body(carry, k):
+        state, acc = carry
+        action = jax.vmap(policy)(state.obs, jax.random.split(k, n))
+        nxt = jax.vmap(env.step)(state, action)
+        alive, m = acc["alive"], nxt.metrics
+        step_len = jnp.linalg.norm(nxt.info["tcp"] - state.info["tcp"], axis=-1)
+        acc = {
+            "alive": alive * (1.0 - nxt.done),
+            "success": acc["success"] + alive * m["success"],
+            "collision": acc["collision"] + alive * m["collision"],
+            "return": acc["return"] + alive * nxt.reward,
+            "length": acc["length"] + alive,
+            "path_length": acc["path_length"] + alive * step_len,
+            "stability": acc["stability"] + alive * m["stability"],
+            "joint_speed": acc["joint_speed"] + alive * m["joint_speed"],
+            **{f: acc[f] + alive * m[f] for f in ("f1", "f2", "f3", "f4")},
+        }
+        # a finished episode stays frozen at its last state
+        state = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(
+                (alive > 0).reshape((n,) + (1,) * (new.ndim - 1)), new, old), nxt, state)
+        return (state, acc), None
+
+    steps = env.cfg.episode_length
+    (_, acc), _ = jax.lax.scan(body, (state, acc0), jax.random.split(k_act, steps))
+    length = jnp.maximum(acc["length"], 1.0)
+    out = {k: jnp.mean(v) for k, v in acc.items() if k != "alive"}
+    out["stability"] = jnp.mean(acc["stability"] / length)
+    out["joint_speed"] = jnp.mean(acc["joint_speed"] / length)
+    # path length over successful episodes only (a crash's path is not a path)
+    succ = acc["success"]
+    out["path_length_success"] = jnp.sum(acc["path_length"] * succ) / jnp.maximum(
+        jnp.sum(succ), 1.0)
+    return out

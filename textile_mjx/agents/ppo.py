@@ -1,0 +1,226 @@
+"""PPO (Schulman et al. 2017) on the batched reach env, Brax-style, with any optax optimizer.
+
+Built from brax.training pieces: the networks and inference function
+(:mod:`brax.training.agents.ppo.networks`), the clipped-surrogate loss with GAE
+(:func:`brax.training.agents.ppo.losses.compute_ppo_loss`) and the running observation
+statistics. The loop is ours: brax's ``ppo.train`` hard-codes Adam and calls
+``optimizer.update`` without params.
+
+One :meth:`PPO.update` = ``updates_per_call`` x (collect ``unroll_length`` steps from each of
+``num_envs`` envs, then ``num_epochs`` passes of ``num_minibatches`` SGD steps over the rollout,
+shuffled along the env axis so GAE sees whole sequences). Table 3's PPO row: learning rate
+3e-4, a 2048-transition rollout (``num_envs x unroll_length``), minibatches of 64, gamma 0.99.
+
+The step functions :func:`collect` and :func:`sgd_step` are module-level so tests call them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from brax.training.acme import running_statistics
+from brax.training.agents.ppo import losses as ppo_losses
+from brax.training.agents.ppo import networks as ppo_networks
+
+from textile_mjx.agents import common
+
+__all__ = ["PPO", "PPOConfig", "PPOState", "collect", "sgd_step"]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters (defaults: Table 3 where it gives them)."""
+
+    num_envs: int = 64
+    unroll_length: int = 32  # num_envs x unroll_length = 2048 (Table 3's n_steps)
+    batch_size: int = 64  # transitions per minibatch (Table 3)
+    num_epochs: int = 4
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_cost: float = 1e-3  # the EM experiments raise this: f5, the entropy term (Eq 26)
+    vf_coefficient: float = 0.5
+    reward_scaling: float = 1.0
+    max_grad_norm: float | None = 1.0
+    normalize_observations: bool = True
+    policy_hidden_sizes: tuple[int, ...] = (64, 64)
+    value_hidden_sizes: tuple[int, ...] = (64, 64)
+    optimizer: str = "adam"  # adam | kfac (textile_mjx.optim)
+    kfac: dict = dataclasses.field(default_factory=dict)  # options of optim.kfac
+    updates_per_call: int = 1
+
+    def __post_init__(self):
+        common.check_config(self)
+        for name in ("unroll_length", "num_epochs"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise common.AgentConfigError(f"{name} must be an integer >= 1")
+        rollout = self.num_envs * self.unroll_length
+        if rollout % self.batch_size or self.num_envs % (rollout // self.batch_size):
+            raise common.AgentConfigError(
+                f"num_envs x unroll_length = {rollout} must split into minibatches of "
+                f"batch_size = {self.batch_size} whole env sequences (num_envs = {self.num_envs} "
+                f"divisible by {rollout // max(self.batch_size, 1)})")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise common.AgentConfigError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        if not self.clip_epsilon > 0:
+            raise common.AgentConfigError("clip_epsilon must be > 0")
+
+    @property
+    def num_minibatches(self) -> int:
+        return self.num_envs * self.unroll_length // self.batch_size
+
+
+class PPOState(NamedTuple):
+    """Everything one PPO run carries from update to update (a pytree; vmap over seeds)."""
+
+    params: ppo_losses.PPONetworkParams
+    opt_state: Any
+    normalizer: Any
+    env_state: Any
+    stats: common.EpisodeStats
+    key: jax.Array
+    env_steps: jax.Array
+
+
+class PPO:
+    """PPO trainer following :class:`textile_mjx.agents.common.Trainer`."""
+
+    def __init__(self, env, cfg: PPOConfig | None = None):
+        cfg = cfg or PPOConfig()
+        self.env, self.cfg = env, cfg
+        norm = running_statistics.normalize if cfg.normalize_observations else (
+            lambda x, _: x)
+        self.networks = ppo_networks.make_ppo_networks(
+            env.observation_size, env.action_size, preprocess_observations_fn=norm,
+            policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
+            value_hidden_layer_sizes=cfg.value_hidden_sizes)
+        self.optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
+                                               cfg.max_grad_norm, **cfg.kfac)
+        self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs * cfg.unroll_length
+        self._inference = ppo_networks.make_inference_fn(self.networks)
+
+    # -------------------------------------------------------------------- Trainer protocol
+    def init(self, key: jax.Array) -> PPOState:
+        k_pol, k_val, k_env, key = jax.random.split(key, 4)
+        params = ppo_losses.PPONetworkParams(
+            policy=self.networks.policy_network.init(k_pol),
+            value=self.networks.value_network.init(k_val))
+        env_state = common.reset_pool(self.env, k_env, self.cfg.num_envs)
+        return PPOState(params, self.optimizer.init(params),
+                        common.init_normalizer(self.env.observation_size), env_state,
+                        common.EpisodeStats.zeros(self.cfg.num_envs), key,
+                        jnp.zeros((), jnp.int32))
+
+    def update(self, state: PPOState) -> tuple[PPOState, dict[str, jax.Array]]:
+        def one(state, _):
+            return _iteration(self, state)
+
+        state, metrics = jax.lax.scan(one, state, None, length=self.cfg.updates_per_call)
+        return state, jax.tree_util.tree_map(lambda x: x[-1], metrics)
+
+    def policy_params(self, state: PPOState):
+        return (state.normalizer, state.params.policy)
+
+    def make_policy(self, params, deterministic: bool = True):
+        policy = self._inference(params, deterministic=deterministic)
+        return lambda obs, key: policy(obs, key)[0]
+
+
+# ------------------------------------------------------------------------- step functions
+def collect(trainer: PPO, state: PPOState, pool, key: jax.Array):
+    """``unroll_length`` auto-reset steps of all envs with the stochastic policy.
+
+    Returns ``(env_state, stats, data, ended)``; ``data`` is a Transition with leading axes
+    ``[num_envs, unroll_length]`` and the policy extras the PPO loss needs.
+    """
+    policy = trainer._inference((state.normalizer, state.params.policy), deterministic=False)
+    env = trainer.env
+
+    def body(carry, k):
+        env_state, stats = carry
+        action, extras = policy(env_state.obs, k)
+        env_state, stats, tr, ended = common.auto_reset_step(env, env_state, action, pool, stats)
+        tr = tr._replace(extras={**tr.extras, "policy_extras": {
+            "raw_action": extras["raw_action"], "log_prob": extras["log_prob"],
+            "distribution_params": extras["distribution_params"]}})
+        return (env_state, stats), (tr, ended)
+
+    keys = jax.random.split(key, trainer.cfg.unroll_length)
+    (env_state, stats), (data, ended) = jax.lax.scan(body, (state.env_state, state.stats), keys)
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [envs, time]
+    return env_state, stats, data, ended
+
+
+def loss_fn(trainer: PPO, params, normalizer, data, key):
+    cfg = trainer.cfg
+    return ppo_losses.compute_ppo_loss(
+        params, normalizer, data, key, trainer.networks, entropy_cost=cfg.entropy_cost,
+        discounting=cfg.gamma, reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
+        clipping_epsilon=cfg.clip_epsilon, normalize_advantage=True,
+        vf_coefficient=cfg.vf_coefficient)
+
+
+def sgd_step(trainer: PPO, params, opt_state, normalizer, minibatch, key):
+    """One optimizer step on one minibatch ``[envs, time]``; returns (params, opt_state, metrics).
+
+    The optimizer receives params (and, for K-FAC, the curvature factors of this minibatch).
+    """
+    k_loss, k_fisher = jax.random.split(key)
+    (loss, metrics), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(
+        trainer, params, normalizer, minibatch, k_loss)
+    extra = kfac_factors(trainer, params, normalizer, minibatch, k_fisher)
+    updates, opt_state = trainer.optimizer.update(grads, opt_state, params, **extra)
+    params = optax.apply_updates(params, updates)
+    return params, opt_state, {"loss": loss, **metrics}
+
+
+def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
+    """Curvature statistics for K-FAC (``{}`` for other optimizers)."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    from textile_mjx import optim
+
+    return {"kfac_factors": optim.ppo_factors(trainer.networks, params, normalizer,
+                                              minibatch.observation, key)}
+
+
+def _iteration(trainer: PPO, state: PPOState):
+    cfg, env = trainer.cfg, trainer.env
+    k_pool, k_collect, k_sgd, key = jax.random.split(state.key, 4)
+    pool = common.reset_pool(env, k_pool, cfg.num_envs)
+    env_state, stats, data, ended = collect(trainer, state, pool, k_collect)
+    normalizer = common.update_normalizer(state.normalizer, data.observation,
+                                          cfg.normalize_observations)
+
+    def epoch(carry, k):
+        params, opt_state = carry
+        k_perm, k_steps = jax.random.split(k)
+        perm = jax.random.permutation(k_perm, cfg.num_envs)
+        batches = jax.tree_util.tree_map(
+            lambda x: x[perm].reshape((cfg.num_minibatches, -1) + x.shape[1:]), data)
+
+        def mb(carry, inp):
+            params, opt_state = carry
+            batch, k = inp
+            params, opt_state, m = sgd_step(trainer, params, opt_state, normalizer, batch, k)
+            return (params, opt_state), m
+
+        (params, opt_state), m = jax.lax.scan(
+            mb, (params, opt_state), (batches, jax.random.split(k_steps, cfg.num_minibatches)))
+        return (params, opt_state), m
+
+    (params, opt_state), m = jax.lax.scan(
+        epoch, (state.params, state.opt_state), jax.random.split(k_sgd, cfg.num_epochs))
+    keep = ("loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean", "policy_dist_mean_std")
+    metrics = {k: jnp.mean(m[k]) for k in keep}
+    metrics.update(common.episode_metrics(ended))
+    metrics["step_reward"] = jnp.mean(data.reward)
+    env_steps = state.env_steps + cfg.num_envs * cfg.unroll_length
+    metrics["env_steps"] = env_steps
+    return PPOState(params, opt_state, normalizer, env_state, stats, key, env_steps), metrics
