@@ -1,0 +1,373 @@
+"""K-FAC natural-gradient preconditioning as an optax gradient transformation.
+
+The update of the paper's Eq 27, ``θ ← θ + α G⁻¹ ∇J``, with the Fisher ``G`` replaced, layer by
+layer, by its Kronecker-factored approximation ``A ⊗ G`` (Martens & Grosse 2015, "Optimizing
+neural networks with Kronecker-factored approximate curvature"; used for actor-critic RL by
+ACKTR, Wu et al. 2017, "Scalable trust-region method for deep reinforcement learning using
+Kronecker-factored approximation").  For a dense layer with stacked weight
+``W = [kernel; bias]`` of shape ``(d_in + 1, d_out)`` and factors ``A`` (``d_in + 1`` square) and
+``G`` (``d_out`` square) the preconditioned gradient is ``A⁻¹ ∇W G⁻¹``.
+
+What :func:`scale_by_kfac` does on each update, for every layer that has factors:
+
+1. exponential moving average of the factors: ``F ← ema_decay F + (1 - ema_decay) F_batch``;
+   the first update takes the batch factors as they are (no bias towards the zero init);
+2. every ``inverse_update_period`` updates (at counts 0, p, 2p, ...) an eigendecomposition of
+   the averaged ``A`` and ``G`` (eigenvalues clipped at 0); in between the stored one is used,
+   so the preconditioner is stale for ``p - 1`` updates.  The selection is a ``lax.cond`` on the
+   step count: no Python control flow on traced values.  Under ``vmap`` with a batched count
+   (a trainer vmapping its whole state over seeds) ``cond`` becomes a select and the
+   decomposition is computed on every update;
+3. Tikhonov damping ``λ = damping``, one of
+
+   * ``damping_type='pi'`` (default): factored Tikhonov damping with the π correction of
+     Martens & Grosse 2015, Sec 6.3:
+     ``(A + π √λ I) ⊗ (G + √λ / π I)``, ``π = sqrt((tr A / dim A) / (tr G / dim G))``
+     (π = 1 where a trace is 0, and π clipped to ``[1e-6, 1e6]``);
+   * ``damping_type='exact'``: ``A ⊗ G + λ I``, inverted exactly through the two
+     eigendecompositions;
+
+4. the step ``A⁻¹ ∇W G⁻¹`` with the damped factors.  Parameters outside any dense layer with
+   factors (e.g. a free log-std vector, or a layer whose factors were not passed) keep the
+   plain gradient;
+5. optional step-size control, given the learning rate ``α``, on the preconditioned step
+   ``Δ = α η F̂⁻¹ g`` (``F̂`` the damped K-FAC matrix of the preconditioned layers):
+
+   * ``kl_clip=δ`` (ACKTR): ``η = min(1, sqrt(2 δ / (α² gᵀ F̂⁻¹ g)))``, which bounds the quadratic
+     KL estimate ``½ Δᵀ F̂ Δ ≤ δ`` (the sum runs over the preconditioned layers);
+   * ``norm_constraint=c``: the Euclidean norm of the whole step ``||Δ||₂ ≤ c``;
+
+   ``η`` multiplies every update, un-preconditioned parameters included.
+
+Zero or tiny gradients and zero factors give finite updates (zero for zero gradients) as long
+as ``damping > 0``.
+
+Use :func:`kfac` (``scale_by_kfac`` chained with optional momentum and the learning rate); its
+``update`` takes the batch factors as the keyword extra argument ``kfac_factors``, a pytree
+mirroring the parameters at the layer level as returned by
+:func:`textile_mjx.optim.mlp_kfac_factors`.
+
+kfac-jax.  ``kfac_jax.OptaxPreconditioner`` (kfac-jax 0.0.8, the version on PyPI, with
+jax 0.10.2 / flax 0.12.8 / optax 0.2.9 in a separate environment) was tried first on a brax
+layout MLP inside a jitted update, and is not used:
+
+* its first curvature update fails under jax 0.10.2 (``tag_graph_matcher.eval_jaxpr_eqn``
+  unpacks ``Primitive.get_bind_params`` into two values; jax 0.10 returns one dict:
+  ``ValueError: too many values to unpack``); it only runs with that private function
+  patched;
+* patched, it further needs ``distributed_inverses=False, distributed_precon_apply=False``
+  outside ``pmap`` (otherwise ``pmap_axis_name kfac_axis is not a valid pmap axis``); then a
+  unit-variance regression loss (``register_normal_predictive_distribution``) works under
+  ``jit`` and under ``vmap`` over seeds;
+* there is no public registration for a normal with a network-output variance (brax's
+  tanh-normal policy head); binding the tag of ``NormalMeanVarianceNegativeLogProbLoss``
+  through the internal ``layers_and_loss_tags`` module runs under ``jit`` but fails under
+  ``vmap`` (``safe_zip() argument 1 has length 1 but argument 0 has length 2``);
+* its state lives outside the optax state: every step needs ``maybe_update(precond_state,
+  func_args, rng)`` on a separately registered model function (layers found by graph
+  pattern matching) and ``update(..., precond_state=...)``; it pulls in tfp-nightly, distrax
+  and dm-tree.
+
+For a pure, vmapped update over plain dense stacks the factors are a few lines of explicit
+code (:mod:`textile_mjx.optim.curvature`), so the preconditioner is implemented here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+Array = jax.Array
+Path = tuple[str, ...]
+
+_PI_RANGE = (1e-6, 1e6)
+
+
+class ScaleByKFACState(NamedTuple):
+    """State of :func:`scale_by_kfac`.
+
+    Attributes:
+      count: number of updates so far (int32).
+      factors: running averages ``{'A', 'G'}`` per dense layer, mirroring the params.
+      eigen: the last eigendecompositions ``{'sA', 'QA', 'sG', 'QG'}`` per dense layer.
+    """
+
+    count: Array
+    factors: Any
+    eigen: Any
+
+
+# ---------------------------------------------------------------------------------------------
+# pytree helpers (layer-level nested dicts)
+
+
+def _is_dense(node: Any) -> bool:
+    return (
+        isinstance(node, Mapping)
+        and "kernel" in node
+        and set(node) <= {"kernel", "bias"}
+        and getattr(node["kernel"], "ndim", 0) == 2
+    )
+
+
+def _dense_layers(tree: Any, path: Path = ()) -> dict[Path, Mapping[str, Array]]:
+    """``{path: {'kernel', 'bias'}}`` of every dense layer of a parameter pytree."""
+    if _is_dense(tree):
+        return {path: tree}
+    if isinstance(tree, Mapping):
+        out = {}
+        for k, v in tree.items():
+            out.update(_dense_layers(v, (*path, str(k))))
+        return out
+    return {}
+
+
+def _factor_layers(tree: Any, path: Path = ()) -> dict[Path, Mapping[str, Array]]:
+    """``{path: {'A', 'G'}}`` of a factor pytree."""
+    if isinstance(tree, Mapping) and "A" in tree and "G" in tree:
+        return {path: tree}
+    if isinstance(tree, Mapping):
+        out = {}
+        for k, v in tree.items():
+            out.update(_factor_layers(v, (*path, str(k))))
+        return out
+    return {}
+
+
+def _nest(flat: Mapping[Path, Any]) -> dict:
+    out: dict = {}
+    for path, value in flat.items():
+        node = out
+        for k in path[:-1]:
+            node = node.setdefault(k, {})
+        node[path[-1]] = value
+    return out
+
+
+def _flatten_nested(tree: Any, leaf_keys: set[str], path: Path = ()) -> dict[Path, Any]:
+    if isinstance(tree, Mapping) and set(tree) == leaf_keys:
+        return {path: tree}
+    out = {}
+    for k, v in tree.items():
+        out.update(_flatten_nested(v, leaf_keys, (*path, k)))
+    return out
+
+
+def _replace(tree: Any, new: Mapping[Path, Any], path: Path = ()) -> Any:
+    if path in new:
+        return type(tree)(new[path])
+    if isinstance(tree, Mapping):
+        return type(tree)({k: _replace(v, new, (*path, str(k))) for k, v in tree.items()})
+    return tree
+
+
+# ---------------------------------------------------------------------------------------------
+# the transformation
+
+
+def _eig(mat: Array) -> tuple[Array, Array]:
+    s, q = jnp.linalg.eigh(0.5 * (mat + mat.T))
+    return jnp.maximum(s, 0.0), q
+
+
+def _precondition(w: Array, e: Mapping[str, Array], damping: float, damping_type: str) -> Array:
+    """``(A ⊗ G)_damped⁻¹ vec(w)`` from the eigendecompositions of ``A`` and ``G``."""
+    s_a, q_a, s_g, q_g = e["sA"], e["QA"], e["sG"], e["QG"]
+    if damping_type == "pi":
+        t_a, t_g = jnp.mean(s_a), jnp.mean(s_g)
+        ok = (t_a > 0) & (t_g > 0)
+        pi = jnp.sqrt(jnp.where(ok, t_a, 1.0) / jnp.where(ok, t_g, 1.0))
+        pi = jnp.clip(pi, *_PI_RANGE)
+        gamma = jnp.sqrt(damping)
+        denom = jnp.outer(s_a + pi * gamma, s_g + gamma / pi)
+    else:
+        denom = jnp.outer(s_a, s_g) + damping
+    return q_a @ ((q_a.T @ w @ q_g) / denom) @ q_g.T
+
+
+def scale_by_kfac(
+    damping: float = 1e-3,
+    ema_decay: float = 0.95,
+    inverse_update_period: int = 5,
+    *,
+    damping_type: Literal["pi", "exact"] = "pi",
+    learning_rate: float | optax.Schedule | None = None,
+    kl_clip: float | None = None,
+    norm_constraint: float | None = None,
+) -> optax.GradientTransformationExtraArgs:
+    """K-FAC preconditioning of the gradient (no learning rate, no sign flip).
+
+    Args:
+      damping: Tikhonov damping ``λ > 0`` (see the module docstring for the two schemes).
+      ema_decay: decay of the moving average of the factors, in ``[0, 1)``.
+      inverse_update_period: recompute the eigendecompositions every this many updates.
+      damping_type: ``'pi'`` (factored, π-corrected; default) or ``'exact'`` (``A ⊗ G + λ I``).
+      learning_rate: the learning rate (float or schedule of the update count) the step will
+        be scaled with downstream; only needed by ``kl_clip`` and ``norm_constraint``.
+      kl_clip: bound ``δ`` on the quadratic KL estimate of the step (ACKTR).
+      norm_constraint: bound on the Euclidean norm of the step.
+
+    Returns:
+      A transformation whose ``update(grads, state, params=None, *, kfac_factors)`` needs the
+      batch factors of the dense layers (pytree mirroring the params at the layer level,
+      ``{'A', 'G'}`` per layer).
+    """
+    if damping_type not in ("pi", "exact"):
+        raise ValueError(f"damping_type must be 'pi' or 'exact', got {damping_type!r}")
+    if not 0.0 <= ema_decay < 1.0:
+        raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay}")
+    if int(inverse_update_period) < 1:
+        raise ValueError(f"inverse_update_period must be >= 1, got {inverse_update_period}")
+    if (kl_clip is not None or norm_constraint is not None) and learning_rate is None:
+        raise ValueError("kl_clip and norm_constraint need the learning_rate")
+    period = int(inverse_update_period)
+
+    def init_fn(params):
+        factors, eigen = {}, {}
+        for path, layer in _dense_layers(params).items():
+            d_in, d_out = layer["kernel"].shape
+            d_in += "bias" in layer
+            dt = layer["kernel"].dtype
+            factors[path] = {"A": jnp.zeros((d_in, d_in), dt), "G": jnp.zeros((d_out, d_out), dt)}
+            eigen[path] = {
+                "sA": jnp.zeros((d_in,), dt), "QA": jnp.zeros((d_in, d_in), dt),
+                "sG": jnp.zeros((d_out,), dt), "QG": jnp.zeros((d_out, d_out), dt),
+            }
+        return ScaleByKFACState(jnp.zeros([], jnp.int32), _nest(factors), _nest(eigen))
+
+    def update_fn(updates, state, params=None, *, kfac_factors=None, **extra_args):
+        del params, extra_args
+        if kfac_factors is None:
+            raise ValueError("scale_by_kfac needs the batch factors: update(..., kfac_factors=...)")
+        batch = _factor_layers(kfac_factors)
+        factors = _flatten_nested(state.factors, {"A", "G"}) if state.factors else {}
+        eigen = _flatten_nested(state.eigen, {"sA", "QA", "sG", "QG"}) if state.eigen else {}
+        unknown = set(batch) - set(factors)
+        if unknown:
+            raise ValueError(f"factors for layers not in the params: {sorted(unknown)}")
+        active = [p for p in factors if p in batch]
+        grads = _dense_layers(updates)
+        count = state.count
+
+        # 1. moving average (the first update takes the batch factors)
+        w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
+        new_factors = dict(factors)
+        for p in active:
+            new = {}
+            for name in ("A", "G"):
+                old, b = factors[p][name], jnp.asarray(batch[p][name], factors[p][name].dtype)
+                if b.shape != old.shape:
+                    raise ValueError(f"factor {name} of layer {p}: shape {b.shape}, "
+                                     f"expected {old.shape}")
+                new[name] = old + w.astype(old.dtype) * (b - old)
+            new_factors[p] = new
+
+        # 2. eigendecompositions every `period` updates
+        def fresh():
+            out = {}
+            for p in active:
+                s_a, q_a = _eig(new_factors[p]["A"])
+                s_g, q_g = _eig(new_factors[p]["G"])
+                out[p] = {"sA": s_a, "QA": q_a, "sG": s_g, "QG": q_g}
+            return out
+
+        def stale():
+            return {p: eigen[p] for p in active}
+
+        if period == 1:
+            new_active_eigen = fresh()
+        else:
+            new_active_eigen = jax.lax.cond(count % period == 0, fresh, stale)
+        new_eigen = {**eigen, **new_active_eigen}
+
+        # 3./4. damped preconditioning, layer by layer
+        leaves = jax.tree.leaves(updates)
+        fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
+        steps, quad = {}, jnp.zeros([], fdtype)
+        for p in active:
+            g = grads[p]
+            has_bias = "bias" in g
+            w_grad = (jnp.concatenate([g["kernel"], g["bias"][None]], axis=0)
+                      if has_bias else g["kernel"])
+            if w_grad.shape[0] != factors[p]["A"].shape[0]:
+                raise ValueError(f"layer {p}: gradient rows {w_grad.shape[0]} do not match A")
+            e = new_active_eigen[p]
+            step = _precondition(w_grad.astype(e["QA"].dtype), e, damping, damping_type)
+            quad = quad + jnp.sum(w_grad * step).astype(quad.dtype)
+            step = step.astype(g["kernel"].dtype)
+            steps[p] = ({"kernel": step[:-1], "bias": step[-1]} if has_bias
+                        else {"kernel": step})
+        new_updates = _replace(updates, steps)
+
+        # 5. step-size control
+        if kl_clip is not None or norm_constraint is not None:
+            lr = learning_rate(count) if callable(learning_rate) else learning_rate
+            lr2 = jnp.asarray(lr, fdtype) ** 2
+            eta = jnp.ones([], fdtype)
+            if kl_clip is not None:
+                kl = lr2 * quad  # = 2 x the quadratic KL estimate of the unscaled step
+                ratio = 2.0 * kl_clip / jnp.where(kl > 0, kl, 1.0)
+                eta = jnp.where(kl > 2.0 * kl_clip, jnp.sqrt(ratio), 1.0)
+            if norm_constraint is not None:
+                sq = sum(jnp.sum(jnp.square(x.astype(fdtype)))
+                         for x in jax.tree.leaves(new_updates))
+                norm = eta * jnp.sqrt(lr2 * sq)
+                eta = jnp.where(norm > norm_constraint,
+                                eta * norm_constraint / jnp.where(norm > 0, norm, 1.0), eta)
+            new_updates = jax.tree.map(lambda x: (eta * x).astype(x.dtype), new_updates)
+
+        new_state = ScaleByKFACState(
+            optax.safe_int32_increment(count),
+            _nest(new_factors) if new_factors else state.factors,
+            _nest(new_eigen) if new_eigen else state.eigen,
+        )
+        return new_updates, new_state
+
+    return optax.GradientTransformationExtraArgs(init_fn, update_fn)
+
+
+def kfac(
+    learning_rate: float | optax.Schedule,
+    damping: float = 1e-3,
+    ema_decay: float = 0.95,
+    inverse_update_period: int = 5,
+    kl_clip: float | None = None,
+    norm_constraint: float | None = None,
+    *,
+    damping_type: Literal["pi", "exact"] = "pi",
+    momentum: float | None = None,
+) -> optax.GradientTransformationExtraArgs:
+    """K-FAC natural-gradient descent: ``θ ← θ - α η F̂⁻¹ g`` (Eq 27 for the loss ``-J``).
+
+    ``optax.chain(scale_by_kfac(...), [optax.trace(momentum)], optax.scale_by_learning_rate)``.
+    ``update(grads, state, params, *, kfac_factors=...)``.
+
+    Args:
+      learning_rate: ``α``, a float or an optax schedule.
+      damping, ema_decay, inverse_update_period, damping_type, kl_clip, norm_constraint: see
+        :func:`scale_by_kfac`.
+      momentum: optional heavy-ball momentum on the (clipped) natural-gradient step (ACKTR
+        uses 0.9); ``None`` for none.
+    """
+    txs = [scale_by_kfac(
+        damping, ema_decay, inverse_update_period, damping_type=damping_type,
+        learning_rate=learning_rate, kl_clip=kl_clip, norm_constraint=norm_constraint,
+    )]
+    if momentum is not None:
+        txs.append(optax.trace(decay=momentum))
+    txs.append(optax.scale_by_learning_rate(learning_rate))
+    return optax.chain(*txs)
+
+
+def with_extra_args(tx: optax.GradientTransformation) -> optax.GradientTransformationExtraArgs:
+    """``tx`` with an ``update`` that accepts (and ignores) extra keyword arguments.
+
+    So that one call site ``tx.update(grads, state, params, kfac_factors=...)`` serves K-FAC and
+    any other optax optimiser (``optax.with_extra_args_support``).
+    """
+    return optax.with_extra_args_support(tx)
+
