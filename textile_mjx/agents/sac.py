@@ -1,0 +1,486 @@
+"""SAC (Haarnoja et al. 2018) on the batched reach env, Brax-style, with any optax optimizer.
+
+Soft actor-critic with twin critics and the automatic entropy temperature of Haarnoja et al.,
+"Soft Actor-Critic Algorithms and Applications" (2018): a tanh-squashed Gaussian policy, two Q
+networks and their Polyak-averaged targets, the soft Bellman target with the minimum of the two
+target critics, and ``alpha`` learned so that the policy's entropy tracks ``target_entropy``
+(``-action_size`` by default). Table 3's SAC row: learning rate 3e-4, batches of 256, gamma
+0.99, tau 0.005.
+
+Built from brax.training pieces: the policy and twin-Q networks and the
+``NormalTanhDistribution`` (:func:`brax.training.agents.sac.networks.make_sac_networks`) and the
+running observation statistics. The losses, the replay buffer and the loop are ours:
+
+* brax's ``sac.train`` hard-codes Adam and calls ``optimizer.update`` without params;
+* brax's ``sac.losses`` fixes the target entropy at ``-action_size / 2`` and drops time-limit
+  transitions from the critic loss instead of bootstrapping them;
+* brax's ``UniformSamplingQueue`` does run under ``vmap``, but once full it shifts the whole
+  buffer (``jnp.roll``) on every insert, O(capacity) per env step (under ``vmap`` its ``cond``
+  becomes a select, so always), and its checked ``insert``/``sample`` keep a Python-side size
+  counter that is wrong inside ``jit``/``scan``. :class:`ReplayState` is a plain ring buffer
+  instead: O(batch) scatter on insert, uniform sampling with replacement, a pure pytree.
+
+One :meth:`SAC.update` = ``updates_per_call`` iterations of: every one of the ``num_envs`` envs
+takes one step (uniform random actions until the buffer holds ``min_replay_size``
+transitions, the stochastic policy after), the transitions go to the replay buffer, then
+``grad_updates_per_step`` gradient steps on batches of ``batch_size`` (none during the
+warm-up). The update-to-data ratio is ``grad_updates_per_step / num_envs`` gradient steps per
+env transition (1 by default, as in Haarnoja et al.).
+
+Bootstrapping: a transition is terminal only where it ended and was not a time-limit
+truncation, ``target = reward_scaling r + gamma (1 - (1 - discount)(1 - truncation)) V(s')``,
+with ``s'`` the true last observation (:func:`textile_mjx.agents.common.auto_reset_step` keeps
+it). :mod:`.td3` reuses the buffer, the bootstrapping and the loop of this module.
+
+The step functions (:func:`sgd_step`, the losses, :func:`soft_target`, :func:`td_target`,
+:func:`polyak`, the buffer) are module-level so tests call them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training import types
+from brax.training.acme import running_statistics
+from brax.training.agents.sac import networks as sac_networks
+
+from textile_mjx.agents import common
+
+__all__ = [
+    "SAC",
+    "ReplayState",
+    "SACConfig",
+    "SACOptState",
+    "SACParams",
+    "SACState",
+    "actor_loss",
+    "alpha_loss",
+    "bootstrap_mask",
+    "critic_loss",
+    "dummy_transition",
+    "polyak",
+    "replay_init",
+    "replay_insert",
+    "replay_sample",
+    "sgd_step",
+    "soft_target",
+    "td_target",
+]
+
+
+# ----------------------------------------------------------------------------- config
+def check_offpolicy_config(cfg: Any) -> None:
+    """Named errors for the fields SAC, DDPG and TD3 configs share (before compiling)."""
+    common.check_config(cfg)
+    for name in ("grad_updates_per_step", "replay_size"):
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, np.integer)) and value >= 1):
+            raise common.AgentConfigError(f"{name} must be an integer >= 1, got {value!r}")
+    if cfg.replay_size < cfg.num_envs:
+        raise common.AgentConfigError(
+            f"replay_size = {cfg.replay_size} must hold one step of all num_envs = "
+            f"{cfg.num_envs} envs")
+    if not (isinstance(cfg.min_replay_size, (int, np.integer))
+            and 0 <= cfg.min_replay_size <= cfg.replay_size):
+        raise common.AgentConfigError(
+            f"min_replay_size must be an integer in [0, replay_size = {cfg.replay_size}], "
+            f"got {cfg.min_replay_size!r}")
+    if not 0.0 < cfg.tau <= 1.0:
+        raise common.AgentConfigError(f"tau must be in (0, 1], got {cfg.tau!r}")
+    if not cfg.reward_scaling > 0:
+        raise common.AgentConfigError(f"reward_scaling must be > 0, got {cfg.reward_scaling!r}")
+    if cfg.max_grad_norm is not None and not cfg.max_grad_norm > 0:
+        raise common.AgentConfigError(f"max_grad_norm must be > 0 or None, got "
+                                      f"{cfg.max_grad_norm!r}")
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (defaults: Table 3 where it gives them, else Haarnoja et al. 2018)."""
+
+    num_envs: int = 16  # parallel envs, one step each per iteration
+    batch_size: int = 256  # transitions per gradient step (Table 3)
+    learning_rate: float = 3e-4  # actor, critics and temperature (Table 3)
+    gamma: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target critics (Table 3)
+    grad_updates_per_step: int = 16  # gradient steps per iteration (UTD = this / num_envs)
+    replay_size: int = 1_000_000
+    min_replay_size: int = 1_000  # warm-up transitions with uniform random actions
+    init_alpha: float = 1.0  # initial entropy temperature
+    target_entropy: float | None = None  # None: -action_size; the EM experiments raise it
+    reward_scaling: float = 1.0
+    max_grad_norm: float | None = None
+    normalize_observations: bool = True
+    hidden_sizes: tuple[int, ...] = (256, 256)  # policy and each critic
+    optimizer: str = "adam"  # adam | kfac (textile_mjx.optim); the temperature uses Adam
+    kfac: dict = dataclasses.field(default_factory=dict)  # options of optim.kfac
+    updates_per_call: int = 1
+
+    def __post_init__(self):
+        check_offpolicy_config(self)
+        if not self.init_alpha > 0:
+            raise common.AgentConfigError(f"init_alpha must be > 0, got {self.init_alpha!r}")
+        if self.target_entropy is not None and not np.isfinite(self.target_entropy):
+            raise common.AgentConfigError(
+                f"target_entropy must be finite or None, got {self.target_entropy!r}")
+
+
+class SACParams(NamedTuple):
+    """Network parameters and the log temperature."""
+
+    policy: Any
+    q: Any  # twin critics: {'params': {'MLP_0': ..., 'MLP_1': ...}}
+    target_q: Any
+    log_alpha: jax.Array  # ()
+
+
+class SACOptState(NamedTuple):
+    """Optimizer states of the actor, the critics and the temperature."""
+
+    policy: Any
+    q: Any
+    alpha: Any
+
+
+# ----------------------------------------------------------------------------- replay buffer
+class ReplayState(NamedTuple):
+    """A ring buffer of transitions: a pure pytree, so it lives in the trainer state.
+
+    ``data`` mirrors one transition with a leading ``capacity`` axis; ``position`` is the next
+    slot to write, ``size`` the number of valid slots. When full, the oldest are overwritten.
+    """
+
+    data: Any
+    position: jax.Array  # () int32
+    size: jax.Array  # () int32
+
+
+class SACState(NamedTuple):
+    """Everything one SAC run carries from update to update (a pytree; vmap over seeds)."""
+
+    params: SACParams
+    opt_state: SACOptState
+    normalizer: Any
+    buffer: ReplayState
+    env_state: Any
+    stats: common.EpisodeStats
+    key: jax.Array
+    env_steps: jax.Array  # env transitions collected so far (all envs)
+    grad_steps: jax.Array  # gradient steps taken so far
+
+
+def replay_init(example: Any, capacity: int) -> ReplayState:
+    """An empty buffer of ``capacity`` transitions shaped like ``example`` (one, unbatched)."""
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.asarray(x).dtype), example)
+    return ReplayState(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def replay_insert(buffer: ReplayState, batch: Any) -> ReplayState:
+    """Write a batch (leading axis ``n <= capacity``) at the ring position, O(n)."""
+    capacity = jax.tree_util.tree_leaves(buffer.data)[0].shape[0]
+    n = jax.tree_util.tree_leaves(batch)[0].shape[0]
+    idx = (buffer.position + jnp.arange(n)) % capacity
+    data = jax.tree_util.tree_map(lambda d, x: d.at[idx].set(x.astype(d.dtype)), buffer.data,
+                                  batch)
+    return ReplayState(data, (buffer.position + n) % capacity,
+                       jnp.minimum(buffer.size + n, capacity))
+
+
+def replay_sample(buffer: ReplayState, key: jax.Array, batch_size: int) -> Any:
+    """``batch_size`` transitions drawn uniformly with replacement from the valid slots."""
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
+    return jax.tree_util.tree_map(lambda d: d[idx], buffer.data)
+
+
+def dummy_transition(env) -> types.Transition:
+    """One zero transition with the layout :func:`common.auto_reset_step` produces."""
+    zero = jnp.zeros((), jnp.float32)
+    obs = jnp.zeros((env.observation_size,), jnp.float32)
+    return types.Transition(
+        observation=obs, action=jnp.zeros((env.action_size,), jnp.float32), reward=zero,
+        discount=zero, next_observation=obs, extras={"state_extras": {"truncation": zero}})
+
+
+# ----------------------------------------------------------------------------- shared maths
+def polyak(target: Any, online: Any, tau: float) -> Any:
+    """Target-network update ``target <- (1 - tau) target + tau online`` (leafwise)."""
+    return jax.tree_util.tree_map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+def bootstrap_mask(batch: types.Transition) -> jax.Array:
+    """1 where the next state's value counts: not ended, or ended by the time limit only."""
+    truncation = batch.extras["state_extras"]["truncation"]
+    return 1.0 - (1.0 - batch.discount) * (1.0 - truncation)
+
+
+def td_target(batch: types.Transition, next_value: jax.Array, gamma: float,
+              reward_scaling: float = 1.0) -> jax.Array:
+    """One-step Bellman target ``reward_scaling r + gamma mask V(s')`` (see the module doc)."""
+    return reward_scaling * batch.reward + gamma * bootstrap_mask(batch) * next_value
+
+
+def critic_regression_loss(q: jax.Array, target: jax.Array) -> jax.Array:
+    """``1/2 sum_i mean_batch (Q_i - y)^2`` over the critics ``q`` (batch, n_critics)."""
+    return 0.5 * jnp.sum(jnp.mean(jnp.square(q - target[:, None]), axis=0))
+
+
+# ----------------------------------------------------------------------------- trainer
+class SAC:
+    """SAC trainer following :class:`textile_mjx.agents.common.Trainer`."""
+
+    def __init__(self, env, cfg: SACConfig | None = None):
+        cfg = cfg or SACConfig()
+        self.env, self.cfg = env, cfg
+        norm = running_statistics.normalize if cfg.normalize_observations else (
+            lambda x, _: x)
+        self.networks = sac_networks.make_sac_networks(
+            env.observation_size, env.action_size, preprocess_observations_fn=norm,
+            hidden_layer_sizes=cfg.hidden_sizes)
+        self.policy_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
+                                                      cfg.max_grad_norm, **cfg.kfac)
+        self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
+                                                 cfg.max_grad_norm, **cfg.kfac)
+        self.alpha_optimizer = optax.adam(cfg.learning_rate)
+        self.target_entropy = float(-env.action_size if cfg.target_entropy is None
+                                    else cfg.target_entropy)
+        self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs
+        self._inference = sac_networks.make_inference_fn(self.networks)
+
+    # -------------------------------------------------------------------- Trainer protocol
+    def init(self, key: jax.Array) -> SACState:
+        cfg = self.cfg
+        k_pol, k_q, k_env, key = jax.random.split(key, 4)
+        policy = self.networks.policy_network.init(k_pol)
+        q = self.networks.q_network.init(k_q)
+        log_alpha = jnp.asarray(np.log(cfg.init_alpha), jnp.float32)
+        params = SACParams(policy, q, q, log_alpha)
+        opt_state = SACOptState(self.policy_optimizer.init(policy), self.q_optimizer.init(q),
+                                self.alpha_optimizer.init(log_alpha))
+        return SACState(params, opt_state, common.init_normalizer(self.env.observation_size),
+                        replay_init(dummy_transition(self.env), cfg.replay_size),
+                        common.reset_pool(self.env, k_env, cfg.num_envs),
+                        common.EpisodeStats.zeros(cfg.num_envs), key,
+                        jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def update(self, state: SACState) -> tuple[SACState, dict[str, jax.Array]]:
+        return offpolicy_update(self, state)
+
+    def policy_params(self, state: SACState):
+        return (state.normalizer, state.params.policy)
+
+    def make_policy(self, params, deterministic: bool = True):
+        """``fn(obs, key) -> action``: ``tanh`` of the Gaussian mean if ``deterministic``."""
+        policy = self._inference(params, deterministic=deterministic)
+        return lambda obs, key: policy(obs, key)[0]
+
+    # -------------------------------------------------------------------- loop hooks
+    def explore(self, params: SACParams, normalizer, obs: jax.Array, key: jax.Array):
+        """Collection action: a sample of the squashed Gaussian policy."""
+        return self._inference((normalizer, params.policy), deterministic=False)(obs, key)[0]
+
+    def sgd_step(self, params, opt_state, normalizer, batch, key, step):
+        return sgd_step(self, params, opt_state, normalizer, batch, key, step)
+
+
+# ------------------------------------------------------------------------- losses
+def _sample(trainer: SAC, policy_params, normalizer, obs: jax.Array, key: jax.Array):
+    """Reparameterised action sample and its log-probability (tanh Jacobian included)."""
+    net = trainer.networks
+    dist = net.parametric_action_distribution
+    dist_params = net.policy_network.apply(normalizer, policy_params, obs)
+    raw = dist.sample_no_postprocessing(dist_params, key)
+    return dist.postprocess(raw), dist.log_prob(dist_params, raw)
+
+
+def soft_target(trainer: SAC, policy_params, target_q_params, alpha, normalizer,
+                batch: types.Transition, key: jax.Array) -> jax.Array:
+    """Soft Bellman target ``r + gamma mask (min_i Q'_i(s', a') - alpha log pi(a'|s'))``,
+    ``a' ~ pi(.|s')`` (Haarnoja et al. 2018, Eqs 3 and 5, with the clipped double-Q minimum)."""
+    cfg = trainer.cfg
+    next_action, next_log_prob = _sample(trainer, policy_params, normalizer,
+                                         batch.next_observation, key)
+    next_q = trainer.networks.q_network.apply(normalizer, target_q_params,
+                                              batch.next_observation, next_action)
+    next_value = jnp.min(next_q, axis=-1) - alpha * next_log_prob
+    return jax.lax.stop_gradient(td_target(batch, next_value, cfg.gamma, cfg.reward_scaling))
+
+
+def critic_loss(q_params, trainer: SAC, policy_params, target_q_params, alpha, normalizer,
+                batch: types.Transition, key: jax.Array):
+    """Soft Q regression (Eq 5) of both critics onto :func:`soft_target`; aux: mean Q(s, a)."""
+    target = soft_target(trainer, policy_params, target_q_params, alpha, normalizer, batch, key)
+    q = trainer.networks.q_network.apply(normalizer, q_params, batch.observation, batch.action)
+    return critic_regression_loss(q, target), jnp.mean(q)
+
+
+def actor_loss(policy_params, trainer: SAC, q_params, alpha, normalizer,
+               batch: types.Transition, key: jax.Array):
+    """``mean(alpha log pi(a|s) - min_i Q_i(s, a))``, ``a ~ pi`` reparameterised (Eq 7);
+    aux: the log-probabilities (for the temperature loss)."""
+    action, log_prob = _sample(trainer, policy_params, normalizer, batch.observation, key)
+    q = trainer.networks.q_network.apply(normalizer, q_params, batch.observation, action)
+    return jnp.mean(alpha * log_prob - jnp.min(q, axis=-1)), log_prob
+
+
+def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float) -> jax.Array:
+    """Temperature loss ``-mean(log_alpha (log pi + target_entropy))`` (Eq 18, in log alpha):
+    alpha falls while the entropy ``-log pi`` is above the target and rises below it."""
+    return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
+
+
+# ------------------------------------------------------------------------- step functions
+def critic_kfac_factors(trainer, q_params, normalizer, batch, key) -> dict:
+    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers)."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    from textile_mjx import optim
+
+    return {"kfac_factors": optim.critic_factors(trainer.networks.q_network, q_params,
+                                                 normalizer, batch.observation, batch.action,
+                                                 key)}
+
+
+def actor_kfac_factors(trainer: SAC, policy_params, normalizer, batch, key) -> dict:
+    """Curvature statistics of the policy for K-FAC (``{}`` for other optimizers)."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    from textile_mjx import optim
+
+    return {"kfac_factors": optim.sac_actor_factors(trainer.networks, policy_params,
+                                                    normalizer, batch.observation, key)}
+
+
+def sgd_step(trainer: SAC, params: SACParams, opt_state: SACOptState, normalizer,
+             batch: types.Transition, key: jax.Array, step=None):
+    """One SAC gradient step on ``batch``: critics, then actor, then temperature (all from the
+    temperature before the step), then the Polyak update of the target critics.
+
+    ``step`` (the gradient-step count) is unused; TD3 needs it. Returns
+    ``(params, opt_state, metrics)``.
+    """
+    del step
+    cfg = trainer.cfg
+    k_critic, k_actor, k_fc, k_fa = jax.random.split(key, 4)
+    alpha = jnp.exp(params.log_alpha)
+
+    (c_loss, q_mean), q_grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        params.q, trainer, params.policy, params.target_q, alpha, normalizer, batch, k_critic)
+    extra = critic_kfac_factors(trainer, params.q, normalizer, batch, k_fc)
+    updates, q_opt = trainer.q_optimizer.update(q_grads, opt_state.q, params.q, **extra)
+    q = optax.apply_updates(params.q, updates)
+
+    (a_loss, log_prob), p_grads = jax.value_and_grad(actor_loss, has_aux=True)(
+        params.policy, trainer, q, alpha, normalizer, batch, k_actor)
+    extra = actor_kfac_factors(trainer, params.policy, normalizer, batch, k_fa)
+    updates, p_opt = trainer.policy_optimizer.update(p_grads, opt_state.policy, params.policy,
+                                                     **extra)
+    policy = optax.apply_updates(params.policy, updates)
+
+    t_loss, t_grad = jax.value_and_grad(alpha_loss)(params.log_alpha, log_prob,
+                                                   trainer.target_entropy)
+    updates, al_opt = trainer.alpha_optimizer.update(t_grad, opt_state.alpha, params.log_alpha)
+    log_alpha = optax.apply_updates(params.log_alpha, updates)
+
+    params = SACParams(policy, q, polyak(params.target_q, q, cfg.tau), log_alpha)
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
+               "alpha": alpha, "q_mean": q_mean, "entropy": -jnp.mean(log_prob)}
+    return params, SACOptState(p_opt, q_opt, al_opt), metrics
+
+
+# ------------------------------------------------------------------------- off-policy loop
+def collect_step(trainer, state, pool, key: jax.Array):
+    """One auto-reset step of all envs, into the normaliser and the replay buffer.
+
+    Actions are uniform in ``[-1, 1]`` while the buffer holds fewer than ``min_replay_size``
+    transitions, ``trainer.explore`` after. Returns ``(state, transition, ended)``.
+    """
+    cfg, env = trainer.cfg, trainer.env
+    k_explore, k_random = jax.random.split(key)
+    obs = state.env_state.obs
+    warm_up = state.buffer.size < cfg.min_replay_size
+    random_action = jax.random.uniform(k_random, (cfg.num_envs, env.action_size),
+                                       minval=-1.0, maxval=1.0)
+    action = jnp.where(warm_up, random_action,
+                       trainer.explore(state.params, state.normalizer, obs, k_explore))
+    env_state, stats, tr, ended = common.auto_reset_step(env, state.env_state, action, pool,
+                                                         state.stats)
+    normalizer = common.update_normalizer(state.normalizer, tr.observation,
+                                          cfg.normalize_observations)
+    state = state._replace(normalizer=normalizer, buffer=replay_insert(state.buffer, tr),
+                           env_state=env_state, stats=stats,
+                           env_steps=state.env_steps + cfg.num_envs)
+    return state, tr, ended
+
+
+def train_step(trainer, state, key: jax.Array):
+    """``grad_updates_per_step`` gradient steps on fresh batches, once the buffer holds
+    ``min_replay_size`` transitions (a ``lax.cond``; a select under ``vmap``).
+
+    Returns ``(state, metrics, trained)``: metrics are means over the gradient steps (zeros
+    when not trained), ``trained`` is 1.0 or 0.0.
+    """
+    cfg = trainer.cfg
+
+    def train(operand):
+        params, opt_state = operand
+
+        def one(carry, inp):
+            params, opt_state = carry
+            k, i = inp
+            k_batch, k_step = jax.random.split(k)
+            batch = replay_sample(state.buffer, k_batch, cfg.batch_size)
+            params, opt_state, m = trainer.sgd_step(params, opt_state, state.normalizer, batch,
+                                                    k_step, state.grad_steps + i)
+            return (params, opt_state), m
+
+        steps = cfg.grad_updates_per_step
+        (params, opt_state), m = jax.lax.scan(
+            one, (params, opt_state), (jax.random.split(key, steps), jnp.arange(steps)))
+        return params, opt_state, jax.tree_util.tree_map(jnp.mean, m)
+
+    def skip(operand):
+        shapes = jax.eval_shape(train, operand)[2]
+        zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        return (*operand, zeros)
+
+    trained = state.buffer.size >= cfg.min_replay_size
+    params, opt_state, metrics = jax.lax.cond(trained, train, skip,
+                                              (state.params, state.opt_state))
+    grad_steps = state.grad_steps + trained.astype(jnp.int32) * cfg.grad_updates_per_step
+    state = state._replace(params=params, opt_state=opt_state, grad_steps=grad_steps)
+    return state, metrics, trained.astype(jnp.float32)
+
+
+def offpolicy_update(trainer, state):
+    """``updates_per_call`` x (:func:`collect_step`, :func:`train_step`) in one ``lax.scan``.
+
+    The reset pool is drawn once per call. Metrics: learner metrics averaged over the
+    iterations that trained, episode statistics over all episodes that ended during the call,
+    the mean step reward, and the running ``env_steps``, ``grad_steps`` and ``buffer_size``.
+    """
+    k_pool, key = jax.random.split(state.key)
+    pool = common.reset_pool(trainer.env, k_pool, trainer.cfg.num_envs)
+
+    def one(state, _):
+        k_collect, k_train, key = jax.random.split(state.key, 3)
+        state, tr, ended = collect_step(trainer, state._replace(key=key), pool, k_collect)
+        state, metrics, trained = train_step(trainer, state, k_train)
+        return state, (metrics, trained, ended, jnp.mean(tr.reward))
+
+    state, (m, trained, ended, reward) = jax.lax.scan(
+        one, state._replace(key=key), None, length=trainer.cfg.updates_per_call)
+    denom = jnp.maximum(jnp.sum(trained), 1.0)
+    metrics = {k: jnp.sum(v * trained) / denom for k, v in m.items()}
+    metrics.update(common.episode_metrics(ended))
+    metrics["step_reward"] = jnp.mean(reward)
+    metrics["env_steps"] = state.env_steps
+    metrics["grad_steps"] = state.grad_steps
+    metrics["buffer_size"] = state.buffer.size
+    return state, metrics

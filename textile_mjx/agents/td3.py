@@ -1,0 +1,308 @@
+"""TD3 (Fujimoto et al. 2018) and DDPG (Lillicrap et al. 2016) on the batched reach env.
+
+TD3, "Addressing Function Approximation Error in Actor-Critic Methods": a deterministic actor
+``mu(s) = tanh(MLP(s))``, twin critics with the clipped double-Q target
+``y = r + gamma mask min_i Q'_i(s', a')``, target policy smoothing
+``a' = clip(mu'(s') + clip(N(0, target_noise), -target_noise_clip, target_noise_clip), -1, 1)``,
+and delayed updates: the actor and all target networks move once every ``policy_delay``
+critic steps (Polyak rate ``tau``). Collection adds Gaussian exploration noise
+``N(0, action_noise)`` to ``mu(s)``. Table 3's TD3 row: learning rate 1e-3, batches of 100,
+gamma 0.99, tau 0.005, Gaussian action noise.
+
+DDPG is the same code with one critic, ``policy_delay=1`` and no target smoothing
+(:class:`DDPGConfig` has those defaults); Table 3's DDPG row equals the TD3 one. Its Gaussian
+exploration noise replaces the Ornstein-Uhlenbeck process of Lillicrap et al., as Table 3 says.
+
+Built from brax.training pieces: the actor is :func:`brax.training.networks.make_policy_network`
+with ``action_size`` outputs (a plain MLP; the tanh is applied here), the critics
+:func:`brax.training.networks.make_q_network` with ``n_critics`` heads, and the running
+observation statistics. The replay buffer, the Bellman target with time-limit bootstrapping
+and the collection/training loop are those of :mod:`.sac`.
+
+The step functions (:func:`sgd_step`, the losses, :func:`target_action`, :func:`critic_target`)
+are module-level so tests call them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.training import networks, types
+from brax.training.acme import running_statistics
+
+from textile_mjx.agents import common, sac
+
+__all__ = [
+    "DDPG",
+    "TD3",
+    "DDPGConfig",
+    "TD3Config",
+    "TD3OptState",
+    "TD3Params",
+    "TD3State",
+    "actor",
+    "actor_loss",
+    "critic_loss",
+    "critic_target",
+    "sgd_step",
+    "target_action",
+]
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3 hyperparameters (defaults: Table 3 where it gives them, else Fujimoto et al. 2018)."""
+
+    num_envs: int = 16  # parallel envs, one step each per iteration
+    batch_size: int = 100  # transitions per gradient step (Table 3)
+    learning_rate: float = 1e-3  # actor and critics (Table 3)
+    gamma: float = 0.99
+    tau: float = 0.005  # Polyak rate of the target networks (Table 3)
+    action_noise: float = 0.1  # std of the Gaussian exploration noise (action units)
+    policy_delay: int = 2  # critic steps per actor + target update
+    target_noise: float = 0.2  # std of the target policy smoothing noise
+    target_noise_clip: float = 0.5  # ... clipped to +-this
+    n_critics: int = 2  # clipped double Q over this many critics
+    grad_updates_per_step: int = 16  # gradient steps per iteration (UTD = this / num_envs)
+    replay_size: int = 1_000_000
+    min_replay_size: int = 1_000  # warm-up transitions with uniform random actions
+    reward_scaling: float = 1.0
+    max_grad_norm: float | None = None
+    normalize_observations: bool = True
+    hidden_sizes: tuple[int, ...] = (256, 256)  # actor and each critic
+    optimizer: str = "adam"  # adam | kfac (textile_mjx.optim)
+    kfac: dict = dataclasses.field(default_factory=dict)  # options of optim.kfac
+    updates_per_call: int = 1
+
+    def __post_init__(self):
+        sac.check_offpolicy_config(self)
+        for name in ("policy_delay", "n_critics"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, np.integer)) and value >= 1):
+                raise common.AgentConfigError(f"{name} must be an integer >= 1, got {value!r}")
+        for name in ("action_noise", "target_noise", "target_noise_clip"):
+            if not getattr(self, name) >= 0:
+                raise common.AgentConfigError(f"{name} must be >= 0, got "
+                                              f"{getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class DDPGConfig(TD3Config):
+    """DDPG: TD3's config with one critic, no policy delay and no target smoothing."""
+
+    n_critics: int = 1
+    policy_delay: int = 1
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.0
+
+
+class TD3Params(NamedTuple):
+    """Actor and critic parameters and their targets."""
+
+    policy: Any
+    q: Any  # {'params': {'MLP_0': ..., ...}}, one MLP per critic
+    target_policy: Any
+    target_q: Any
+
+
+class TD3OptState(NamedTuple):
+    """Optimizer states of the actor and the critics."""
+
+    policy: Any
+    q: Any
+
+
+class TD3State(NamedTuple):
+    """Everything one TD3/DDPG run carries from update to update (a pytree; vmap over seeds)."""
+
+    params: TD3Params
+    opt_state: TD3OptState
+    normalizer: Any
+    buffer: sac.ReplayState
+    env_state: Any
+    stats: common.EpisodeStats
+    key: jax.Array
+    env_steps: jax.Array  # env transitions collected so far (all envs)
+    grad_steps: jax.Array  # critic gradient steps taken so far (the policy delay counts these)
+
+
+class TD3:
+    """TD3 trainer following :class:`textile_mjx.agents.common.Trainer` (DDPG by config)."""
+
+    default_config = TD3Config
+
+    def __init__(self, env, cfg: TD3Config | None = None):
+        cfg = cfg or self.default_config()
+        self.env, self.cfg = env, cfg
+        norm = running_statistics.normalize if cfg.normalize_observations else (
+            lambda x, _: x)
+        self.policy_network = networks.make_policy_network(
+            env.action_size, env.observation_size, preprocess_observations_fn=norm,
+            hidden_layer_sizes=cfg.hidden_sizes)
+        self.q_network = networks.make_q_network(
+            env.observation_size, env.action_size, preprocess_observations_fn=norm,
+            hidden_layer_sizes=cfg.hidden_sizes, n_critics=cfg.n_critics)
+        self.policy_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
+                                                      cfg.max_grad_norm, **cfg.kfac)
+        self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
+                                                 cfg.max_grad_norm, **cfg.kfac)
+        self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs
+
+    # -------------------------------------------------------------------- Trainer protocol
+    def init(self, key: jax.Array) -> TD3State:
+        cfg = self.cfg
+        k_pol, k_q, k_env, key = jax.random.split(key, 4)
+        policy = self.policy_network.init(k_pol)
+        q = self.q_network.init(k_q)
+        params = TD3Params(policy, q, policy, q)
+        opt_state = TD3OptState(self.policy_optimizer.init(policy), self.q_optimizer.init(q))
+        return TD3State(params, opt_state, common.init_normalizer(self.env.observation_size),
+                        sac.replay_init(sac.dummy_transition(self.env), cfg.replay_size),
+                        common.reset_pool(self.env, k_env, cfg.num_envs),
+                        common.EpisodeStats.zeros(cfg.num_envs), key,
+                        jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def update(self, state: TD3State) -> tuple[TD3State, dict[str, jax.Array]]:
+        return sac.offpolicy_update(self, state)
+
+    def policy_params(self, state: TD3State):
+        return (state.normalizer, state.params.policy)
+
+    def make_policy(self, params, deterministic: bool = True):
+        """``fn(obs, key) -> action``: ``mu(s)``, plus clipped exploration noise if not
+        ``deterministic``."""
+        normalizer, policy = params
+        if deterministic:
+            return lambda obs, key: actor(self, policy, normalizer, obs)
+        return lambda obs, key: _noisy(self, policy, normalizer, obs, key)
+
+    # -------------------------------------------------------------------- loop hooks
+    def explore(self, params: TD3Params, normalizer, obs: jax.Array, key: jax.Array):
+        """Collection action: ``clip(mu(s) + N(0, action_noise), -1, 1)``."""
+        return _noisy(self, params.policy, normalizer, obs, key)
+
+    def sgd_step(self, params, opt_state, normalizer, batch, key, step):
+        return sgd_step(self, params, opt_state, normalizer, batch, key, step)
+
+
+class DDPG(TD3):
+    """DDPG trainer: :class:`TD3` with :class:`DDPGConfig` defaults."""
+
+    default_config = DDPGConfig
+
+
+# ------------------------------------------------------------------------- networks / losses
+def actor(trainer: TD3, policy_params, normalizer, obs: jax.Array) -> jax.Array:
+    """The deterministic action ``mu(s) = tanh(MLP(s))`` in ``[-1, 1]``."""
+    return jnp.tanh(trainer.policy_network.apply(normalizer, policy_params, obs))
+
+
+def _noisy(trainer: TD3, policy_params, normalizer, obs, key):
+    mu = actor(trainer, policy_params, normalizer, obs)
+    noise = trainer.cfg.action_noise * jax.random.normal(key, mu.shape, mu.dtype)
+    return jnp.clip(mu + noise, -1.0, 1.0)
+
+
+def target_action(trainer: TD3, target_policy_params, normalizer, next_obs: jax.Array,
+                  key: jax.Array) -> jax.Array:
+    """Target policy smoothing: ``clip(mu'(s') + clip(eps, -c, c), -1, 1)``,
+    ``eps ~ N(0, target_noise)``, ``c = target_noise_clip`` (Fujimoto et al. 2018, Eq 15)."""
+    cfg = trainer.cfg
+    mu = actor(trainer, target_policy_params, normalizer, next_obs)
+    noise = jnp.clip(cfg.target_noise * jax.random.normal(key, mu.shape, mu.dtype),
+                     -cfg.target_noise_clip, cfg.target_noise_clip)
+    return jnp.clip(mu + noise, -1.0, 1.0)
+
+
+def critic_target(trainer: TD3, target_policy_params, target_q_params, normalizer,
+                  batch: types.Transition, key: jax.Array) -> jax.Array:
+    """Clipped double-Q target ``r + gamma mask min_i Q'_i(s', a')`` with the smoothed
+    :func:`target_action` (one critic: the plain DDPG target)."""
+    cfg = trainer.cfg
+    next_action = target_action(trainer, target_policy_params, normalizer,
+                                batch.next_observation, key)
+    next_q = trainer.q_network.apply(normalizer, target_q_params, batch.next_observation,
+                                     next_action)
+    return jax.lax.stop_gradient(sac.td_target(batch, jnp.min(next_q, axis=-1), cfg.gamma,
+                                               cfg.reward_scaling))
+
+
+def critic_loss(q_params, trainer: TD3, target_policy_params, target_q_params, normalizer,
+                batch: types.Transition, key: jax.Array):
+    """Regression of every critic onto :func:`critic_target`; aux: mean Q(s, a)."""
+    target = critic_target(trainer, target_policy_params, target_q_params, normalizer, batch,
+                           key)
+    q = trainer.q_network.apply(normalizer, q_params, batch.observation, batch.action)
+    return sac.critic_regression_loss(q, target), jnp.mean(q)
+
+
+def actor_loss(policy_params, trainer: TD3, q_params, normalizer, batch: types.Transition):
+    """Deterministic policy gradient objective ``-mean Q_1(s, mu(s))`` (the first critic)."""
+    action = actor(trainer, policy_params, normalizer, batch.observation)
+    q = trainer.q_network.apply(normalizer, q_params, batch.observation, action)
+    return -jnp.mean(q[..., 0])
+
+
+# ------------------------------------------------------------------------- step functions
+def actor_kfac_factors(trainer: TD3, policy_params, normalizer, batch, key) -> dict:
+    """Curvature statistics of the deterministic actor for K-FAC (``{}`` for other optimizers)."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    from textile_mjx import optim
+
+    return {"kfac_factors": optim.td3_actor_factors(trainer.policy_network, policy_params,
+                                                    normalizer, batch.observation, key)}
+
+
+def critic_kfac_factors(trainer: TD3, q_params, normalizer, batch, key) -> dict:
+    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers)."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    from textile_mjx import optim
+
+    return {"kfac_factors": optim.critic_factors(trainer.q_network, q_params, normalizer,
+                                                 batch.observation, batch.action, key)}
+
+
+def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer,
+             batch: types.Transition, key: jax.Array, step):
+    """One critic step; on every ``policy_delay``-th one (``(step + 1) % policy_delay == 0``,
+    ``step`` counting critic steps from 0) also one actor step and the Polyak update of both
+    targets. On the other steps the actor, its optimizer state and the targets stay as they are.
+
+    Returns ``(params, opt_state, metrics)``; ``actor_loss`` is at the pre-step actor on every
+    step, ``actor_updated`` is 1.0 where the actor moved.
+    """
+    cfg = trainer.cfg
+    k_target, k_fc, k_fa = jax.random.split(key, 3)
+    (c_loss, q_mean), q_grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        params.q, trainer, params.target_policy, params.target_q, normalizer, batch, k_target)
+    extra = critic_kfac_factors(trainer, params.q, normalizer, batch, k_fc)
+    updates, q_opt = trainer.q_optimizer.update(q_grads, opt_state.q, params.q, **extra)
+    q = optax.apply_updates(params.q, updates)
+
+    def delayed(operand):
+        policy, p_opt, target_policy, target_q = operand
+        a_loss, p_grads = jax.value_and_grad(actor_loss)(policy, trainer, q, normalizer, batch)
+        extra = actor_kfac_factors(trainer, policy, normalizer, batch, k_fa)
+        updates, p_opt = trainer.policy_optimizer.update(p_grads, p_opt, policy, **extra)
+        policy = optax.apply_updates(policy, updates)
+        return (policy, p_opt, sac.polyak(target_policy, policy, cfg.tau),
+                sac.polyak(target_q, q, cfg.tau), a_loss)
+
+    def hold(operand):
+        return (*operand, actor_loss(operand[0], trainer, q, normalizer, batch))
+
+    update_actor = (jnp.asarray(step) + 1) % cfg.policy_delay == 0
+    policy, p_opt, target_policy, target_q, a_loss = jax.lax.cond(
+        update_actor, delayed, hold,
+        (params.policy, opt_state.policy, params.target_policy, params.target_q))
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean,
+               "actor_updated": update_actor.astype(jnp.float32)}
+    return TD3Params(policy, q, target_policy, target_q), TD3OptState(p_opt, q_opt), metrics
