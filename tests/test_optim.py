@@ -1,0 +1,607 @@
+"""K-FAC (textile_mjx.optim) against independent dense float64 references.
+
+References are built from brax's own networks and distributions (flax autodiff for per-example
+gradients, Gauss-Hermite quadrature over brax's ``log_prob`` for the output Fisher) and numpy
+Kronecker products, never from the functions under test.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from brax.training import distribution, networks
+from brax.training.agents.ppo import networks as ppo_networks
+from brax.training.agents.sac import networks as sac_networks
+from flax import linen
+
+from textile_mjx import optim
+
+
+@pytest.fixture
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+# jitted entry points: op-by-op execution would compile every primitive shape separately
+factors_of = jax.jit(optim.mlp_kfac_factors, static_argnums=(2, 3),
+                     static_argnames=("activate_final",))
+
+
+def run(opt, grads, params, factors, state=None):
+    """One jitted ``opt.update`` (from a fresh state unless given)."""
+    state = jax.jit(opt.init)(params) if state is None else state
+    return jax.jit(opt.update)(grads, state, params, kfac_factors=factors)
+
+
+def finite(tree):
+    return all(np.isfinite(np.asarray(a)).all() for a in jax.tree.leaves(tree))
+
+
+def f64(tree):
+    return jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), tree)
+
+
+def stacked(layer):
+    """[kernel; bias] of a dense layer, as numpy (d_in + 1, d_out)."""
+    return np.concatenate([np.asarray(layer["kernel"]), np.asarray(layer["bias"])[None]], 0)
+
+
+def layer_paths(params, marker="kernel"):
+    """Paths of the dense-layer dicts of a brax params pytree (or factor pytree), sorted."""
+    out = []
+
+    def walk(node, path):
+        if not isinstance(node, dict):
+            return
+        if marker in node:
+            out.append(path)
+            return
+        for k in sorted(node):
+            walk(node[k], (*path, k))
+
+    walk(params, ())
+    return out
+
+
+def get(tree, path):
+    for k in path:
+        tree = tree[k]
+    return tree
+
+
+def np_damped(a, g, damping, damping_type):
+    """Damped Kronecker block in float64: (A + π√λ I) ⊗ (G + √λ/π I), or A ⊗ G + λ I."""
+    a, g = np.asarray(a, np.float64), np.asarray(g, np.float64)
+    if damping_type == "exact":
+        return np.kron(a, g) + damping * np.eye(a.shape[0] * g.shape[0])
+    ta, tg = np.trace(a) / a.shape[0], np.trace(g) / g.shape[0]
+    pi = np.sqrt(ta / tg) if ta > 0 and tg > 0 else 1.0
+    gamma = np.sqrt(damping)
+    return np.kron(a + pi * gamma * np.eye(a.shape[0]), g + gamma / pi * np.eye(g.shape[0]))
+
+
+def np_block_diag(blocks):
+    n = sum(b.shape[0] for b in blocks)
+    out, i = np.zeros((n, n)), 0
+    for b in blocks:
+        out[i:i + b.shape[0], i:i + b.shape[0]] = b
+        i += b.shape[0]
+    return out
+
+
+def reference_step(params, grads, factors, damping, damping_type):
+    """F̂⁻¹ g with F̂ the dense block-diagonal of damped Kronecker blocks (row-major vec(W))."""
+    paths = layer_paths(params)
+    fhat = np_block_diag([np_damped(get(factors, p)["A"], get(factors, p)["G"], damping,
+                                    damping_type) for p in paths])
+    g = np.concatenate([stacked(get(grads, p)).ravel() for p in paths])
+    return np.linalg.solve(fhat, g), g, fhat
+
+
+def flat_update(updates, params):
+    return np.concatenate([stacked(get(updates, p)).ravel() for p in layer_paths(params)])
+
+
+def rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b)))
+
+
+def random_factors(key, params, scale=1.0):
+    """Random SPD factors with a layer-level pytree mirroring ``params``."""
+    out = {}
+    for i, p in enumerate(layer_paths(params)):
+        d_in, d_out = get(params, p)["kernel"].shape
+        ka, kg = jax.random.split(jax.random.fold_in(key, i))
+        ma = jax.random.normal(ka, (d_in + 1, d_in + 3))
+        mg = jax.random.normal(kg, (d_out, d_out + 2))
+        node = out
+        for k in p[:-1]:
+            node = node.setdefault(k, {})
+        node[p[-1]] = {"A": scale * ma @ ma.T / (d_in + 3), "G": scale * mg @ mg.T / (d_out + 2)}
+    return out
+
+
+def random_like(key, tree, scale=1.0):
+    leaves, treedef = jax.tree.flatten(tree)
+    keys = jax.random.split(key, len(leaves))
+    return treedef.unflatten(
+        [scale * jax.random.normal(k, x.shape, x.dtype) for k, x in zip(keys, leaves, strict=True)])
+
+
+# ---------------------------------------------------------------------------------------------
+# dense Fisher of one brax dense layer
+
+
+def single_layer(key, d_in, d_out):
+    mlp = networks.MLP(layer_sizes=[d_out])
+    params = f64(mlp.init(key, jnp.zeros((1, d_in))))
+    return mlp, params
+
+
+def dense_fisher_single_layer(mlp, params, x, output_fisher):
+    """mean_n J_nᵀ F_out(o_n) J_n over vec(W) in row-major order, J_n = do_n/dvec(W)."""
+    layer = params["params"]["hidden_0"]
+    d_in1, d_out = layer["kernel"].shape[0] + 1, layer["kernel"].shape[1]
+
+    def out_of(wflat):
+        w = wflat.reshape(d_in1, d_out)
+        return mlp.apply({"params": {"hidden_0": {"kernel": w[:-1], "bias": w[-1]}}}, x)
+
+    w0 = jnp.asarray(stacked(layer)).ravel()
+    jac = np.asarray(jax.jit(jax.jacobian(out_of))(w0))  # (N, d_out, P)
+    fo = output_fisher(np.asarray(mlp.apply(params, x)))  # (N, d_out, d_out)
+    return np.einsum("nop,noq,nqr->pr", jac, fo, jac) / x.shape[0]
+
+
+def tanh_normal_output_fisher(out, nodes=6):
+    """E_u[∇_o log p ∇_o log pᵀ] per example by Gauss-Hermite quadrature of brax's log_prob.
+
+    u is the pre-tanh action; brax's ``NormalTanhDistribution.log_prob`` includes the tanh
+    log-det term.  The score is polynomial of degree <= 2 in the standard normal z, so the
+    quadrature with 6 nodes per axis is exact.
+    """
+    m = out.shape[-1] // 2
+    dist = distribution.NormalTanhDistribution(event_size=m)
+    z1, w1 = np.polynomial.hermite_e.hermegauss(nodes)
+    w1 = w1 / np.sqrt(2 * np.pi)
+    grid = np.stack(np.meshgrid(*([z1] * m), indexing="ij"), -1).reshape(-1, m)
+    wts = np.prod(np.stack(np.meshgrid(*([w1] * m), indexing="ij"), -1).reshape(-1, m), -1)
+
+    def fisher_one(o):
+        loc = o[:m]
+        scale = jax.nn.softplus(o[m:]) + 0.001
+
+        def score(z):
+            u = jax.lax.stop_gradient(loc + scale * z)
+            return jax.grad(lambda oo: dist.log_prob(oo, u))(o)
+
+        s = jax.vmap(score)(jnp.asarray(grid))  # (Q, 2m)
+        return jnp.einsum("q,qi,qj->ij", jnp.asarray(wts), s, s)
+
+    return np.asarray(jax.jit(jax.vmap(fisher_one))(jnp.asarray(out)))
+
+
+def kfac_step(params, grads, factors, damping, damping_type):
+    tx = optim.scale_by_kfac(damping, ema_decay=0.0, inverse_update_period=1,
+                             damping_type=damping_type)
+    upd, _ = run(tx, grads, params, factors)
+    return flat_update(upd, params)
+
+
+def test_single_layer_linear_gaussian_step_is_natural_gradient(x64):
+    """One dense layer, unit-variance Gaussian output y ~ N(W̄ᵀā, I), distinct random inputs.
+
+    The per-example gradient is ā ⊗ (o - y) and o - y ~ N(0, I) does not depend on ā, so the
+    Fisher E[āāᵀ ⊗ ggᵀ] = E[āāᵀ] ⊗ I = A ⊗ G exactly; with the exact expectation for G
+    (``exact=True``) the K-FAC step is F⁻¹g.  The dense F is built from flax Jacobians.
+    """
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    mlp, params = single_layer(k[0], 4, 3)
+    x = jax.random.normal(k[1], (40, 4))
+    fisher = dense_fisher_single_layer(mlp, params, x, lambda o: np.broadcast_to(
+        np.eye(o.shape[-1]), (*o.shape, o.shape[-1])))
+    factors = factors_of(params, x, linen.relu,
+                         optim.gaussian_regression_sample_loss(exact=True), k[2])
+    grads = random_like(k[2], params)
+    g = flat_update(grads, params)
+    for damping_type in ("exact", "pi"):
+        step = kfac_step(params, grads, factors, 1e-10, damping_type)
+        assert rel(step, np.linalg.solve(fisher, g)) < 1e-4
+    step = kfac_step(params, grads, factors, 1e-2, "exact")
+    assert rel(step, np.linalg.solve(fisher + 1e-2 * np.eye(len(g)), g)) < 1e-10
+
+
+def tanh_policy_layer(key, scale_kernel_zero):
+    mlp, params = single_layer(key, 3, 4)  # 2 actions: concat(loc, raw_scale)
+    layer = dict(params["params"]["hidden_0"])
+    kb = jax.random.split(key)[1]
+    layer["bias"] = jax.random.normal(kb, (4,))
+    if scale_kernel_zero:
+        layer["kernel"] = layer["kernel"].at[:, 2:].set(0.0)
+    return mlp, {"params": {"hidden_0": layer}}
+
+
+def test_single_layer_tanh_normal_step_is_natural_gradient(x64):
+    """One dense layer with brax's tanh-normal head (learned scale), distinct inputs.
+
+    The raw_scale columns of the kernel are zero, so the scale (from the bias) is the same for
+    every input; the output Fisher of N(loc, scale²) (1/scale² for loc, independent of loc)
+    is then the same for every example, the output gradient g does not depend on ā, and
+    F = E[āāᵀ] ⊗ F_out exactly.  F_out comes from quadrature over brax's log_prob.
+    """
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=True)
+    x = jax.random.normal(k[1], (30, 3))
+    fisher = dense_fisher_single_layer(mlp, params, x, tanh_normal_output_fisher)
+    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    grads = random_like(k[2], params)
+    g = flat_update(grads, params)
+    step = kfac_step(params, grads, factors, 1e-10, "exact")
+    assert rel(step, np.linalg.solve(fisher, g)) < 1e-4
+
+
+def test_single_layer_kfac_is_approximate_when_the_output_fisher_varies(x64):
+    """Negative control: with input-dependent scale the same comparison must fail."""
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=False)
+    x = 2.0 * jax.random.normal(k[1], (30, 3))
+    fisher = dense_fisher_single_layer(mlp, params, x, tanh_normal_output_fisher)
+    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    grads = random_like(k[2], params)
+    step = kfac_step(params, grads, factors, 1e-10, "exact")
+    assert rel(step, np.linalg.solve(fisher, flat_update(grads, params))) > 1e-2
+
+
+def test_sampled_output_fisher_matches_exact_expectation(x64):
+    """Monte-Carlo G (targets drawn from the model) converges to the exact-expectation G."""
+    k = jax.random.split(jax.random.PRNGKey(2), 3)
+    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=False)
+    x = jax.random.normal(k[1], (8, 3))
+    exact = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    sampled = jax.jit(jax.vmap(lambda key: optim.mlp_kfac_factors(
+        params, x, linen.swish, optim.tanh_normal_sample_loss(num_samples=2), key)))
+    mc = jax.tree.map(lambda a: a.mean(0), sampled(jax.random.split(k[2], 2000)))
+    g_exact, g_mc = (f["params"]["hidden_0"]["G"] for f in (exact, mc))
+    assert rel(g_mc, g_exact) < 0.05
+    np.testing.assert_allclose(mc["params"]["hidden_0"]["A"], exact["params"]["hidden_0"]["A"])
+
+
+# ---------------------------------------------------------------------------------------------
+# factors of brax networks against per-example autodiff through the brax modules
+
+
+def _ppo_policy(key):
+    nets = ppo_networks.make_ppo_networks(5, 2, policy_hidden_layer_sizes=(6, 4),
+                                          activation=linen.swish)
+    params = nets.policy_network.init(key)
+    return (params, linen.swish, lambda p, x: nets.policy_network.apply(None, p, x),
+            optim.tanh_normal_sample_loss(), 5, False)
+
+
+def _ppo_value(key):
+    nets = ppo_networks.make_ppo_networks(5, 2, value_hidden_layer_sizes=(6,),
+                                          activation=linen.swish)
+    params = nets.value_network.init(key)
+    return (params, linen.swish, lambda p, x: nets.value_network.apply(None, p, x)[:, None],
+            optim.gaussian_regression_sample_loss(), 5, False)
+
+
+def _sac_q(key):
+    # swish, not brax's default relu: a dead relu layer (g = 0) would hide ā from the reference
+    nets = sac_networks.make_sac_networks(3, 2, hidden_layer_sizes=(5, 4), activation=linen.swish)
+    params = nets.q_network.init(key)
+    return (params, linen.swish,
+            lambda p, x: nets.q_network.apply(None, p, x[:, :3], x[:, 3:]),
+            optim.gaussian_regression_sample_loss(), 5, False)
+
+
+def _layer_norm_mlp(key):
+    mlp = networks.MLP(layer_sizes=[6, 5, 4], activation=linen.tanh, layer_norm=True,
+                       activate_final=True)
+    params = mlp.init(key, jnp.zeros((1, 5)))
+    return (params, linen.tanh, mlp.apply, optim.tanh_normal_sample_loss(exact=True), 5, True)
+
+
+NETWORKS = {"ppo_policy": _ppo_policy, "ppo_value": _ppo_value, "sac_twin_q": _sac_q,
+            "layer_norm_activate_final": _layer_norm_mlp}
+
+
+@pytest.mark.parametrize("name", sorted(NETWORKS))
+def test_factors_match_per_example_gradients_of_brax_networks(x64, name):
+    """A = mean ā āᵀ, G = mean g gᵀ with g, ā read off flax per-example gradients.
+
+    For each example, d(loss)/d(bias) = g and d(loss)/d(kernel) = a gᵀ, so a = (a gᵀ) g / |g|².
+    The sample loss and key are the same on both sides, so the drawn targets coincide.
+    """
+    params, act, apply, sample_loss, d_x, activate_final = NETWORKS[name](jax.random.PRNGKey(3))
+    params = f64(params)
+    x = jax.random.normal(jax.random.PRNGKey(4), (7, d_x))
+    key = jax.random.PRNGKey(5)
+    np.testing.assert_allclose(
+        optim.mlp_forward(params, x, act, activate_final=activate_final), apply(params, x),
+        rtol=1e-10, atol=1e-12)
+    factors = factors_of(params, x, act, sample_loss, key, activate_final=activate_final)
+
+    def losses(p):
+        out = sample_loss(apply(p, x), key)
+        return out.reshape(out.shape[0], -1)  # (N, K)
+
+    per_example = jax.jit(jax.jacrev(losses))(params)  # leaves (N, K, *param_shape)
+    paths = layer_paths(params)
+    assert len(paths) >= 2 and layer_paths(factors, marker="A") == paths
+    for p in paths:
+        gb = np.asarray(get(per_example, p)["bias"])  # (N, K, d_out)
+        gk = np.asarray(get(per_example, p)["kernel"])  # (N, K, d_in, d_out)
+        n, k = gb.shape[:2]
+        g = gb.reshape(n * k, -1)
+        g_ref = g.T @ g / (n * k)
+        a = np.einsum("mio,mo->mi", gk.reshape(n * k, *gk.shape[2:]), g) / np.sum(g**2, -1)[:, None]
+        np.testing.assert_allclose(np.einsum("mi,mo->mio", a, g), gk.reshape(n * k, *gk.shape[2:]),
+                                   atol=1e-10)  # rank-one structure
+        a_bar = np.concatenate([a, np.ones((n * k, 1))], -1)[::k]  # one row per example
+        a_ref = a_bar.T @ a_bar / n
+        fac = get(factors, p)
+        np.testing.assert_allclose(fac["G"], g_ref, rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(fac["A"], a_ref, rtol=1e-8, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# preconditioner against the dense block-diagonal reference
+
+
+def _policy_setup(seed=0, dtype=jnp.float64):
+    nets = ppo_networks.make_ppo_networks(4, 2, policy_hidden_layer_sizes=(5, 3),
+                                          activation=linen.swish)
+    k = jax.random.split(jax.random.PRNGKey(seed), 4)
+    params = jax.tree.map(lambda a: a.astype(dtype), nets.policy_network.init(k[0]))
+    x = jax.random.normal(k[1], (16, 4), dtype)
+    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(), k[2])
+    grads = random_like(k[3], params)
+    return params, factors, grads
+
+
+@pytest.mark.parametrize("damping_type", ["pi", "exact"])
+def test_three_layer_step_equals_dense_block_diagonal_solve(x64, damping_type):
+    params, factors, grads = _policy_setup()
+    lr, damping = 0.3, 1e-2
+    opt = optim.kfac(lr, damping=damping, damping_type=damping_type)
+    upd, _ = run(opt, grads, params, factors)
+    ref, _, _ = reference_step(params, grads, factors, damping, damping_type)
+    assert len(layer_paths(params)) == 3
+    assert rel(flat_update(upd, params), -lr * ref) < 1e-5
+
+
+def test_ema_of_factors(x64):
+    params, _, grads = _policy_setup()
+    f1 = random_factors(jax.random.PRNGKey(10), params)
+    f2 = random_factors(jax.random.PRNGKey(11), params)
+    tx = optim.scale_by_kfac(1e-2, ema_decay=0.9, inverse_update_period=1)
+    state = tx.init(params)
+    _, state = run(tx, grads, params, f1, state)
+    np.testing.assert_allclose(state.factors["params"]["hidden_1"]["A"],
+                               f1["params"]["hidden_1"]["A"], rtol=1e-12)  # first: as is
+    upd, state = run(tx, grads, params, f2, state)
+    ema = jax.tree.map(lambda a, b: 0.9 * a + 0.1 * b, f1, f2)
+    for p in layer_paths(params):
+        for name in ("A", "G"):
+            np.testing.assert_allclose(get(state.factors, p)[name], get(ema, p)[name],
+                                       rtol=1e-12)
+    ref, _, _ = reference_step(params, grads, ema, 1e-2, "pi")
+    assert rel(flat_update(upd, params), ref) < 1e-8
+    assert int(state.count) == 2
+
+
+def test_inverse_is_stale_between_updates(x64):
+    """inverse_update_period=3: updates 1 and 2 reuse the decomposition of update 0."""
+    params, _, grads = _policy_setup()
+    fs = [random_factors(jax.random.PRNGKey(20 + i), params) for i in range(4)]
+    tx = optim.scale_by_kfac(1e-2, ema_decay=0.0, inverse_update_period=3)
+    state = tx.init(params)
+    steps = []
+    for f in fs:
+        upd, state = run(tx, grads, params, f, state)
+        steps.append(flat_update(upd, params))
+    refs = [reference_step(params, grads, f, 1e-2, "pi")[0] for f in fs]
+    for i, j in [(0, 0), (1, 0), (2, 0), (3, 3)]:
+        assert rel(steps[i], refs[j]) < 1e-8, (i, j)
+    for i in (1, 2):
+        assert rel(steps[i], refs[i]) > 1e-3  # not the fresh factors
+    # the averaged factors themselves are current even while the decomposition is stale
+    np.testing.assert_allclose(state.factors["params"]["hidden_0"]["G"],
+                               fs[3]["params"]["hidden_0"]["G"], rtol=1e-12)
+
+
+def test_damping_scales_down_step_and_zero_factors_give_gradient_over_damping(x64):
+    params, factors, grads = _policy_setup()
+    g = flat_update(grads, params)
+    small = kfac_step(params, grads, factors, 1e-3, "pi")
+    large = kfac_step(params, grads, factors, 1e1, "pi")
+    assert np.linalg.norm(large) < np.linalg.norm(small)
+    zero = jax.tree.map(jnp.zeros_like, factors)
+    for damping_type in ("pi", "exact"):
+        step = kfac_step(params, grads, zero, 0.5, damping_type)
+        np.testing.assert_allclose(step, g / 0.5, rtol=1e-10)
+
+
+def test_kl_clip_bounds_quadratic_kl(x64):
+    params, factors, grads = _policy_setup()
+    lr, damping, delta = 0.5, 1e-2, 1e-3
+    opt = optim.kfac(lr, damping=damping, kl_clip=delta)
+    free = optim.kfac(lr, damping=damping)
+    ref, _, fhat = reference_step(params, grads, factors, damping, "pi")
+    # large gradient: clipped onto the KL ball
+    upd, _ = run(opt, grads, params, factors)
+    d = flat_update(upd, params)
+    kl = 0.5 * d @ fhat @ d
+    assert 0.5 * lr**2 * ref @ fhat @ ref > 10 * delta  # the unclipped step is outside
+    assert abs(kl - delta) < 1e-8 * delta
+    assert rel(d, -lr * ref) > 0.5 and rel(d / np.linalg.norm(d), -ref / np.linalg.norm(ref)) < 1e-8
+    # small gradient: untouched
+    tiny = jax.tree.map(lambda a: 1e-3 * a, grads)
+    u1, _ = run(opt, tiny, params, factors)
+    u2, _ = run(free, tiny, params, factors)
+    d1 = flat_update(u1, params)
+    assert 0.5 * d1 @ fhat @ d1 < delta
+    np.testing.assert_allclose(d1, flat_update(u2, params), rtol=1e-12)
+
+
+def test_norm_constraint_bounds_step_norm(x64):
+    params, factors, grads = _policy_setup()
+    opt = optim.kfac(0.5, damping=1e-2, norm_constraint=0.1)
+    upd, _ = run(opt, grads, params, factors)
+    norm = np.sqrt(sum(float(jnp.sum(x**2)) for x in jax.tree.leaves(upd)))
+    assert abs(norm - 0.1) < 1e-10
+    opt = optim.kfac(0.5, damping=1e-2, norm_constraint=1e6)
+    free = optim.kfac(0.5, damping=1e-2)
+    u1, _ = run(opt, grads, params, factors)
+    u2, _ = run(free, grads, params, factors)
+    np.testing.assert_allclose(flat_update(u1, params), flat_update(u2, params), rtol=1e-12)
+
+
+def test_parameters_without_factors_get_the_plain_gradient(x64):
+    params, factors, grads = _policy_setup()
+    params = {"params": {**params["params"], "std_param": {"value": jnp.ones(2)}}}
+    grads = {"params": {**grads["params"], "std_param": {"value": jnp.array([0.3, -2.0])}}}
+    partial = {"params": {k: v for k, v in factors["params"].items() if k != "hidden_1"}}
+    opt = optim.kfac(0.1, damping=1e-2)
+    upd, state = run(opt, grads, params, partial)
+    np.testing.assert_allclose(upd["params"]["std_param"]["value"], [-0.03, 0.2], rtol=1e-12)
+    np.testing.assert_allclose(upd["params"]["hidden_1"]["kernel"],
+                               -0.1 * grads["params"]["hidden_1"]["kernel"], rtol=1e-12)
+    assert rel(upd["params"]["hidden_0"]["kernel"],
+               -0.1 * grads["params"]["hidden_0"]["kernel"]) > 1e-2
+    assert float(jnp.abs(state[0].factors["params"]["hidden_1"]["A"]).max()) == 0.0
+
+
+def test_errors_without_or_with_unknown_factors():
+    params = {"params": {"hidden_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.zeros(3)}}}
+    opt = optim.kfac(0.1)
+    state = opt.init(params)
+    with pytest.raises(ValueError, match="kfac_factors"):
+        opt.update(params, state, params)
+    bad = {"params": {"hidden_9": {"A": jnp.eye(3), "G": jnp.eye(3)}}}
+    with pytest.raises(ValueError, match="not in the params"):
+        run(opt, params, params, bad, state)
+
+
+# ---------------------------------------------------------------------------------------------
+# jit, vmap, degenerate inputs
+
+
+def test_jit_vmap_over_seeds_matches_per_seed_updates():
+    nets = ppo_networks.make_ppo_networks(4, 2, policy_hidden_layer_sizes=(8, 8),
+                                          activation=linen.swish)
+    sample_loss = optim.tanh_normal_sample_loss()
+    opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2, kl_clip=1e-2)
+    x = jax.random.normal(jax.random.PRNGKey(0), (32, 4))
+
+    def step(params, state, key):
+        kf, kg = jax.random.split(key)
+        factors = optim.mlp_kfac_factors(params, x, linen.swish, sample_loss, kf)
+        grads = random_like(kg, params)
+        upd, state = opt.update(grads, state, params, kfac_factors=factors)
+        return optax.apply_updates(params, upd), state
+
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    params = jax.vmap(nets.policy_network.init)(keys)
+    state = jax.vmap(opt.init)(params)
+    vstep = jax.jit(jax.vmap(step))
+    p_v, s_v = params, state
+    for i in range(3):  # updates 0, 1 (stale), 2
+        p_v, s_v = vstep(p_v, s_v, jax.random.split(jax.random.PRNGKey(100 + i), 3))
+    jstep = jax.jit(step)
+    for s in range(3):
+        p = jax.tree.map(lambda a, s=s: a[s], params)
+        st = opt.init(p)
+        for i in range(3):
+            p, st = jstep(p, st, jax.random.split(jax.random.PRNGKey(100 + i), 3)[s])
+        p_s = jax.tree.map(lambda a, s=s: a[s], p_v)
+        for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(p_s), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    assert finite((p_v, s_v))
+
+
+@pytest.mark.parametrize("damping_type", ["pi", "exact"])
+def test_zero_and_tiny_gradients_and_zero_factors_are_finite(damping_type):
+    params, factors, _ = _policy_setup(dtype=jnp.float32)
+    opt = optim.kfac(0.3, damping=1e-3, kl_clip=1e-3, norm_constraint=1.0,
+                     damping_type=damping_type, momentum=0.9)
+    update = jax.jit(opt.update)
+    zeros = jax.tree.map(jnp.zeros_like, params)
+    zero_factors = jax.tree.map(jnp.zeros_like, factors)
+    for fac in (factors, zero_factors):
+        upd, state = update(zeros, opt.init(params), params, kfac_factors=fac)
+        assert all(np.abs(np.asarray(a)).max() == 0.0 for a in jax.tree.leaves(upd))
+        assert finite(state)
+        tiny = jax.tree.map(lambda a: jnp.full_like(a, 1e-30), params)
+        upd, state = update(tiny, state, params, kfac_factors=fac)
+        assert finite((upd, state))
+    # factors of a zero input (only the homogeneous coordinate of A is non-zero)
+    zero_x = factors_of(params, jnp.zeros((4, 4)), linen.swish,
+                        optim.tanh_normal_sample_loss(), jax.random.PRNGKey(0))
+    upd, _ = update(random_like(jax.random.PRNGKey(1), params), opt.init(params), params,
+                    kfac_factors=zero_x)
+    assert finite(upd)
+
+
+# ---------------------------------------------------------------------------------------------
+# optimisation
+
+
+def test_one_natural_gradient_step_solves_linear_least_squares(x64):
+    """For y ~ N(W̄ᵀā, I) the Fisher is the Hessian of the mean squared error, so one K-FAC
+    step with exact factors and unit learning rate lands on the least-squares solution."""
+    k = jax.random.split(jax.random.PRNGKey(7), 4)
+    mlp, params = single_layer(k[0], 3, 2)
+    x = jax.random.normal(k[1], (50, 3))
+    y = jax.random.normal(k[2], (50, 2))
+
+    def loss(p):
+        return 0.5 * jnp.mean(jnp.sum((mlp.apply(p, x) - y) ** 2, -1))
+
+    opt = optim.kfac(1.0, damping=1e-12, damping_type="exact")
+    factors = factors_of(params, x, linen.relu,
+                         optim.gaussian_regression_sample_loss(exact=True), k[3])
+    upd, _ = run(opt, jax.grad(loss)(params), params, factors)
+    new = optax.apply_updates(params, upd)
+    x1 = np.concatenate([np.asarray(x), np.ones((50, 1))], -1)
+    w_ls = np.linalg.lstsq(x1, np.asarray(y), rcond=None)[0]
+    np.testing.assert_allclose(stacked(new["params"]["hidden_0"]), w_ls, atol=1e-8)
+
+
+def test_kfac_fits_a_small_regression_mlp():
+    nets = ppo_networks.make_ppo_networks(2, 1, value_hidden_layer_sizes=(16,),
+                                          activation=linen.tanh)
+    x = jax.random.uniform(jax.random.PRNGKey(0), (128, 2), minval=-1, maxval=1)
+    y = jnp.sin(2 * x[:, 0]) * x[:, 1]
+    params = nets.value_network.init(jax.random.PRNGKey(1))
+    opt = optim.kfac(0.2, damping=1e-2, ema_decay=0.9, inverse_update_period=2)
+    sample_loss = optim.gaussian_regression_sample_loss()
+
+    def loss(p):
+        return 0.5 * jnp.mean((nets.value_network.apply(None, p, x) - y) ** 2)
+
+    @jax.jit
+    def step(p, s, key):
+        factors = optim.mlp_kfac_factors(p, x, linen.tanh, sample_loss, key)
+        upd, s = opt.update(jax.grad(loss)(p), s, p, kfac_factors=factors)
+        return optax.apply_updates(p, upd), s
+
+    state, l0 = opt.init(params), float(loss(params))
+    for i in range(40):
+        params, state = step(params, state, jax.random.PRNGKey(i))
+    assert float(loss(params)) < 0.05 * l0
+
+
+def test_with_extra_args_lets_other_optimizers_share_the_call_site():
+    params = {"w": jnp.arange(3.0)}
+    grads = {"w": jnp.array([1.0, -2.0, 0.5])}
+    bare = optax.scale_by_adam()
+    with pytest.raises(TypeError):
+        bare.update(grads, bare.init(params), params, kfac_factors={})
+    tx = optim.with_extra_args(bare)
+    u, _ = tx.update(grads, tx.init(params), params, kfac_factors={})
+    v, _ = bare.update(grads, bare.init(params), params)
+    np.testing.assert_allclose(u["w"], v["w"])
