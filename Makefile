@@ -17,8 +17,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $@
 
-train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n]
-	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS))
+train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [RESUME=1] [ARGS=...]
+	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(RESUME),--resume) $(ARGS)
 
 test: setup  ## the default (fast) test suite
 	$(PY) -m pytest

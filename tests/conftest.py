@@ -1,8 +1,22 @@
-"""Fixtures shared by the test modules."""
+"""Fixtures shared by the test modules, and a session-wide on-disk cache of compiled programs.
 
+Runs that rebuild a program already compiled in this session (a resumed training run, the
+subprocess of the kill -9 test) load it from the cache instead of recompiling.
+"""
+
+import os
+import tempfile
+
+import jax
 import pytest
 
-from textile_mjx import scene
+_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                               tempfile.mkdtemp(prefix="textile_mjx_xla_"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+from textile_mjx import scene  # noqa: E402  (after the cache is configured)
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""Command line: experiment validation, the honest 'not available' exit, viewer and picture."""
+"""Command line: experiment validation before compiling, viewer and picture."""
 
 import numpy as np
 import pytest
@@ -11,9 +11,25 @@ def test_twelve_experiments_are_named():
     assert {"ppo", "ea_sac", "em_sac", "em_td3"} <= set(cli.EXPERIMENTS)
 
 
-def test_train_says_not_available_and_fails(capsys):
-    assert cli.main(["train", "em_sac"]) == cli.NOT_AVAILABLE
-    assert "not available yet" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, names", [
+    (["train", "em_sac", "--set", "agent.learning_rate=-1"], ["learning_rate"]),
+    (["train", "ppo", "--set", "agent.num_envs=0"], ["num_envs"]),
+    (["train", "ppo", "--steps", "0"], ["total_steps"]),
+    (["train", "ppo", "--set", "agent.lr=1"], ["learning_rate", "num_envs"]),
+    (["train", "ppo", "--set", "env.nope=1"], ["collision_penalty"]),
+    (["train", "ppo", "--set", "foo=1"], ["section.key=value"]),
+])
+def test_bad_train_options_are_rejected_by_name(capsys, argv, names):
+    assert cli.main(argv) == cli.BAD_INPUT
+    err = capsys.readouterr().err
+    assert all(name in err for name in names)
+
+
+def test_unknown_flag_lists_the_valid_ones(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["train", "ppo", "--sedes", "2"])
+    err = capsys.readouterr().err
+    assert "--seeds" in err and "--resume" in err
 
 
 def test_unknown_experiment_lists_the_valid_ones(capsys):

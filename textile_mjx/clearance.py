@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from textile_mjx.precision import highest
 from textile_mjx.scene import Scene
 from textile_mjx.sdf import segment_annulus_distance, segment_box_distance
 
@@ -312,6 +313,7 @@ def _cast(x, dt):
     return jnp.asarray(x, dt if jnp.issubdtype(jnp.result_type(x), jnp.floating) else None)
 
 
+@highest
 def pair_distances(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> jax.Array:
     """Signed distances [m] of every (capsule, obstacle) pair of one configuration.
 
@@ -357,6 +359,7 @@ def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
     return out.at[ci, cm.spool_obstacle].set(d_spool)
 
 
+@highest
 def clearance(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> Clearance:
     """Clearance d_min [m] between the arm and the obstacles (Eq. 20's d_min), one configuration.
 

@@ -1,7 +1,9 @@
 """Command line: ``python -m textile_mjx {train,picture,view} ...``.
 
-``train`` validates the experiment name; the trainers are not part of the package yet, so it says
-so and exits with status 2 instead of pretending to train.
+``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
+:mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--set
+section.key=value`` overrides (sections agent, env, run), ``--resume`` the newest run. Every
+value is validated before anything compiles; errors name the valid choices.
 """
 
 from __future__ import annotations
@@ -10,25 +12,37 @@ import argparse
 import os
 import sys
 
+from textile_mjx.experiments import EXPERIMENTS
+
 __all__ = ["EXPERIMENTS", "main"]
 
-#: The paper's twelve experiments (Section 6.3): base, EA and EM variants of four algorithms.
-EXPERIMENTS = tuple(
-    f"{variant}{algo}" for variant in ("", "ea_", "em_") for algo in ("ppo", "sac", "ddpg", "td3")
-)
-NOT_AVAILABLE = 2
+BAD_INPUT = 1
 
 
 def _train(args: argparse.Namespace) -> int:
-    if args.exp not in EXPERIMENTS:
-        print(f"unknown experiment {args.exp!r}; valid: {', '.join(EXPERIMENTS)}", file=sys.stderr)
-        return 1
-    print(
-        f"training is not available yet: experiment {args.exp!r} is defined by the paper, but the "
-        "environment and trainers are not implemented in this version of textile_mjx.",
-        file=sys.stderr,
-    )
-    return NOT_AVAILABLE
+    from textile_mjx import experiments
+
+    overrides = {}
+    try:
+        overrides.update(experiments.parse_overrides(args.set))
+        if args.seeds is not None:
+            overrides["run.seeds"] = args.seeds
+        if args.steps is not None:
+            overrides["run.total_steps"] = args.steps
+        exp = experiments.load(args.exp, overrides)
+    except (KeyError, ValueError) as err:
+        message = err.args[0] if isinstance(err, KeyError) and err.args else err
+        print(f"error: {message}", file=sys.stderr)
+        return BAD_INPUT
+    from textile_mjx import train
+
+    try:
+        train.run(exp, runs_dir=args.runs_dir, resume=args.resume, run_id=args.run_id,
+                  progress=not args.no_progress)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    return 0
 
 
 def _picture(args: argparse.Namespace) -> int:
@@ -66,8 +80,15 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train one of the paper's experiments")
     train.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
-    train.add_argument("--seeds", type=int, default=1)
-    train.add_argument("--steps", type=int, default=None)
+    train.add_argument("--seeds", type=int, default=None, help="seeds trained together (vmap)")
+    train.add_argument("--steps", type=int, default=None, help="env steps per seed")
+    train.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                       help="override a config value (sections: agent, env, run)")
+    train.add_argument("--resume", action="store_true",
+                       help="continue the newest run (or --run-id) from its last checkpoint")
+    train.add_argument("--run-id", default=None, help="run directory name under runs/<exp>/")
+    train.add_argument("--runs-dir", default="runs", help="where runs are written")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
     pic = sub.add_parser("picture", help="offscreen render of the cell to a PNG")
     pic.add_argument("--out", default="docs/cell.png")

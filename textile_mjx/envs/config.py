@@ -7,9 +7,19 @@ live here, with their units; :func:`default_config` gives the values for the thr
 Base reward per step (all terms in "steps of progress", so a full 0.03 m step straight toward B
 earns about +1)::
 
-    r_base = progress_scale * (|TCP_{t-1} - B| - |TCP_t - B|)
+    r_base = progress_scale * (D(TCP_{t-1}) - D(TCP_t))
              + reach_bonus * success - collision_penalty * collision
              - limit_penalty * at_joint_limit - time_penalty
+
+    D(p) = sqrt(|p_xy - B_xy|^2 + (vertical_weight * (p_z - B_z))^2)
+
+The progress term is potential-based shaping (Ng et al. 1999) with potential -D. ``D`` weighs
+the height error by ``vertical_weight`` < 1: the spool is entered from above, so the greedy
+direction of the shaping is "over the spool first, then down", which keeps the tool above the
+gantry's cross beam (the Euclidean greedy line A->B goes through it). Success still uses the
+Euclidean distance. The collision and limit penalties are moderate (10, about a fifth of the
+progress an episode can collect): with penalties above the whole progress (50) PPO settled on
+hovering in front of the gantry, never risking the detour.
 
 EA (Eq. 13): ``r = r_base - alpha * S`` with ``S = sigmoid(k (||theta_t - theta_{t-1}|| - d))``
 (Eq. 12). EM (Eq. 25): ``r = r_EA - cost_scale * sum_i w_i * delta f_i`` with the per-step
@@ -76,10 +86,11 @@ class ReachConfig:
     joint_limit_margin: float = float(np.deg2rad(0.5))  # "at a joint limit" within this margin
     # base reward
     progress_scale: float = 1.0 / 0.03  # per metre of progress toward B
+    vertical_weight: float = 0.5  # weight of the height error in the progress distance D
     reach_bonus: float = 10.0
     collision_penalty: float = 10.0
-    limit_penalty: float = 5.0
-    time_penalty: float = 0.01
+    limit_penalty: float = 10.0
+    time_penalty: float = 0.05
     # EA (Eqs 12-13)
     alpha: float = 0.0
     stability_k: float = 20.0  # [1/rad]
@@ -101,6 +112,7 @@ class ReachConfig:
     # physics mode
     physics_substeps: int = 50  # mjx.step calls per env step (control_dt / model timestep)
     gravity_compensation: bool = True  # feed qfrc_bias forward, as an industrial servo does
+    physics_contacts: bool = False  # MJX contacts in physics mode (collision = clearance < 0)
 
     def __post_init__(self):
         _validate(self)
@@ -122,9 +134,9 @@ def _validate(cfg: ReachConfig) -> None:
         if not (isinstance(value, int) and value >= 1):
             raise InvalidConfigError(f"{name} must be an integer >= 1, got {value!r}")
     non_negative = ("start_noise", "reach_bonus", "collision_penalty", "limit_penalty",
-                    "time_penalty", "alpha", "cost_scale", "w_time", "w_energy", "w_safety",
-                    "w_smooth", "joint_limit_margin", "insertion_radius", "ik_posture_cost",
-                    "ik_lm_damping", "d_safe")
+                    "time_penalty", "vertical_weight", "alpha", "cost_scale", "w_time",
+                    "w_energy", "w_safety", "w_smooth", "joint_limit_margin", "insertion_radius",
+                    "ik_posture_cost", "ik_lm_damping", "d_safe")
     for name in non_negative:
         if not getattr(cfg, name) >= 0:
             raise InvalidConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")

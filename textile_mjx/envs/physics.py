@@ -6,6 +6,12 @@ bias forces ``qfrc_bias`` (gravity and Coriolis, from the previous substep) are 
 ``qfrc_applied``, as an industrial servo drive does. The mjx Model is closed over, never passed as
 a jit argument.
 
+Contacts are off by default (``physics_contacts=False``): any contact ends the episode (the
+clearance model, not MJX's contact list, decides collisions: MJX 3.17 gives no distance for
+separated capsule-box pairs), so contact forces never act on an episode that goes on, and
+skipping MJX's collision detection is most of the cost of ``mjx.step``. With
+``physics_contacts=True`` the arm's capsules collide with the cell as in the MJCF.
+
 Example:
     >>> import jax
     >>> from textile_mjx import envs
@@ -40,7 +46,11 @@ class Physics:
                 f"control_dt = {cfg.control_dt} s"
             )
         self._mjx = mjx
-        self.model = cell.mjx_model
+        model = cell.mjx_model
+        if not cfg.physics_contacts:
+            model = model.replace(opt=model.opt.replace(
+                disableflags=model.opt.disableflags | mjx.DisableBit.CONTACT))
+        self.model = model
         self.substeps = cfg.physics_substeps
         self.gravity_compensation = cfg.gravity_compensation
         self._qpos_adr = np.asarray(cell.ids.arm_qpos)

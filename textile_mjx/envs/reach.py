@@ -214,14 +214,14 @@ class ReachEnv(Env):
         cfg, info = self.cfg, state.info
         b, q_prev = info["target"], info["qpos"]
         dist, success, collision, at_limit = self._flags(q, frame, b)
-        dist_prev = jnp.linalg.norm(info["tcp"] - b)
+        d_prev, d_now = (reward.progress_distance(cfg, p, b) for p in (info["tcp"], frame.tcp))
         # Eq 14 with the step's speed at Table 2's limits: f1 increment = its execution time
         step_time = jnp.max(jnp.abs(q - q_prev) / jnp.asarray(self.cell.task.max_joint_speed))
         speed = jnp.linalg.norm(frame.tcp - info["tcp"]) / jnp.maximum(step_time, 1e-6)
         carry, inc = costs.step_costs(info["carry"], frame.tcp, q, speed, cfg.control_dt,
                                       frame.d_cost, self.safety)
         s = costs.stability(q_prev, q, cfg.stability_k, cfg.stability_d)
-        r_base = reward.base_reward(cfg, dist_prev, dist, success, collision, at_limit)
+        r_base = reward.base_reward(cfg, d_prev, d_now, success, collision, at_limit)
         r = reward.total_reward(cfg, r_base, s, inc)
         elapsed = info["elapsed"] + 1
         terminal = success | collision | at_limit

@@ -9,7 +9,7 @@ Example:
     >>> r = reward.base_reward(cfg, dist_prev=0.50, dist=0.47, success=False,
     ...                        collision=False, at_limit=False)
     >>> round(float(r), 4)
-    0.99
+    0.95
 """
 
 from __future__ import annotations
@@ -21,15 +21,22 @@ from textile_mjx import costs
 from textile_mjx.costs import PathCosts
 from textile_mjx.envs.config import ReachConfig
 
-__all__ = ["base_reward", "em_penalty", "total_reward"]
+__all__ = ["base_reward", "em_penalty", "progress_distance", "total_reward"]
+
+
+def progress_distance(cfg: ReachConfig, tcp, b) -> jax.Array:
+    """``D = sqrt(|tcp_xy - b_xy|^2 + (vertical_weight (tcp_z - b_z))^2)`` [m] (see config)."""
+    d = tcp - b
+    return jnp.sqrt(jnp.sum(d[..., :2] ** 2, -1) + (cfg.vertical_weight * d[..., 2]) ** 2)
 
 
 def base_reward(cfg: ReachConfig, dist_prev, dist, success, collision, at_limit) -> jax.Array:
     """Base reward: progress toward B, reach bonus, collision/limit penalties, time penalty.
 
     Args:
-        cfg: the task config (scales). dist_prev, dist: TCP-B distances before and after the
-            step [m]. success, collision, at_limit: the step's flags (bool).
+        cfg: the task config (scales). dist_prev, dist: progress distances D (see
+            :func:`progress_distance`) before and after the step [m]. success, collision,
+            at_limit: the step's flags (bool).
     """
     return (
         cfg.progress_scale * (dist_prev - dist)

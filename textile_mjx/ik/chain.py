@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from textile_mjx.ik.lie import Pose, mat_to_quat
+from textile_mjx.precision import highest
 
 __all__ = ["Chain", "ChainError", "LinkFrames", "build_chain", "chain_kinematics", "link_frames"]
 
@@ -150,6 +151,7 @@ def build_chain(model: mujoco.MjModel, site_id: int) -> Chain:
     )
 
 
+@highest
 def chain_kinematics(chain: Chain, q: jax.Array) -> tuple[Pose, jax.Array]:
     """Site pose and world-aligned geometric Jacobian at joint angles ``q``.
 
@@ -179,6 +181,7 @@ class LinkFrames(NamedTuple):
     site_pos: jax.Array  # (3,) the end site's position [m]
 
 
+@highest
 def link_frames(chain: Chain, q: jax.Array) -> LinkFrames:
     """World frames of the chain's joint bodies, hinge axes/anchors and the end site at ``q`` (n,).
 

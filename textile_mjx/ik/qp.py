@@ -34,6 +34,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from textile_mjx.precision import highest
+
 __all__ = ["DEFAULT_ITERATIONS", "QPSolution", "cholesky_solve", "masked_solve", "solve_box_qp"]
 
 #: Active-set steps; 6-joint IK problems need at most a few (see tests/test_ik_qp.py).
@@ -150,6 +152,7 @@ def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
     return stat & sign & feas
 
 
+@highest
 def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QPSolution:
     """Solve ``min 1/2 x^T h x + c^T x`` s.t. ``lower <= x <= upper`` (see the module docstring).
 

@@ -40,6 +40,7 @@ from textile_mjx.ik import tasks as tk
 from textile_mjx.ik.kinematics import KinematicsFn, make_kinematics
 from textile_mjx.ik.lie import Pose, axis_angle_quat, mat_to_quat, quat_mul, so3_log
 from textile_mjx.ik.qp import DEFAULT_ITERATIONS, QPSolution, solve_box_qp
+from textile_mjx.precision import highest
 
 __all__ = [
     "IKSpec",
@@ -132,6 +133,7 @@ def build_qp(kin: KinematicsFn, spec: IKSpec, q, target: Pose, posture_target, d
     return obj, bounds, feasible
 
 
+@highest
 def solve_ik_qp(
     kin, spec, q, target, posture_target, dt
 ) -> tuple[jax.Array, QPSolution, jax.Array]:
@@ -141,6 +143,7 @@ def solve_ik_qp(
     return sol.x / dt, sol, feasible
 
 
+@highest
 def solve_ik(kin: KinematicsFn, spec: IKSpec, q, target: Pose, posture_target, dt) -> jax.Array:
     """Joint velocity (n,) [rad/s] of one differential IK step (mink's ``solve_ik``).
 
@@ -193,6 +196,7 @@ class ReachResult(NamedTuple):
     feasible: jax.Array
 
 
+@highest
 def solve_to_target(
     kin: KinematicsFn,
     spec: IKSpec,
@@ -224,6 +228,7 @@ def solve_to_target(
     return ReachResult(qf, pe, oe, (pe <= pos_tol) & (oe <= rot_tol) & finite, finite, conv, feas)
 
 
+@highest
 def solve_from_seeds(
     kin: KinematicsFn,
     spec: IKSpec,

@@ -1,0 +1,161 @@
+"""The runner and the twelve experiments: smoke runs, checkpoints, resume after kill -9.
+
+Sizes are tiny (a few envs, one hidden layer of 16) so each experiment compiles quickly; the
+compiled programs are cached on disk for the session (``conftest``), so the runs that rebuild
+the same program (resume, the uninterrupted reference) skip XLA's compile.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from textile_mjx import experiments, train
+
+_OFF_POLICY = {"agent.num_envs": 4, "agent.batch_size": 8, "agent.grad_updates_per_step": 2,
+               "agent.replay_size": 256, "agent.min_replay_size": 8,
+               "agent.hidden_sizes": (16,), "agent.updates_per_call": 2}
+TINY = {
+    "ppo": {"agent.num_envs": 4, "agent.unroll_length": 4, "agent.batch_size": 8,
+            "agent.num_epochs": 1, "agent.policy_hidden_sizes": (16,),
+            "agent.value_hidden_sizes": (16,)},
+    "sac": _OFF_POLICY, "ddpg": _OFF_POLICY, "td3": _OFF_POLICY,
+}
+
+
+def _tiny(name: str, updates: int, **run) -> experiments.Experiment:
+    algo = name.split("_")[-1]
+    probe = experiments.load(name, TINY[algo])
+    from textile_mjx import agents
+
+    per_update = agents.make_trainer(algo, probe.make_env(), probe.agent).env_steps_per_update
+    overrides = {**TINY[algo], "run.total_steps": updates * per_update, "run.eval_episodes": 0,
+                 "run.checkpoint_every": 1, "env.episode_length": 12, "run.seeds": 2}
+    overrides.update({f"run.{k}": v for k, v in run.items()})
+    return experiments.load(name, overrides)
+
+
+def _rows(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def _leaves_equal(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b),
+                               strict=True))
+
+
+def test_every_experiment_file_loads_with_its_table3_values():
+    table3 = {"ppo": (3e-4, 64), "sac": (3e-4, 256), "ddpg": (1e-3, 100), "td3": (1e-3, 100)}
+    for name in experiments.EXPERIMENTS:
+        exp = experiments.load(name)
+        algo = name.split("_")[-1]
+        assert exp.algorithm == algo
+        assert exp.env == {"": "reach", "ea": "reach_ea", "em": "reach_em"}[
+            name[:-len(algo)].rstrip("_")]
+        assert (exp.agent.learning_rate, exp.agent.batch_size) == table3[algo]
+        assert exp.agent.gamma == 0.99
+    assert experiments.load("ppo").agent.num_envs * experiments.load("ppo").agent.unroll_length \
+        == 2048
+
+
+def test_bad_values_are_rejected_before_compiling():
+    from textile_mjx.agents import AgentConfigError
+
+    with pytest.raises(AgentConfigError, match="learning_rate"):
+        experiments.load("sac", {"agent.learning_rate": -3e-4})
+    with pytest.raises(AgentConfigError, match="num_envs"):
+        experiments.load("td3", {"agent.num_envs": 0})
+    with pytest.raises(experiments.ExperimentError, match="valid"):
+        experiments.load("ppo", {"agent.learnin_rate": 1e-3})
+    with pytest.raises(experiments.UnknownExperimentError, match="em_sac"):
+        experiments.load("em_sacc")
+
+
+@pytest.mark.parametrize("name", experiments.EXPERIMENTS)
+def test_experiment_smoke_run_checkpoints_and_restores_bit_identically(name, tmp_path):
+    exp = _tiny(name, updates=2)
+    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
+    rows = _rows(result.run_dir)
+    assert [r["update"] for r in rows] == [1, 2]
+    losses = [k for k in rows[-1] if k.endswith("loss")]
+    assert losses and all(np.isfinite(rows[-1][k]) for k in losses)
+    manager = train._checkpointer(result.run_dir)
+    assert manager.latest_step() == 2
+    restored = train._restore(manager, 2, result.state)
+    assert _leaves_equal(restored, result.state)
+    # two seeds train different parameters
+    from textile_mjx import agents
+
+    trainer = agents.make_trainer(exp.algorithm, exp.make_env(), exp.agent)
+    params = jax.tree_util.tree_leaves(trainer.policy_params(result.state)[1])
+    assert any(not np.array_equal(np.asarray(p)[0], np.asarray(p)[1]) for p in params)
+
+
+def test_resume_continues_to_the_same_parameters_as_an_uninterrupted_run(tmp_path):
+    full = train.run(_tiny("ea_ppo", updates=4), runs_dir=tmp_path / "a", progress=False,
+                     log=lambda *_: None)
+    part = train.run(_tiny("ea_ppo", updates=2), runs_dir=tmp_path / "b", progress=False,
+                     log=lambda *_: None)
+    resumed = train.run(_tiny("ea_ppo", updates=4), runs_dir=tmp_path / "b", resume=True,
+                        progress=False, log=lambda *_: None)
+    assert resumed.run_dir == part.run_dir
+    assert [r["update"] for r in _rows(resumed.run_dir)] == [1, 2, 3, 4]
+    assert _leaves_equal(resumed.state, full.state)
+
+
+def test_policy_is_saved_and_loads(tmp_path):
+    result = train.run(_tiny("ppo", updates=1, eval_episodes=2), runs_dir=tmp_path,
+                       progress=False, log=lambda *_: None)
+    assert set(result.final_eval) >= {"success", "collision", "path_length_success"}
+    from textile_mjx import load_policy
+
+    policy = load_policy(result.run_dir, seed_index=1)
+    state = policy.env.jit_reset(jax.random.PRNGKey(0))
+    action = np.asarray(policy(state.obs))
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+    batch = np.asarray(policy(np.stack([state.obs, state.obs])))
+    np.testing.assert_allclose(batch[0], action, atol=1e-6)
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path)
+
+
+def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
+    """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once."""
+    overrides = ["agent.num_envs=16", "agent.unroll_length=16", "agent.batch_size=64",
+                 "agent.policy_hidden_sizes=(16,)", "agent.value_hidden_sizes=(16,)",
+                 "run.checkpoint_every=3", "run.eval_episodes=0", "env.episode_length=12"]
+    updates = 40
+    args = [sys.executable, "-m", "textile_mjx", "train", "ppo", "--steps", str(updates * 256),
+            "--runs-dir", str(tmp_path), "--run-id", "r", "--no-progress"]
+    for item in overrides:
+        args += ["--set", item]
+    run_dir = tmp_path / "ppo" / "r"
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ})
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        ckpts = [p for p in (run_dir / "checkpoints").glob("[0-9]*")] if run_dir.exists() else []
+        if ckpts:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    seen = [r["update"] for r in _rows(run_dir)] if (run_dir / "metrics.jsonl").exists() else []
+    assert seen and seen[-1] < updates
+    exp = experiments.load("ppo", {**experiments.parse_overrides(overrides),
+                                   "run.total_steps": updates * 256})
+    resumed = train.run(exp, runs_dir=tmp_path, resume=True, run_id="r", progress=False,
+                        log=lambda *_: None)
+    assert [r["update"] for r in _rows(run_dir)] == list(range(1, updates + 1))
+    assert resumed.updates == updates

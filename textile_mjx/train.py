@@ -1,0 +1,321 @@
+"""The training runner: seeds in one program, evaluation, metrics, checkpoints, resume, policy.
+
+``run(exp)`` trains ``exp.run.seeds`` seeds of one experiment at once (``jax.vmap`` of the
+trainer's ``init`` and ``update``, compiled once), and writes under
+``runs/<experiment>/<run-id>/``:
+
+    experiment.json   the validated experiment (algorithm, env, all three configs)
+    metrics.jsonl     one line per logged update: update, env_steps (per seed), wall time, the
+                      training metrics (mean over seeds, and ``success_per_seed``), and the
+                      held-out evaluation (``eval/...``) on evaluation updates
+    events.*          the same scalars as TensorBoard events
+    checkpoints/      orbax checkpoints of the whole training state every ``checkpoint_every``
+                      updates (the last 3 kept) and at the end
+    policy/           the final policy of every seed (normalizer + policy params) and what is
+                      needed to rebuild it: :func:`load_policy`
+
+Resume (``resume=True``) continues the newest run of the experiment (or ``run_id``) from its
+latest checkpoint; metrics lines written after that checkpoint are dropped first, so the file
+has neither gaps nor duplicates after a ``kill -9``. Training is deterministic given the seed,
+so a resumed run reproduces the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from textile_mjx import agents, experiments
+from textile_mjx.agents import common
+
+__all__ = ["LoadedPolicy", "RunResult", "load_policy", "run"]
+
+RUNS_DIR = Path("runs")
+
+
+class RunResult(NamedTuple):
+    """What :func:`run` returns: where the files are and the final evaluation."""
+
+    run_dir: Path
+    updates: int
+    env_steps: int  # per seed
+    final_eval: dict  # eval metric -> list over seeds
+    wall_s: float
+    state: Any = None  # the final training state (all seeds)
+
+
+def _new_run_id(exp_dir: Path) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_id, i = stamp, 1
+    while (exp_dir / run_id).exists():
+        i += 1
+        run_id = f"{stamp}-{i}"
+    return run_id
+
+
+def _latest_run(exp_dir: Path) -> Path | None:
+    runs = sorted(p for p in exp_dir.glob("*") if (p / "checkpoints").exists())
+    return runs[-1] if runs else None
+
+
+def _to_py(tree) -> Any:
+    return jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), tree)
+
+
+def _mean_finite(x) -> float:
+    return float(np.mean(np.asarray(x)))
+
+
+class _Metrics:
+    """``metrics.jsonl`` + TensorBoard, truncated to a checkpoint on resume."""
+
+    def __init__(self, run_dir: Path, keep_through: int | None):
+        self.path = run_dir / "metrics.jsonl"
+        if keep_through is not None and self.path.exists():
+            kept = []
+            for line in self.path.read_text().splitlines():
+                try:
+                    row = json.loads(line)
+                except json.JSONDecodeError:  # a line cut short by a kill
+                    continue
+                if row["update"] <= keep_through:
+                    kept.append(line)
+            self.path.write_text("".join(ln + "\n" for ln in kept))
+        self.fh = open(self.path, "a")
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(run_dir))
+        except ImportError:  # pragma: no cover - tensorboardX ships with brax
+            self.tb = None
+
+    def write(self, row: dict):
+        self.fh.write(json.dumps(row) + "\n")
+        if self.tb is not None:
+            for key, value in row.items():
+                if isinstance(value, (int, float)) and key not in ("update", "env_steps"):
+                    self.tb.add_scalar(key, value, row["env_steps"])
+
+    def flush(self):
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        if self.tb is not None:
+            self.tb.flush()
+
+    def close(self):
+        self.flush()
+        self.fh.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _checkpointer(run_dir: Path):
+    import orbax.checkpoint as ocp
+
+    return ocp.CheckpointManager(
+        (run_dir / "checkpoints").resolve(),
+        options=ocp.CheckpointManagerOptions(max_to_keep=3, create=True))
+
+
+def _save(manager, update: int, state) -> None:
+    import orbax.checkpoint as ocp
+
+    manager.save(update, args=ocp.args.StandardSave(state), force=True)
+    manager.wait_until_finished()
+
+
+def _restore(manager, update: int, like):
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, like)
+    return manager.restore(update, args=ocp.args.StandardRestore(abstract))
+
+
+def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bool = False,
+        run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
+    """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
+    t0 = time.time()
+    cfg = exp.run
+    env = exp.make_env()
+    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
+    steps_per_update = trainer.env_steps_per_update
+    n_updates = max(1, math.ceil(cfg.total_steps / steps_per_update))
+
+    exp_dir = Path(runs_dir) / exp.name
+    if resume:
+        run_dir = exp_dir / run_id if run_id else _latest_run(exp_dir)
+        if run_dir is None or not (run_dir / "checkpoints").exists():
+            raise FileNotFoundError(f"nothing to resume under {exp_dir}"
+                                    + (f" (run {run_id})" if run_id else ""))
+    else:
+        run_dir = exp_dir / (run_id or _new_run_id(exp_dir))
+        run_dir.mkdir(parents=True, exist_ok=False)
+        (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+
+    keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
+    init = jax.jit(jax.vmap(trainer.init))
+    update = jax.jit(jax.vmap(trainer.update))
+    targets = common.held_out_targets(env, max(cfg.eval_episodes, 1))
+
+    def eval_one(params, key):
+        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
+
+    evaluate = jax.jit(jax.vmap(eval_one))
+    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+
+    state = init(keys)
+    manager = _checkpointer(run_dir)
+    start = 0
+    if resume:
+        latest = manager.latest_step()
+        if latest is None:
+            raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
+        state = _restore(manager, latest, state)
+        start = latest
+        log(f"resuming {run_dir} from update {start}")
+    metrics_log = _Metrics(run_dir, keep_through=start if resume else None)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_updates, initial=start, desc=exp.name, unit="upd",
+                   file=sys.stderr, dynamic_ncols=True)
+    last_eval: dict = {}
+    for u in range(start + 1, n_updates + 1):
+        state, m = update(state)
+        row = None
+        if u % cfg.log_every == 0 or u == n_updates:
+            m = jax.device_get(m)
+            row = {"update": u, "env_steps": u * steps_per_update,
+                   "wall_s": round(time.time() - t0, 3)}
+            row.update({k: _mean_finite(v) for k, v in m.items() if k != "env_steps"})
+            row["success_per_seed"] = np.asarray(m["success"]).tolist()
+        if cfg.eval_episodes and (u % cfg.eval_every == 0 or u == n_updates):
+            ev = jax.device_get(evaluate(trainer.policy_params(state), eval_keys))
+            last_eval = {k: np.asarray(v).tolist() for k, v in ev.items()}
+            row = row or {"update": u, "env_steps": u * steps_per_update,
+                          "wall_s": round(time.time() - t0, 3)}
+            row.update({f"eval/{k}": _mean_finite(v) for k, v in ev.items()})
+            row["eval/success_per_seed"] = last_eval["success"]
+        if row is not None:
+            metrics_log.write(row)
+            if bar is not None:
+                bar.set_postfix(reward=f"{row.get('step_reward', float('nan')):.3f}",
+                                success=f"{row.get('success', float('nan')):.2f}",
+                                eval=f"{row.get('eval/success', float('nan')):.2f}"
+                                if "eval/success" in row else "-")
+        if bar is not None:
+            bar.update(1)
+        if u % cfg.checkpoint_every == 0 or u == n_updates:
+            metrics_log.flush()
+            _save(manager, u, state)
+    if bar is not None:
+        bar.close()
+    metrics_log.close()
+    save_policy(run_dir / "policy", exp, trainer.policy_params(state))
+    result = RunResult(run_dir, n_updates, n_updates * steps_per_update, last_eval,
+                       time.time() - t0, state)
+    log(summary(exp, result))
+    return result
+
+
+def summary(exp: experiments.Experiment, result: RunResult) -> str:
+    """A few lines: held-out success and path length per seed, and where the files are."""
+    ev = result.final_eval
+    lines = [f"{exp.name}: {result.updates} updates, {result.env_steps:,} env steps per seed, "
+             f"{result.wall_s:.0f} s"]
+    if ev:
+        succ = ", ".join(f"{s:.2f}" for s in ev["success"])
+        coll = ", ".join(f"{s:.2f}" for s in ev["collision"])
+        path = ", ".join(f"{s:.3f}" for s in ev["path_length_success"])
+        lines.append(f"  held-out success per seed: {succ} (mean {np.mean(ev['success']):.2f}); "
+                     f"collision: {coll}")
+        lines.append(f"  path length of successful episodes [m]: {path}")
+    lines.append(f"  files: {result.run_dir} (metrics.jsonl, TensorBoard events, checkpoints/, "
+                 "policy/)")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- policies
+def save_policy(path: Path, exp: experiments.Experiment, params) -> Path:
+    """Write the policy params of every seed and the experiment that defines the networks."""
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    with ocp.StandardCheckpointer() as ckpt:
+        ckpt.save(path / "params", params, force=True)
+    return path
+
+
+class LoadedPolicy(NamedTuple):
+    """A trained policy: ``act(obs) -> action`` (deterministic; batched obs fine)."""
+
+    experiment: experiments.Experiment
+    env: Any
+    params: Any  # (normalizer, policy) params of the chosen seed
+    act: Any
+
+    def __call__(self, obs):
+        return self.act(obs)
+
+
+def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
+    """Load ``runs/<exp>/<run-id>/policy`` (or the run directory itself).
+
+    Example::
+
+        policy = textile_mjx.load_policy("runs/em_sac/20261214-101500")
+        env = policy.env
+        state = env.jit_reset(jax.random.PRNGKey(0))
+        action = policy(state.obs)
+    """
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    if (path / "policy").is_dir():
+        path = path / "policy"
+    spec_file = path / "experiment.json"
+    if not spec_file.exists():
+        raise FileNotFoundError(f"{path} holds no saved policy (experiment.json missing)")
+    spec = json.loads(spec_file.read_text())
+    agent_cls = agents.config_class(spec["algorithm"])
+    agent_cfg = agent_cls(**{k: tuple(v) if isinstance(v, list) else v
+                             for k, v in spec["agent"].items()})
+    run_cfg = experiments.RunConfig(**spec["run"])
+    exp = experiments.Experiment(spec["name"], spec["description"], spec["algorithm"],
+                                 spec["env"], spec["env_overrides"], agent_cfg, run_cfg)
+    env = exp.make_env()
+    trainer = agents.make_trainer(exp.algorithm, env, agent_cfg)
+    like = jax.eval_shape(jax.vmap(trainer.init),
+                          jax.random.split(jax.random.PRNGKey(0), run_cfg.seeds))
+    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct,
+                                      trainer.policy_params(like))
+    with ocp.StandardCheckpointer() as ckpt:
+        params = ckpt.restore(path / "params", abstract)
+    if not 0 <= seed_index < run_cfg.seeds:
+        raise IndexError(f"seed_index {seed_index} out of range: the run has {run_cfg.seeds}")
+    params = jax.tree_util.tree_map(lambda x: x[seed_index], params)
+    policy = trainer.make_policy(params, deterministic=True)
+    key = jax.random.PRNGKey(0)
+
+    @jax.jit
+    def act(obs):
+        obs = jnp.asarray(obs, jnp.float32)
+        if obs.ndim == 1:
+            return policy(obs, key)
+        return jax.vmap(lambda o: policy(o, key))(obs)
+
+    return LoadedPolicy(exp, env, params, act)
+
