@@ -5,6 +5,8 @@ gradients, Gauss-Hermite quadrature over brax's ``log_prob`` for the output Fish
 Kronecker products, never from the functions under test.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +19,15 @@ from flax import linen
 
 from textile_mjx import optim
 
+# one object per sample loss and network, so that jitted functions are compiled once per shape
+TANH = optim.tanh_normal_sample_loss()
+TANH_EXACT = optim.tanh_normal_sample_loss(exact=True)
+REG = optim.gaussian_regression_sample_loss()
+REG_EXACT = optim.gaussian_regression_sample_loss(exact=True)
+POLICY = ppo_networks.make_ppo_networks(4, 2, policy_hidden_layer_sizes=(5, 3),
+                                        activation=linen.swish)
+policy_init = jax.jit(POLICY.policy_network.init)
+
 
 @pytest.fixture
 def x64():
@@ -24,15 +35,16 @@ def x64():
         yield
 
 
-# jitted entry points: op-by-op execution would compile every primitive shape separately
+# jitted factors (op by op they would be slow), compiled once per shape and sample loss
 factors_of = jax.jit(optim.mlp_kfac_factors, static_argnums=(2, 3),
                      static_argnames=("activate_final",))
 
 
 def run(opt, grads, params, factors, state=None):
-    """One jitted ``opt.update`` (from a fresh state unless given)."""
-    state = jax.jit(opt.init)(params) if state is None else state
-    return jax.jit(opt.update)(grads, state, params, kfac_factors=factors)
+    """One ``opt.update`` (from a fresh state unless given), op by op: the op compilations
+    are shared between optimisers of different settings, a jitted update would not be."""
+    state = opt.init(params) if state is None else state
+    return opt.update(grads, state, params, kfac_factors=factors)
 
 
 def finite(tree):
@@ -134,24 +146,32 @@ def random_like(key, tree, scale=1.0):
 # dense Fisher of one brax dense layer
 
 
-def single_layer(key, d_in, d_out):
+@functools.cache
+def single_layer_fns(d_in, d_out):
+    """Jitted (init, apply, Jacobian of the output w.r.t. row-major vec([kernel; bias]))."""
     mlp = networks.MLP(layer_sizes=[d_out])
-    params = f64(mlp.init(key, jnp.zeros((1, d_in))))
-    return mlp, params
+
+    def jac(wflat, x):
+        def out_of(wflat):
+            w = wflat.reshape(d_in + 1, d_out)
+            return mlp.apply({"params": {"hidden_0": {"kernel": w[:-1], "bias": w[-1]}}}, x)
+
+        return jax.jacobian(out_of)(wflat)
+
+    return jax.jit(mlp.init), jax.jit(mlp.apply), jax.jit(jac)
 
 
-def dense_fisher_single_layer(mlp, params, x, output_fisher):
+def single_layer(key, d_in, d_out):
+    init, apply, _ = single_layer_fns(d_in, d_out)
+    return apply, f64(init(key, jnp.zeros((1, d_in))))
+
+
+def dense_fisher_single_layer(params, x, output_fisher):
     """mean_n J_nᵀ F_out(o_n) J_n over vec(W) in row-major order, J_n = do_n/dvec(W)."""
     layer = params["params"]["hidden_0"]
-    d_in1, d_out = layer["kernel"].shape[0] + 1, layer["kernel"].shape[1]
-
-    def out_of(wflat):
-        w = wflat.reshape(d_in1, d_out)
-        return mlp.apply({"params": {"hidden_0": {"kernel": w[:-1], "bias": w[-1]}}}, x)
-
-    w0 = jnp.asarray(stacked(layer)).ravel()
-    jac = np.asarray(jax.jit(jax.jacobian(out_of))(w0))  # (N, d_out, P)
-    fo = output_fisher(np.asarray(mlp.apply(params, x)))  # (N, d_out, d_out)
+    _, apply, jac_fn = single_layer_fns(*layer["kernel"].shape)
+    jac = np.asarray(jac_fn(jnp.asarray(stacked(layer)).ravel(), x))  # (N, d_out, P)
+    fo = output_fisher(np.asarray(apply(params, x)))  # (N, d_out, d_out)
     return np.einsum("nop,noq,nqr->pr", jac, fo, jac) / x.shape[0]
 
 
@@ -162,6 +182,11 @@ def tanh_normal_output_fisher(out, nodes=6):
     log-det term.  The score is polynomial of degree <= 2 in the standard normal z, so the
     quadrature with 6 nodes per axis is exact.
     """
+    return np.asarray(_tanh_normal_output_fisher(jnp.asarray(out), nodes))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _tanh_normal_output_fisher(out, nodes):
     m = out.shape[-1] // 2
     dist = distribution.NormalTanhDistribution(event_size=m)
     z1, w1 = np.polynomial.hermite_e.hermegauss(nodes)
@@ -180,7 +205,7 @@ def tanh_normal_output_fisher(out, nodes=6):
         s = jax.vmap(score)(jnp.asarray(grid))  # (Q, 2m)
         return jnp.einsum("q,qi,qj->ij", jnp.asarray(wts), s, s)
 
-    return np.asarray(jax.jit(jax.vmap(fisher_one))(jnp.asarray(out)))
+    return jax.vmap(fisher_one)(out)
 
 
 def kfac_step(params, grads, factors, damping, damping_type):
@@ -198,12 +223,12 @@ def test_single_layer_linear_gaussian_step_is_natural_gradient(x64):
     (``exact=True``) the K-FAC step is F⁻¹g.  The dense F is built from flax Jacobians.
     """
     k = jax.random.split(jax.random.PRNGKey(0), 3)
-    mlp, params = single_layer(k[0], 4, 3)
+    apply, params = single_layer(k[0], 4, 3)
     x = jax.random.normal(k[1], (40, 4))
-    fisher = dense_fisher_single_layer(mlp, params, x, lambda o: np.broadcast_to(
+    fisher = dense_fisher_single_layer(params, x, lambda o: np.broadcast_to(
         np.eye(o.shape[-1]), (*o.shape, o.shape[-1])))
     factors = factors_of(params, x, linen.relu,
-                         optim.gaussian_regression_sample_loss(exact=True), k[2])
+                         REG_EXACT, k[2])
     grads = random_like(k[2], params)
     g = flat_update(grads, params)
     for damping_type in ("exact", "pi"):
@@ -214,13 +239,13 @@ def test_single_layer_linear_gaussian_step_is_natural_gradient(x64):
 
 
 def tanh_policy_layer(key, scale_kernel_zero):
-    mlp, params = single_layer(key, 3, 4)  # 2 actions: concat(loc, raw_scale)
+    _, params = single_layer(key, 3, 4)  # 2 actions: concat(loc, raw_scale)
     layer = dict(params["params"]["hidden_0"])
     kb = jax.random.split(key)[1]
     layer["bias"] = jax.random.normal(kb, (4,))
     if scale_kernel_zero:
         layer["kernel"] = layer["kernel"].at[:, 2:].set(0.0)
-    return mlp, {"params": {"hidden_0": layer}}
+    return {"params": {"hidden_0": layer}}
 
 
 def test_single_layer_tanh_normal_step_is_natural_gradient(x64):
@@ -232,10 +257,10 @@ def test_single_layer_tanh_normal_step_is_natural_gradient(x64):
     F = E[āāᵀ] ⊗ F_out exactly.  F_out comes from quadrature over brax's log_prob.
     """
     k = jax.random.split(jax.random.PRNGKey(1), 3)
-    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=True)
+    params = tanh_policy_layer(k[0], scale_kernel_zero=True)
     x = jax.random.normal(k[1], (30, 3))
-    fisher = dense_fisher_single_layer(mlp, params, x, tanh_normal_output_fisher)
-    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    fisher = dense_fisher_single_layer(params, x, tanh_normal_output_fisher)
+    factors = factors_of(params, x, linen.swish, TANH_EXACT, k[2])
     grads = random_like(k[2], params)
     g = flat_update(grads, params)
     step = kfac_step(params, grads, factors, 1e-10, "exact")
@@ -245,10 +270,10 @@ def test_single_layer_tanh_normal_step_is_natural_gradient(x64):
 def test_single_layer_kfac_is_approximate_when_the_output_fisher_varies(x64):
     """Negative control: with input-dependent scale the same comparison must fail."""
     k = jax.random.split(jax.random.PRNGKey(1), 3)
-    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=False)
+    params = tanh_policy_layer(k[0], scale_kernel_zero=False)
     x = 2.0 * jax.random.normal(k[1], (30, 3))
-    fisher = dense_fisher_single_layer(mlp, params, x, tanh_normal_output_fisher)
-    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    fisher = dense_fisher_single_layer(params, x, tanh_normal_output_fisher)
+    factors = factors_of(params, x, linen.swish, TANH_EXACT, k[2])
     grads = random_like(k[2], params)
     step = kfac_step(params, grads, factors, 1e-10, "exact")
     assert rel(step, np.linalg.solve(fisher, flat_update(grads, params))) > 1e-2
@@ -257,9 +282,9 @@ def test_single_layer_kfac_is_approximate_when_the_output_fisher_varies(x64):
 def test_sampled_output_fisher_matches_exact_expectation(x64):
     """Monte-Carlo G (targets drawn from the model) converges to the exact-expectation G."""
     k = jax.random.split(jax.random.PRNGKey(2), 3)
-    mlp, params = tanh_policy_layer(k[0], scale_kernel_zero=False)
+    params = tanh_policy_layer(k[0], scale_kernel_zero=False)
     x = jax.random.normal(k[1], (8, 3))
-    exact = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(exact=True), k[2])
+    exact = factors_of(params, x, linen.swish, TANH_EXACT, k[2])
     sampled = jax.jit(jax.vmap(lambda key: optim.mlp_kfac_factors(
         params, x, linen.swish, optim.tanh_normal_sample_loss(num_samples=2), key)))
     mc = jax.tree.map(lambda a: a.mean(0), sampled(jax.random.split(k[2], 2000)))
@@ -272,36 +297,30 @@ def test_sampled_output_fisher_matches_exact_expectation(x64):
 # factors of brax networks against per-example autodiff through the brax modules
 
 
-def _ppo_policy(key):
-    nets = ppo_networks.make_ppo_networks(5, 2, policy_hidden_layer_sizes=(6, 4),
-                                          activation=linen.swish)
-    params = nets.policy_network.init(key)
-    return (params, linen.swish, lambda p, x: nets.policy_network.apply(None, p, x),
-            optim.tanh_normal_sample_loss(), 5, False)
+def _ppo_policy():
+    return (POLICY.policy_network.init, linen.swish,
+            lambda p, x: POLICY.policy_network.apply(None, p, x), TANH, 4, False)
 
 
-def _ppo_value(key):
+def _ppo_value():
     nets = ppo_networks.make_ppo_networks(5, 2, value_hidden_layer_sizes=(6,),
                                           activation=linen.swish)
-    params = nets.value_network.init(key)
-    return (params, linen.swish, lambda p, x: nets.value_network.apply(None, p, x)[:, None],
-            optim.gaussian_regression_sample_loss(), 5, False)
+    return (nets.value_network.init, linen.swish,
+            lambda p, x: nets.value_network.apply(None, p, x)[:, None], REG, 5, False)
 
 
-def _sac_q(key):
+def _sac_q():
     # swish, not brax's default relu: a dead relu layer (g = 0) would hide ā from the reference
     nets = sac_networks.make_sac_networks(3, 2, hidden_layer_sizes=(5, 4), activation=linen.swish)
-    params = nets.q_network.init(key)
-    return (params, linen.swish,
-            lambda p, x: nets.q_network.apply(None, p, x[:, :3], x[:, 3:]),
-            optim.gaussian_regression_sample_loss(), 5, False)
+    return (nets.q_network.init, linen.swish,
+            lambda p, x: nets.q_network.apply(None, p, x[:, :3], x[:, 3:]), REG, 5, False)
 
 
-def _layer_norm_mlp(key):
+def _layer_norm_mlp():
     mlp = networks.MLP(layer_sizes=[6, 5, 4], activation=linen.tanh, layer_norm=True,
                        activate_final=True)
-    params = mlp.init(key, jnp.zeros((1, 5)))
-    return (params, linen.tanh, mlp.apply, optim.tanh_normal_sample_loss(exact=True), 5, True)
+    return (lambda k: mlp.init(k, jnp.zeros((1, 5))), linen.tanh, mlp.apply, TANH_EXACT, 5,
+            True)
 
 
 NETWORKS = {"ppo_policy": _ppo_policy, "ppo_value": _ppo_value, "sac_twin_q": _sac_q,
@@ -315,20 +334,25 @@ def test_factors_match_per_example_gradients_of_brax_networks(x64, name):
     For each example, d(loss)/d(bias) = g and d(loss)/d(kernel) = a gᵀ, so a = (a gᵀ) g / |g|².
     The sample loss and key are the same on both sides, so the drawn targets coincide.
     """
-    params, act, apply, sample_loss, d_x, activate_final = NETWORKS[name](jax.random.PRNGKey(3))
-    params = f64(params)
+    init, act, apply, sample_loss, d_x, activate_final = NETWORKS[name]()
     x = jax.random.normal(jax.random.PRNGKey(4), (7, d_x))
     key = jax.random.PRNGKey(5)
-    np.testing.assert_allclose(
-        optim.mlp_forward(params, x, act, activate_final=activate_final), apply(params, x),
-        rtol=1e-10, atol=1e-12)
-    factors = factors_of(params, x, act, sample_loss, key, activate_final=activate_final)
 
     def losses(p):
         out = sample_loss(apply(p, x), key)
         return out.reshape(out.shape[0], -1)  # (N, K)
 
-    per_example = jax.jit(jax.jacrev(losses))(params)  # leaves (N, K, *param_shape)
+    @jax.jit  # one compilation for everything
+    def compute(init_key):
+        params = f64(init(init_key))
+        return (params, optim.mlp_forward(params, x, act, activate_final=activate_final),
+                apply(params, x),
+                optim.mlp_kfac_factors(params, x, act, sample_loss, key,
+                                       activate_final=activate_final),
+                jax.jacrev(losses)(params))  # leaves (N, K, *param_shape)
+
+    params, out, out_ref, factors, per_example = compute(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(out, out_ref, rtol=1e-10, atol=1e-12)
     paths = layer_paths(params)
     assert len(paths) >= 2 and layer_paths(factors, marker="A") == paths
     for p in paths:
@@ -336,10 +360,10 @@ def test_factors_match_per_example_gradients_of_brax_networks(x64, name):
         gk = np.asarray(get(per_example, p)["kernel"])  # (N, K, d_in, d_out)
         n, k = gb.shape[:2]
         g = gb.reshape(n * k, -1)
+        gk = gk.reshape(n * k, *gk.shape[2:])
         g_ref = g.T @ g / (n * k)
-        a = np.einsum("mio,mo->mi", gk.reshape(n * k, *gk.shape[2:]), g) / np.sum(g**2, -1)[:, None]
-        np.testing.assert_allclose(np.einsum("mi,mo->mio", a, g), gk.reshape(n * k, *gk.shape[2:]),
-                                   atol=1e-10)  # rank-one structure
+        a = np.einsum("mio,mo->mi", gk, g) / np.sum(g**2, -1)[:, None]
+        np.testing.assert_allclose(np.einsum("mi,mo->mio", a, g), gk, atol=1e-10)  # rank one
         a_bar = np.concatenate([a, np.ones((n * k, 1))], -1)[::k]  # one row per example
         a_ref = a_bar.T @ a_bar / n
         fac = get(factors, p)
@@ -351,14 +375,16 @@ def test_factors_match_per_example_gradients_of_brax_networks(x64, name):
 # preconditioner against the dense block-diagonal reference
 
 
-def _policy_setup(seed=0, dtype=jnp.float64):
-    nets = ppo_networks.make_ppo_networks(4, 2, policy_hidden_layer_sizes=(5, 3),
-                                          activation=linen.swish)
-    k = jax.random.split(jax.random.PRNGKey(seed), 4)
-    params = jax.tree.map(lambda a: a.astype(dtype), nets.policy_network.init(k[0]))
-    x = jax.random.normal(k[1], (16, 4), dtype)
-    factors = factors_of(params, x, linen.swish, optim.tanh_normal_sample_loss(), k[2])
-    grads = random_like(k[3], params)
+@functools.cache
+def _policy_setup(dtype="float64"):
+    """A brax PPO policy (4 obs, hidden (5, 3), 2 tanh-normal actions), its factors on 16
+    observations and a random gradient (shared, read-only)."""
+    with jax.enable_x64(dtype == "float64"):
+        k = jax.random.split(jax.random.PRNGKey(0), 4)
+        params = jax.tree.map(lambda a: a.astype(dtype), policy_init(k[0]))
+        x = jax.random.normal(k[1], (16, 4), dtype)
+        factors = factors_of(params, x, linen.swish, TANH, k[2])
+        grads = random_like(k[3], params)
     return params, factors, grads
 
 
@@ -378,7 +404,7 @@ def test_ema_of_factors(x64):
     f1 = random_factors(jax.random.PRNGKey(10), params)
     f2 = random_factors(jax.random.PRNGKey(11), params)
     tx = optim.scale_by_kfac(1e-2, ema_decay=0.9, inverse_update_period=1)
-    state = tx.init(params)
+    state = jax.jit(tx.init)(params)
     _, state = run(tx, grads, params, f1, state)
     np.testing.assert_allclose(state.factors["params"]["hidden_1"]["A"],
                                f1["params"]["hidden_1"]["A"], rtol=1e-12)  # first: as is
@@ -398,7 +424,7 @@ def test_inverse_is_stale_between_updates(x64):
     params, _, grads = _policy_setup()
     fs = [random_factors(jax.random.PRNGKey(20 + i), params) for i in range(4)]
     tx = optim.scale_by_kfac(1e-2, ema_decay=0.0, inverse_update_period=3)
-    state = tx.init(params)
+    state = jax.jit(tx.init)(params)
     steps = []
     for f in fs:
         upd, state = run(tx, grads, params, f, state)
@@ -460,6 +486,21 @@ def test_norm_constraint_bounds_step_norm(x64):
     np.testing.assert_allclose(flat_update(u1, params), flat_update(u2, params), rtol=1e-12)
 
 
+def test_kl_clip_and_norm_constraint_together_take_the_tighter_bound(x64):
+    params, factors, grads = _policy_setup()
+    ref, _, fhat = reference_step(params, grads, factors, 1e-2, "pi")
+    lr = 0.5
+    full = lr * np.linalg.norm(ref)
+    eta_kl = np.sqrt(2 * 1e-3 / (lr**2 * ref @ fhat @ ref))
+    assert eta_kl < 0.5
+    for c in (0.5 * eta_kl * full, 2.0 * eta_kl * full):  # norm bound tighter / looser
+        opt = optim.kfac(lr, damping=1e-2, kl_clip=1e-3, norm_constraint=c)
+        upd, _ = run(opt, grads, params, factors)
+        d = flat_update(upd, params)
+        eta = min(eta_kl, c / full)
+        np.testing.assert_allclose(d, -lr * eta * ref, rtol=1e-8)
+
+
 def test_parameters_without_factors_get_the_plain_gradient(x64):
     params, factors, grads = _policy_setup()
     params = {"params": {**params["params"], "std_param": {"value": jnp.ones(2)}}}
@@ -491,31 +532,31 @@ def test_errors_without_or_with_unknown_factors():
 
 
 def test_jit_vmap_over_seeds_matches_per_seed_updates():
-    nets = ppo_networks.make_ppo_networks(4, 2, policy_hidden_layer_sizes=(8, 8),
-                                          activation=linen.swish)
-    sample_loss = optim.tanh_normal_sample_loss()
+    """A trainer-like step (factors, K-FAC update) vmapped over 3 seeds equals seed by seed."""
     opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2, kl_clip=1e-2)
-    x = jax.random.normal(jax.random.PRNGKey(0), (32, 4))
+    x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))
 
     def step(params, state, key):
         kf, kg = jax.random.split(key)
-        factors = optim.mlp_kfac_factors(params, x, linen.swish, sample_loss, kf)
+        factors = optim.mlp_kfac_factors(params, x, linen.swish, TANH, kf)
         grads = random_like(kg, params)
         upd, state = opt.update(grads, state, params, kfac_factors=factors)
         return optax.apply_updates(params, upd), state
 
-    keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    params = jax.vmap(nets.policy_network.init)(keys)
+    base = _policy_setup("float32")[0]
+    params = jax.tree.map(lambda *a: jnp.stack(a), *[
+        jax.tree.map(lambda a, b: a + 0.3 * b, base, random_like(jax.random.PRNGKey(s), base))
+        for s in range(3)])
     state = jax.vmap(opt.init)(params)
     vstep = jax.jit(jax.vmap(step))
     p_v, s_v = params, state
-    for i in range(3):  # updates 0, 1 (stale), 2
+    for i in range(2):  # update 0 decomposes, update 1 reuses it
         p_v, s_v = vstep(p_v, s_v, jax.random.split(jax.random.PRNGKey(100 + i), 3))
     jstep = jax.jit(step)
     for s in range(3):
         p = jax.tree.map(lambda a, s=s: a[s], params)
         st = opt.init(p)
-        for i in range(3):
+        for i in range(2):
             p, st = jstep(p, st, jax.random.split(jax.random.PRNGKey(100 + i), 3)[s])
         p_s = jax.tree.map(lambda a, s=s: a[s], p_v)
         for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(p_s), strict=True):
@@ -525,23 +566,23 @@ def test_jit_vmap_over_seeds_matches_per_seed_updates():
 
 @pytest.mark.parametrize("damping_type", ["pi", "exact"])
 def test_zero_and_tiny_gradients_and_zero_factors_are_finite(damping_type):
-    params, factors, _ = _policy_setup(dtype=jnp.float32)
+    params, factors, _ = _policy_setup("float32")
     opt = optim.kfac(0.3, damping=1e-3, kl_clip=1e-3, norm_constraint=1.0,
                      damping_type=damping_type, momentum=0.9)
-    update = jax.jit(opt.update)
+    update, init = jax.jit(opt.update), jax.jit(opt.init)
     zeros = jax.tree.map(jnp.zeros_like, params)
     zero_factors = jax.tree.map(jnp.zeros_like, factors)
     for fac in (factors, zero_factors):
-        upd, state = update(zeros, opt.init(params), params, kfac_factors=fac)
+        upd, state = update(zeros, init(params), params, kfac_factors=fac)
         assert all(np.abs(np.asarray(a)).max() == 0.0 for a in jax.tree.leaves(upd))
         assert finite(state)
         tiny = jax.tree.map(lambda a: jnp.full_like(a, 1e-30), params)
         upd, state = update(tiny, state, params, kfac_factors=fac)
         assert finite((upd, state))
     # factors of a zero input (only the homogeneous coordinate of A is non-zero)
-    zero_x = factors_of(params, jnp.zeros((4, 4)), linen.swish,
-                        optim.tanh_normal_sample_loss(), jax.random.PRNGKey(0))
-    upd, _ = update(random_like(jax.random.PRNGKey(1), params), opt.init(params), params,
+    zero_x = factors_of(params, jnp.zeros((16, 4)), linen.swish,
+                        TANH, jax.random.PRNGKey(0))
+    upd, _ = update(random_like(jax.random.PRNGKey(1), params), init(params), params,
                     kfac_factors=zero_x)
     assert finite(upd)
 
@@ -554,16 +595,16 @@ def test_one_natural_gradient_step_solves_linear_least_squares(x64):
     """For y ~ N(W̄ᵀā, I) the Fisher is the Hessian of the mean squared error, so one K-FAC
     step with exact factors and unit learning rate lands on the least-squares solution."""
     k = jax.random.split(jax.random.PRNGKey(7), 4)
-    mlp, params = single_layer(k[0], 3, 2)
+    apply, params = single_layer(k[0], 3, 2)
     x = jax.random.normal(k[1], (50, 3))
     y = jax.random.normal(k[2], (50, 2))
 
     def loss(p):
-        return 0.5 * jnp.mean(jnp.sum((mlp.apply(p, x) - y) ** 2, -1))
+        return 0.5 * jnp.mean(jnp.sum((apply(p, x) - y) ** 2, -1))
 
     opt = optim.kfac(1.0, damping=1e-12, damping_type="exact")
     factors = factors_of(params, x, linen.relu,
-                         optim.gaussian_regression_sample_loss(exact=True), k[3])
+                         REG_EXACT, k[3])
     upd, _ = run(opt, jax.grad(loss)(params), params, factors)
     new = optax.apply_updates(params, upd)
     x1 = np.concatenate([np.asarray(x), np.ones((50, 1))], -1)
@@ -576,9 +617,9 @@ def test_kfac_fits_a_small_regression_mlp():
                                           activation=linen.tanh)
     x = jax.random.uniform(jax.random.PRNGKey(0), (128, 2), minval=-1, maxval=1)
     y = jnp.sin(2 * x[:, 0]) * x[:, 1]
-    params = nets.value_network.init(jax.random.PRNGKey(1))
+    params = jax.jit(nets.value_network.init)(jax.random.PRNGKey(1))
     opt = optim.kfac(0.2, damping=1e-2, ema_decay=0.9, inverse_update_period=2)
-    sample_loss = optim.gaussian_regression_sample_loss()
+    sample_loss = REG
 
     def loss(p):
         return 0.5 * jnp.mean((nets.value_network.apply(None, p, x) - y) ** 2)
@@ -589,7 +630,7 @@ def test_kfac_fits_a_small_regression_mlp():
         upd, s = opt.update(jax.grad(loss)(p), s, p, kfac_factors=factors)
         return optax.apply_updates(p, upd), s
 
-    state, l0 = opt.init(params), float(loss(params))
+    state, l0 = jax.jit(opt.init)(params), float(loss(params))
     for i in range(40):
         params, state = step(params, state, jax.random.PRNGKey(i))
     assert float(loss(params)) < 0.05 * l0
