@@ -223,12 +223,11 @@ def test_single_layer_linear_gaussian_step_is_natural_gradient(x64):
     (``exact=True``) the K-FAC step is F⁻¹g.  The dense F is built from flax Jacobians.
     """
     k = jax.random.split(jax.random.PRNGKey(0), 3)
-    apply, params = single_layer(k[0], 4, 3)
-    x = jax.random.normal(k[1], (40, 4))
+    apply, params = single_layer(k[0], 3, 4)
+    x = jax.random.normal(k[1], (30, 3))
     fisher = dense_fisher_single_layer(params, x, lambda o: np.broadcast_to(
         np.eye(o.shape[-1]), (*o.shape, o.shape[-1])))
-    factors = factors_of(params, x, linen.relu,
-                         REG_EXACT, k[2])
+    factors = factors_of(params, x, linen.relu, REG_EXACT, k[2])
     grads = random_like(k[2], params)
     g = flat_update(grads, params)
     for damping_type in ("exact", "pi"):
@@ -379,9 +378,11 @@ def test_factors_match_per_example_gradients_of_brax_networks(x64, name):
 def _policy_setup(dtype="float64"):
     """A brax PPO policy (4 obs, hidden (5, 3), 2 tanh-normal actions), its factors on 16
     observations and a random gradient (shared, read-only)."""
+    k = jax.random.split(jax.random.PRNGKey(0), 4)
+    with jax.enable_x64(True):
+        params = f64(policy_init(k[0]))
     with jax.enable_x64(dtype == "float64"):
-        k = jax.random.split(jax.random.PRNGKey(0), 4)
-        params = jax.tree.map(lambda a: a.astype(dtype), policy_init(k[0]))
+        params = jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
         x = jax.random.normal(k[1], (16, 4), dtype)
         factors = factors_of(params, x, linen.swish, TANH, k[2])
         grads = random_like(k[3], params)
@@ -536,30 +537,34 @@ def test_jit_vmap_over_seeds_matches_per_seed_updates():
     opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2, kl_clip=1e-2)
     x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))
 
-    def step(params, state, key):
-        kf, kg = jax.random.split(key)
-        factors = optim.mlp_kfac_factors(params, x, linen.swish, TANH, kf)
-        grads = random_like(kg, params)
+    def step(params, state, key, grads):
+        factors = optim.mlp_kfac_factors(params, x, linen.swish, TANH, key)
         upd, state = opt.update(grads, state, params, kfac_factors=factors)
         return optax.apply_updates(params, upd), state
 
+    def stack(trees):
+        return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
     base = _policy_setup("float32")[0]
-    params = jax.tree.map(lambda *a: jnp.stack(a), *[
-        jax.tree.map(lambda a, b: a + 0.3 * b, base, random_like(jax.random.PRNGKey(s), base))
-        for s in range(3)])
-    state = jax.vmap(opt.init)(params)
+    params = stack([jax.tree.map(lambda a, b: a + 0.3 * b, base,
+                                 random_like(jax.random.PRNGKey(s), base)) for s in range(3)])
+    grads = [stack([random_like(jax.random.PRNGKey(10 * i + s), base) for s in range(3)])
+             for i in range(2)]
+    keys = [jax.random.split(jax.random.PRNGKey(100 + i), 3) for i in range(2)]
     vstep = jax.jit(jax.vmap(step))
-    p_v, s_v = params, state
+    p_v, s_v = params, jax.vmap(opt.init)(params)
     for i in range(2):  # update 0 decomposes, update 1 reuses it
-        p_v, s_v = vstep(p_v, s_v, jax.random.split(jax.random.PRNGKey(100 + i), 3))
+        p_v, s_v = vstep(p_v, s_v, keys[i], grads[i])
     jstep = jax.jit(step)
     for s in range(3):
-        p = jax.tree.map(lambda a, s=s: a[s], params)
+        def seed(tree, s=s):
+            return jax.tree.map(lambda leaf: np.asarray(leaf)[s], tree)
+
+        p = seed(params)
         st = opt.init(p)
         for i in range(2):
-            p, st = jstep(p, st, jax.random.split(jax.random.PRNGKey(100 + i), 3)[s])
-        p_s = jax.tree.map(lambda a, s=s: a[s], p_v)
-        for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(p_s), strict=True):
+            p, st = jstep(p, st, keys[i][s], seed(grads[i]))
+        for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(seed(p_v)), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     assert finite((p_v, s_v))
 
@@ -595,19 +600,18 @@ def test_one_natural_gradient_step_solves_linear_least_squares(x64):
     """For y ~ N(W̄ᵀā, I) the Fisher is the Hessian of the mean squared error, so one K-FAC
     step with exact factors and unit learning rate lands on the least-squares solution."""
     k = jax.random.split(jax.random.PRNGKey(7), 4)
-    apply, params = single_layer(k[0], 3, 2)
-    x = jax.random.normal(k[1], (50, 3))
-    y = jax.random.normal(k[2], (50, 2))
+    apply, params = single_layer(k[0], 3, 4)
+    x = jax.random.normal(k[1], (30, 3))
+    y = jax.random.normal(k[2], (30, 4))
 
     def loss(p):
         return 0.5 * jnp.mean(jnp.sum((apply(p, x) - y) ** 2, -1))
 
     opt = optim.kfac(1.0, damping=1e-12, damping_type="exact")
-    factors = factors_of(params, x, linen.relu,
-                         REG_EXACT, k[3])
+    factors = factors_of(params, x, linen.relu, REG_EXACT, k[3])
     upd, _ = run(opt, jax.grad(loss)(params), params, factors)
     new = optax.apply_updates(params, upd)
-    x1 = np.concatenate([np.asarray(x), np.ones((50, 1))], -1)
+    x1 = np.concatenate([np.asarray(x), np.ones((30, 1))], -1)
     w_ls = np.linalg.lstsq(x1, np.asarray(y), rcond=None)[0]
     np.testing.assert_allclose(stacked(new["params"]["hidden_0"]), w_ls, atol=1e-8)
 
