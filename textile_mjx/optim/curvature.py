@@ -267,6 +267,10 @@ def mlp_kfac_factors(
       key: PRNG key for the target draws.
       activate_final: whether the MLP activates its last layer.
 
+    The backward pass runs once per draw (``K`` one-hot cotangents of shape ``(N, K)``), so
+    keep ``K`` small (1 sample, or the ``2 x action_size`` pseudo-draws of ``exact=True``);
+    for a lower-variance Monte-Carlo estimate use more examples.
+
     Returns:
       A pytree mirroring ``mlp_params`` at the layer level, each dense layer replaced by
       ``{'A': (d_in+1, d_in+1), 'G': (d_out, d_out)}``.  ``G`` averages over examples and

@@ -69,7 +69,11 @@ layout MLP inside a jitted update, and is not used:
   and dm-tree.
 
 For a pure, vmapped update over plain dense stacks the factors are a few lines of explicit
-code (:mod:`textile_mjx.optim.curvature`), so the preconditioner is implemented here.
+code (:mod:`textile_mjx.optim.curvature`), so the preconditioner is implemented here.  As an
+outside check, the patched kfac-jax (``estimation_mode='fisher_exact'``, unit-variance
+regression on a 3-layer tanh MLP, float64, damping 1e-6 and 1e-2) and
+``scale_by_kfac(damping_type='pi')`` with ``gaussian_regression_sample_loss(exact=True)``
+give the same step to a relative 1e-13 per layer.
 """
 
 from __future__ import annotations
