@@ -13,16 +13,16 @@ in the row-major ``vec(W)`` ordering (``vec(W)[i * d_out + j] = W[i, j]``).
 
 :func:`mlp_kfac_factors` recomputes the MLP forward pass from its parameter dict, adds a zero
 perturbation to every pre-activation and differentiates the per-example loss with respect to
-it, which gives every ``g`` in one backward pass.  The loss is the negative log-likelihood of
-a target drawn from the model's own predictive distribution (the true Fisher, not the
-empirical one): a *sample loss* ``sample_loss(net_output, key)`` draws that target itself, under
-``stop_gradient``, and returns per-example losses of shape ``(N,)`` or ``(N, K)`` for ``K``
-draws.  Ready-made ones: :func:`tanh_normal_sample_loss` / :func:`normal_sample_loss` for
-Gaussian policy heads in brax's ``concat(loc, raw_scale)`` convention, and
-:func:`gaussian_regression_sample_loss` for critics.  With ``exact=True`` they return ``K``
-deterministic pseudo-draws whose output gradients reproduce the output Fisher exactly
-(``(1/K) Σ_k ∇ℓ_k ∇ℓ_kᵀ = F_out``), so that ``G`` is the exact expectation over the
-predictive distribution rather than a Monte-Carlo estimate.
+it, which gives every ``g`` in one backward pass (per target draw). The loss is the negative
+log-likelihood of a target drawn from the model's own predictive distribution (the true Fisher,
+not the empirical one): a *sample loss* ``sample_loss(net_output, key)`` draws that target
+itself, under ``stop_gradient``, and returns per-example losses of shape ``(N,)`` or ``(N, K)``
+for ``K`` draws. Ready-made ones: :func:`tanh_normal_sample_loss` / :func:`normal_sample_loss`
+for Gaussian policy heads in brax's ``concat(loc, raw_scale)`` convention, and
+:func:`gaussian_regression_sample_loss` for critics. With ``exact=True`` they return ``K``
+deterministic pseudo-draws whose output gradients reproduce the output Fisher exactly (``(1/K)
+Σ_k ∇ℓ_k ∇ℓ_kᵀ = F_out``), so that ``G`` is the exact expectation over the predictive
+distribution rather than a Monte-Carlo estimate.
 
 The factors are returned in a pytree that mirrors the parameter pytree at the layer level
 (``{'params': {'hidden_0': {'A': ..., 'G': ...}, ...}}``), ready for
@@ -257,7 +257,9 @@ def mlp_kfac_factors(
         whose outputs are concatenated (brax SAC's twin Q network).  Layers ``hidden_i`` are
         applied in index order, the activation between them (not after the last one unless
         ``activate_final``); ``LayerNorm_i`` entries (brax ``layer_norm=True``) are applied
-        after each activation as brax does.  Layers without ``bias`` get ``ā = a``.
+        after each activation as brax does.  Layers without ``bias`` get ``ā = a``.  (brax's
+        ``distribution_type='normal'`` policy, ``PolicyModuleWithStd``, is not of this
+        layout; its default ``'tanh_normal'`` policy is.)
       x: the network input, already preprocessed (e.g. observation-normalised; for a Q network
         ``concat(obs, action)``), shape ``(..., d_in)``; leading axes are flattened to ``N``.
       activation: the activation function of the MLP (e.g. ``flax.linen.swish``).
