@@ -1,8 +1,8 @@
 """Off-policy trainers (SAC, DDPG, TD3): losses and targets by hand, the replay buffer, the
 policy delay and target smoothing, the temperature, and whole updates on the reach env.
 
-The loss-level tests and the single-seed loop tests use a tiny point env (compiles in a
-second); the reach env (``reach_ea``) is compiled once per algorithm, for the vmapped run.
+The loss-level tests and most loop tests use a tiny point env (compiles in seconds); the
+reach env (``reach_ea``) is compiled for SAC's vmapped run (DDPG's and TD3's: slow set).
 """
 
 from __future__ import annotations
@@ -417,10 +417,16 @@ def test_warm_up_collects_without_training(point_env):
     assert np.all(np.abs(acts) <= 1.0) and acts.std() > 0.4
 
 
-# DDPG runs TD3's code with another config: its reach compile is in the slow set only
-@pytest.mark.parametrize("name", ["sac", pytest.param("ddpg", marks=pytest.mark.slow), "td3"])
-def test_vmapped_updates_on_reach_env(reach_env, name):
-    t = _trainer(name, reach_env)
+# the reach env compiles slowly on a CPU: DDPG and TD3 run there in the slow set only (same
+# loop as SAC; the point env covers their vmapped update in the fast set)
+@pytest.mark.parametrize("env_name, name", [
+    ("reach", "sac"), ("point", "ddpg"), ("point", "td3"),
+    pytest.param("reach", "ddpg", marks=pytest.mark.slow),
+    pytest.param("reach", "td3", marks=pytest.mark.slow),
+])
+def test_vmapped_updates_over_seeds(request, env_name, name):
+    env = request.getfixturevalue(f"{env_name}_env")
+    t = _trainer(name, env)
     keys = jax.random.split(jax.random.PRNGKey(0), 2)
     state = jax.jit(jax.vmap(t.init))(keys)
     update = jax.jit(jax.vmap(t.update))
@@ -435,14 +441,15 @@ def test_vmapped_updates_on_reach_env(reach_env, name):
     obs = np.asarray(s2.buffer.data.observation)
     assert np.all(np.abs(obs[:, :24]).sum(-1) > 0) and np.all(obs[:, 24:] == 0)
     assert np.all(np.abs(np.asarray(s2.buffer.data.action)) <= 1.0)
-    # seeds differ: parameters, and the trained parameters moved away from init
+    # seeds differ, and training moved actor and critics away from their init
     for leaf in jax.tree_util.tree_leaves(s2.params.policy):
         assert not np.allclose(leaf[0], leaf[1])
     assert not _leaves_close(s2.params.q, state.params.q)
-    # the policies of both seeds act inside [-1, 1] on reach observations
+    assert not _leaves_close(s2.params.policy, state.params.policy)
+    # the policy of a seed acts inside [-1, 1] on the env's observations
     policy = t.make_policy(jax.tree_util.tree_map(lambda x: x[0], t.policy_params(s2)))
     a = jax.vmap(policy)(s2.env_state.obs[0], jax.random.split(jax.random.PRNGKey(1), 4))
-    assert a.shape == (4, 3) and np.all(np.abs(a) <= 1.0)
+    assert a.shape == (4, env.action_size) and np.all(np.abs(a) <= 1.0)
 
 
 # ----------------------------------------------------------------------------- learning

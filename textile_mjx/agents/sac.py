@@ -25,7 +25,10 @@ takes one step (uniform random actions until the buffer holds ``min_replay_size`
 transitions, the stochastic policy after), the transitions go to the replay buffer, then
 ``grad_updates_per_step`` gradient steps on batches of ``batch_size`` (none during the
 warm-up). The update-to-data ratio is ``grad_updates_per_step / num_envs`` gradient steps per
-env transition (1 by default, as in Haarnoja et al.).
+env transition (1 by default, as in Haarnoja et al.). The reset pool of the auto-reset is drawn
+once per :meth:`SAC.update` call (see :mod:`.common`). The state holds the replay buffer
+(``replay_size`` transitions of ``2 obs + action + 3`` floats, 128 MB per seed at the default
+1e6 on the reach env): jit ``update`` with ``donate_argnums=0`` so it is not copied per call.
 
 Bootstrapping: a transition is terminal only where it ended and was not a time-limit
 truncation, ``target = reward_scaling r + gamma (1 - (1 - discount)(1 - truncation)) V(s')``,
@@ -59,11 +62,17 @@ __all__ = [
     "SACOptState",
     "SACParams",
     "SACState",
+    "actor_kfac_factors",
     "actor_loss",
     "alpha_loss",
     "bootstrap_mask",
+    "check_offpolicy_config",
+    "collect_step",
+    "critic_kfac_factors",
     "critic_loss",
+    "critic_regression_loss",
     "dummy_transition",
+    "offpolicy_update",
     "polyak",
     "replay_init",
     "replay_insert",
@@ -71,6 +80,7 @@ __all__ = [
     "sgd_step",
     "soft_target",
     "td_target",
+    "train_step",
 ]
 
 
