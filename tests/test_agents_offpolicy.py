@@ -452,6 +452,140 @@ def test_vmapped_updates_over_seeds(request, env_name, name):
     assert a.shape == (4, env.action_size) and np.all(np.abs(a) <= 1.0)
 
 
+# ----------------------------------------------------------------------------- K-FAC
+KFAC = dict(optimizer="kfac", learning_rate=0.05, kfac={"kl_clip": 1e-3, "damping": 1e-2})
+
+
+class _FactorSpy:
+    """An optimizer wrapper that records the shapes of the ``kfac_factors`` it is passed."""
+
+    def __init__(self, tx):
+        self.tx, self.shapes = tx, []
+
+    def init(self, params):
+        return self.tx.init(params)
+
+    def update(self, grads, state, params=None, **extra):
+        self.shapes.append(jax.tree_util.tree_map(jnp.shape, extra["kfac_factors"]))
+        return self.tx.update(grads, state, params, **extra)
+
+
+def _layers(tree, path=()):
+    """``{path: layer}`` of the dense layers (dicts with a ``kernel``) or factor dicts."""
+    if "kernel" in tree or "A" in tree:
+        return {path: tree}
+    return {k: v for name, sub in tree.items() for k, v in _layers(sub, path + (name,)).items()}
+
+
+def _check_factor_shapes(factor_shapes, params, first_in: int, hidden: int):
+    """Every layer of ``params`` has factors, ``A`` (d_in+1)^2 and ``G`` d_out^2; the first
+    layer of every MLP reads ``first_in`` inputs and writes ``hidden``."""
+    layers, factors = _layers(params), _layers(factor_shapes)
+    assert set(factors) == set(layers)
+    for path, layer in layers.items():
+        d_in, d_out = layer["kernel"].shape
+        assert factors[path]["A"] == (d_in + 1, d_in + 1), path
+        assert factors[path]["G"] == (d_out, d_out), path
+        if path[-1] == "hidden_0":
+            assert factors[path]["A"] == (first_in + 1, first_in + 1), path
+            assert factors[path]["G"] == (hidden, hidden), path
+
+
+def _trained_normalizer(env):
+    obs = 2.0 + 3.0 * jax.random.normal(jax.random.PRNGKey(9), (64, env.observation_size))
+    return common.update_normalizer(_init_norm(env), obs)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_kfac_inputs_and_activation_are_the_networks(point_env, name):
+    # the functional forward pass on what the factors are computed from reproduces the networks
+    from textile_mjx import optim
+
+    t = _trainer(name, point_env)
+    pol_net, q_net = ((t.networks.policy_network, t.networks.q_network) if name == "sac"
+                      else (t.policy_network, t.q_network))
+    norm = _trained_normalizer(point_env)
+    b = _batch(point_env, 8, jax.random.PRNGKey(0))
+    pol, q = pol_net.init(jax.random.PRNGKey(1)), q_net.init(jax.random.PRNGKey(2))
+    x_pol = t.preprocess(b.observation, norm)
+    x_q = jnp.concatenate([x_pol, b.action], axis=-1)
+    np.testing.assert_allclose(optim.mlp_forward(pol, x_pol, t.activation),
+                               pol_net.apply(norm, pol, b.observation), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(optim.mlp_forward(q, x_q, t.activation),
+                               q_net.apply(norm, q, b.observation, b.action), rtol=1e-5,
+                               atol=1e-6)
+    # and the first-layer A factor is the second moment of exactly these inputs
+    mod = sac if name == "sac" else td3
+    kf = _trainer(name, point_env, **KFAC)
+    xa = jnp.concatenate([x_q, jnp.ones((8, 1))], axis=-1)
+    fq = mod.critic_kfac_factors(kf, q, norm, b, jax.random.PRNGKey(3))["kfac_factors"]
+    np.testing.assert_allclose(fq["params"]["MLP_0"]["hidden_0"]["A"], xa.T @ xa / 8,
+                               rtol=1e-5, atol=1e-6)
+    xp = jnp.concatenate([x_pol, jnp.ones((8, 1))], axis=-1)
+    fp = mod.actor_kfac_factors(kf, pol, norm, b, jax.random.PRNGKey(4))["kfac_factors"]
+    np.testing.assert_allclose(fp["params"]["hidden_0"]["A"], xp.T @ xp / 8, rtol=1e-5,
+                               atol=1e-6)
+
+
+def test_kfac_td3_actor_curvature_is_gauss_newton_of_the_tanh_action():
+    # one dense layer z = x W + b, action tanh(z): the output factor G is E[diag(1 - tanh^2 z)^2]
+    from textile_mjx import optim
+
+    kx, kw, kn = jax.random.split(jax.random.PRNGKey(0), 3)
+    params = {"params": {"hidden_0": {"kernel": jax.random.normal(kw, (3, 2)),
+                                      "bias": jnp.array([0.5, -1.0])}}}
+    x = jax.random.normal(kx, (20_000, 3))
+    f = optim.mlp_kfac_factors(params, x, jax.nn.relu, td3.actor_sample_loss(), kn)
+    z = x @ params["params"]["hidden_0"]["kernel"] + params["params"]["hidden_0"]["bias"]
+    expect = jnp.diag(jnp.mean((1.0 - jnp.tanh(z) ** 2) ** 2, axis=0))
+    np.testing.assert_allclose(f["params"]["hidden_0"]["G"], expect, atol=0.02)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_kfac_sgd_steps_pass_factors_of_the_networks(point_env, name):
+    if name == "sac":
+        t, params, opt = _sac_setup(point_env, **KFAC)
+    else:
+        t, params, opt = _td3_setup(point_env, name, **KFAC)
+    t.q_optimizer, t.policy_optimizer = (_FactorSpy(t.q_optimizer),
+                                         _FactorSpy(t.policy_optimizer))
+    b = _batch(point_env, 16, jax.random.PRNGKey(5))
+    step = jax.jit(functools.partial(sac.sgd_step if name == "sac" else td3.sgd_step, t))
+    norm = _trained_normalizer(point_env)
+    p = params
+    for i in range(3):
+        p, opt, m = step(p, opt, norm, b, jax.random.PRNGKey(10 + i), i)
+        for k in LEARNER_KEYS[name]:
+            assert np.isfinite(m[k]), (k, i)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves((p, opt)))
+    assert not _leaves_close(p.q, params.q) and not _leaves_close(p.policy, params.policy)
+    # traced once: one call each for the critics and the actor
+    assert len(t.q_optimizer.shapes) == 1 and len(t.policy_optimizer.shapes) == 1
+    obs, act, hidden = point_env.observation_size, point_env.action_size, TINY["hidden_sizes"][0]
+    _check_factor_shapes(t.q_optimizer.shapes[0], params.q, obs + act, hidden)
+    _check_factor_shapes(t.policy_optimizer.shapes[0], params.policy, obs, hidden)
+    if name == "sac":  # the temperature keeps Adam
+        assert isinstance(opt.alpha[0], optax.ScaleByAdamState)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_kfac_vmapped_updates_over_seeds(point_env, name):
+    t = _trainer(name, point_env, **KFAC)
+    state = jax.jit(jax.vmap(t.init))(jax.random.split(jax.random.PRNGKey(0), 2))
+    update = jax.jit(jax.vmap(t.update))
+    s1, _ = update(state)
+    s2, m = update(s1)
+    for k in LEARNER_KEYS[name]:
+        assert np.shape(m[k]) == (2,) and np.all(np.isfinite(m[k])), k
+    np.testing.assert_array_equal(m["grad_steps"], [(6 - 1) * 2] * 2)
+    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(s2.params))
+    for tree in (s2.params.q, s2.params.policy):
+        for leaf in jax.tree_util.tree_leaves(tree):
+            assert not np.allclose(leaf[0], leaf[1])
+    assert not _leaves_close(s2.params.q, state.params.q)
+    assert not _leaves_close(s2.params.policy, state.params.policy)
+
+
 # ----------------------------------------------------------------------------- learning
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ALGOS)

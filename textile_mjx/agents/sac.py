@@ -35,8 +35,15 @@ truncation, ``target = reward_scaling r + gamma (1 - (1 - discount)(1 - truncati
 with ``s'`` the true last observation (:func:`textile_mjx.agents.common.auto_reset_step` keeps
 it). :mod:`.td3` reuses the buffer, the bootstrapping and the loop of this module.
 
+``optimizer="kfac"`` (:func:`textile_mjx.optim.kfac`, options in ``cfg.kfac``) preconditions
+the actor and the critics; the temperature keeps Adam. Each gradient step computes the factors
+on its batch, at the parameters before the step, with the networks' own inputs and activation:
+the policy's from the true Fisher of its tanh-normal head (:func:`actor_kfac_factors`), the
+critics' from a unit-variance Gaussian regression on ``concat(normalised obs, action)``
+(:func:`q_kfac_factors`, as in ACKTR).
+
 The step functions (:func:`sgd_step`, the losses, :func:`soft_target`, :func:`td_target`,
-:func:`polyak`, the buffer) are module-level so tests call them.
+:func:`polyak`, the buffer, the K-FAC factors) are module-level so tests call them.
 """
 
 from __future__ import annotations
@@ -72,8 +79,10 @@ __all__ = [
     "critic_loss",
     "critic_regression_loss",
     "dummy_transition",
+    "observation_preprocessor",
     "offpolicy_update",
     "polyak",
+    "q_kfac_factors",
     "replay_init",
     "replay_insert",
     "replay_sample",
@@ -85,6 +94,13 @@ __all__ = [
 
 
 # ----------------------------------------------------------------------------- config
+def observation_preprocessor(normalize: bool):
+    """``fn(obs, normalizer_params)``: brax's running-statistics normalisation, or identity."""
+    if normalize:
+        return running_statistics.normalize
+    return lambda obs, _: obs
+
+
 def check_offpolicy_config(cfg: Any) -> None:
     """Named errors for the fields SAC, DDPG and TD3 configs share (before compiling)."""
     common.check_config(cfg)
@@ -248,11 +264,14 @@ class SAC:
     def __init__(self, env, cfg: SACConfig | None = None):
         cfg = cfg or SACConfig()
         self.env, self.cfg = env, cfg
-        norm = running_statistics.normalize if cfg.normalize_observations else (
-            lambda x, _: x)
+        # the observation preprocessing and the hidden activation the networks are built with,
+        # kept so that the K-FAC factors see exactly the networks' inputs (relu: brax's SAC
+        # default, stated so that it cannot drift)
+        self.preprocess = observation_preprocessor(cfg.normalize_observations)
+        self.activation = jax.nn.relu
         self.networks = sac_networks.make_sac_networks(
-            env.observation_size, env.action_size, preprocess_observations_fn=norm,
-            hidden_layer_sizes=cfg.hidden_sizes)
+            env.observation_size, env.action_size, preprocess_observations_fn=self.preprocess,
+            hidden_layer_sizes=cfg.hidden_sizes, activation=self.activation)
         self.policy_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
                                                       cfg.max_grad_norm, **cfg.kfac)
         self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
@@ -346,25 +365,47 @@ def alpha_loss(log_alpha: jax.Array, log_prob: jax.Array, target_entropy: float)
 
 
 # ------------------------------------------------------------------------- step functions
-def critic_kfac_factors(trainer, q_params, normalizer, batch, key) -> dict:
-    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers)."""
-    if trainer.cfg.optimizer != "kfac":
-        return {}
+def q_kfac_factors(trainer, q_params, normalizer, obs: jax.Array, action: jax.Array,
+                   key: jax.Array):
+    """K-FAC factors of a brax Q network (``{'params': {'MLP_0': ..., ...}}``, any number of
+    critics) at ``(obs, action)``, for SAC's and TD3's critics.
+
+    The input is the network's own, ``concat(preprocess(obs), action)``
+    (:func:`brax.training.networks.make_q_network`); each critic is a unit-variance Gaussian
+    regression (ACKTR), the curvature of :func:`critic_regression_loss`.
+    """
     from textile_mjx import optim
 
-    return {"kfac_factors": optim.critic_factors(trainer.networks.q_network, q_params,
-                                                 normalizer, batch.observation, batch.action,
-                                                 key)}
+    x = jnp.concatenate([trainer.preprocess(obs, normalizer), action], axis=-1)
+    return optim.mlp_kfac_factors(q_params, x, trainer.activation,
+                                  optim.gaussian_regression_sample_loss(), key)
+
+
+def critic_kfac_factors(trainer, q_params, normalizer, batch, key) -> dict:
+    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers):
+    :func:`q_kfac_factors` at the batch's observations and actions."""
+    if trainer.cfg.optimizer != "kfac":
+        return {}
+    return {"kfac_factors": q_kfac_factors(trainer, q_params, normalizer, batch.observation,
+                                           batch.action, key)}
 
 
 def actor_kfac_factors(trainer: SAC, policy_params, normalizer, batch, key) -> dict:
-    """Curvature statistics of the policy for K-FAC (``{}`` for other optimizers)."""
+    """Curvature statistics of the policy for K-FAC (``{}`` for other optimizers).
+
+    The true Fisher of the tanh-normal head at the batch's observations: pre-tanh targets drawn
+    from the policy itself, with the head's own ``min_std`` and ``var_scale`` (those of
+    ``NormalTanhDistribution``).
+    """
     if trainer.cfg.optimizer != "kfac":
         return {}
     from textile_mjx import optim
 
-    return {"kfac_factors": optim.sac_actor_factors(trainer.networks, policy_params,
-                                                    normalizer, batch.observation, key)}
+    dist = trainer.networks.parametric_action_distribution
+    sample_loss = optim.tanh_normal_sample_loss(dist._min_std, dist._var_scale)
+    x = trainer.preprocess(batch.observation, normalizer)
+    return {"kfac_factors": optim.mlp_kfac_factors(policy_params, x, trainer.activation,
+                                                   sample_loss, key)}
 
 
 def sgd_step(trainer: SAC, params: SACParams, opt_state: SACOptState, normalizer,

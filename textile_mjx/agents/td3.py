@@ -19,8 +19,13 @@ with ``action_size`` outputs (a plain MLP; the tanh is applied here), the critic
 observation statistics. The replay buffer, the Bellman target with time-limit bootstrapping
 and the collection/training loop are those of :mod:`.sac`.
 
-The step functions (:func:`sgd_step`, the losses, :func:`target_action`, :func:`critic_target`)
-are module-level so tests call them.
+``optimizer="kfac"`` preconditions the actor and the critics with
+:func:`textile_mjx.optim.kfac`: the critics as in :mod:`.sac` (unit-variance Gaussian
+regressions), the deterministic actor with the Gauss-Newton matrix of its action
+(:func:`actor_sample_loss`), each on its step's batch at the parameters before the step.
+
+The step functions (:func:`sgd_step`, the losses, :func:`target_action`, :func:`critic_target`,
+the K-FAC factors) are module-level so tests call them.
 """
 
 from __future__ import annotations
@@ -34,7 +39,6 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from brax.training import networks, types
-from brax.training.acme import running_statistics
 
 from textile_mjx.agents import common, sac
 
@@ -49,6 +53,7 @@ __all__ = [
     "actor",
     "actor_kfac_factors",
     "actor_loss",
+    "actor_sample_loss",
     "critic_kfac_factors",
     "critic_loss",
     "critic_target",
@@ -142,14 +147,17 @@ class TD3:
     def __init__(self, env, cfg: TD3Config | None = None):
         cfg = cfg or self.default_config()
         self.env, self.cfg = env, cfg
-        norm = running_statistics.normalize if cfg.normalize_observations else (
-            lambda x, _: x)
+        # kept so that the K-FAC factors see exactly the networks' inputs (relu: brax's
+        # default for both networks, stated so that it cannot drift)
+        self.preprocess = sac.observation_preprocessor(cfg.normalize_observations)
+        self.activation = jax.nn.relu
         self.policy_network = networks.make_policy_network(
-            env.action_size, env.observation_size, preprocess_observations_fn=norm,
-            hidden_layer_sizes=cfg.hidden_sizes)
+            env.action_size, env.observation_size, preprocess_observations_fn=self.preprocess,
+            hidden_layer_sizes=cfg.hidden_sizes, activation=self.activation)
         self.q_network = networks.make_q_network(
-            env.observation_size, env.action_size, preprocess_observations_fn=norm,
-            hidden_layer_sizes=cfg.hidden_sizes, n_critics=cfg.n_critics)
+            env.observation_size, env.action_size, preprocess_observations_fn=self.preprocess,
+            hidden_layer_sizes=cfg.hidden_sizes, activation=self.activation,
+            n_critics=cfg.n_critics)
         self.policy_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
                                                       cfg.max_grad_norm, **cfg.kfac)
         self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
@@ -252,24 +260,42 @@ def actor_loss(policy_params, trainer: TD3, q_params, normalizer, batch: types.T
 
 
 # ------------------------------------------------------------------------- step functions
+def actor_sample_loss():
+    """K-FAC sample loss of the deterministic actor: a unit-variance Gaussian on the action.
+
+    A deterministic policy has no predictive distribution, so there is no Fisher; its
+    Gauss-Newton stand-in is ``E[Jᵀ J]``, ``J`` the Jacobian of the output with respect to the
+    parameters, which a unit-variance Gaussian regression on that output gives. The output taken
+    is the action ``mu(s) = tanh(z)`` (post-tanh), not the MLP's ``z``: the action is what the
+    critic (and so the actor loss) sees, and the ``KL`` bound of ``kfac(kl_clip=...)`` then
+    bounds ``½ E||Δmu(s)||²``, a trust region in action units. Pre-tanh it would bound ``Δz``,
+    and a saturated unit, where a large ``Δz`` barely moves the action, would count as much as
+    an unsaturated one. In the output space the matrix is ``diag(1 - tanh²(z))²`` where
+    pre-tanh it is the identity; ``damping`` keeps the saturated directions invertible.
+    """
+    from textile_mjx import optim
+
+    regression = optim.gaussian_regression_sample_loss()
+    return lambda z, key: regression(jnp.tanh(z), key)
+
+
 def actor_kfac_factors(trainer: TD3, policy_params, normalizer, batch, key) -> dict:
-    """Curvature statistics of the deterministic actor for K-FAC (``{}`` for other optimizers)."""
+    """Curvature statistics of the deterministic actor for K-FAC (``{}`` for other optimizers):
+    the Gauss-Newton matrix of the action (:func:`actor_sample_loss`) at the batch's
+    observations, the factor pytree mirroring the actor's params."""
     if trainer.cfg.optimizer != "kfac":
         return {}
     from textile_mjx import optim
 
-    return {"kfac_factors": optim.td3_actor_factors(trainer.policy_network, policy_params,
-                                                    normalizer, batch.observation, key)}
+    x = trainer.preprocess(batch.observation, normalizer)
+    return {"kfac_factors": optim.mlp_kfac_factors(policy_params, x, trainer.activation,
+                                                   actor_sample_loss(), key)}
 
 
 def critic_kfac_factors(trainer: TD3, q_params, normalizer, batch, key) -> dict:
-    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers)."""
-    if trainer.cfg.optimizer != "kfac":
-        return {}
-    from textile_mjx import optim
-
-    return {"kfac_factors": optim.critic_factors(trainer.q_network, q_params, normalizer,
-                                                 batch.observation, batch.action, key)}
+    """Curvature statistics of the critics for K-FAC (``{}`` for other optimizers): unit-variance
+    Gaussian regressions on ``concat(normalised obs, action)`` (:func:`sac.q_kfac_factors`)."""
+    return sac.critic_kfac_factors(trainer, q_params, normalizer, batch, key)
 
 
 def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer,
