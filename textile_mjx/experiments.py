@@ -67,11 +67,12 @@ class RunConfig:
     eval_episodes: int = 64  # held-out spool positions (fixed, see agents.common); 0: none
     checkpoint_every: int = 50  # updates between orbax checkpoints
     log_every: int = 1  # updates between metrics lines
+    time_limit_s: int = 0  # stop (evaluate, checkpoint, save) after this wall time; 0: none
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            minimum = 0 if f.name in ("seed", "eval_episodes") else 1
+            minimum = 0 if f.name in ("seed", "eval_episodes", "time_limit_s") else 1
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
                 raise ExperimentError(f"run.{f.name} must be an integer >= {minimum}, "
                                       f"got {value!r}")

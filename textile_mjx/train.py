@@ -163,7 +163,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
 
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
     init = jax.jit(jax.vmap(trainer.init))
-    update = jax.jit(jax.vmap(trainer.update))
+    update = jax.jit(jax.vmap(trainer.update), donate_argnums=0)  # the state (replay buffer)
     targets = common.held_out_targets(env, max(cfg.eval_episodes, 1))
 
     def eval_one(params, key):
@@ -191,8 +191,13 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         bar = tqdm(total=n_updates, initial=start, desc=exp.name, unit="upd",
                    file=sys.stderr, dynamic_ncols=True)
     last_eval: dict = {}
-    for u in range(start + 1, n_updates + 1):
+    u = start
+    while u < n_updates:
+        u += 1
         state, m = update(state)
+        if cfg.time_limit_s and time.time() - t0 > cfg.time_limit_s:
+            jax.block_until_ready(m)
+            n_updates = u  # the last update: evaluate, checkpoint, save
         row = None
         if u % cfg.log_every == 0 or u == n_updates:
             m = jax.device_get(m)
@@ -223,7 +228,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         bar.close()
     metrics_log.close()
     save_policy(run_dir / "policy", exp, trainer.policy_params(state))
-    result = RunResult(run_dir, n_updates, n_updates * steps_per_update, last_eval,
+    result = RunResult(run_dir, u, u * steps_per_update, last_eval,
                        time.time() - t0, state)
     log(summary(exp, result))
     return result

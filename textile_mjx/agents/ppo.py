@@ -96,8 +96,10 @@ class PPO:
         self.env, self.cfg = env, cfg
         norm = running_statistics.normalize if cfg.normalize_observations else (
             lambda x, _: x)
+        self.activation = jax.nn.swish  # brax's default, stated so K-FAC sees the same
         self.networks = ppo_networks.make_ppo_networks(
             env.observation_size, env.action_size, preprocess_observations_fn=norm,
+            activation=self.activation,
             policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
             value_hidden_layer_sizes=cfg.value_hidden_sizes)
         self.optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
@@ -181,13 +183,25 @@ def sgd_step(trainer: PPO, params, opt_state, normalizer, minibatch, key):
 
 
 def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
-    """Curvature statistics for K-FAC (``{}`` for other optimizers)."""
+    """K-FAC curvature of this minibatch (``{}`` for other optimizers).
+
+    Policy: the true Fisher of the tanh-normal head (targets sampled from the policy itself);
+    value: a unit-variance Gaussian regression, as in ACKTR (Wu et al. 2017).
+    """
     if trainer.cfg.optimizer != "kfac":
         return {}
     from textile_mjx import optim
 
-    return {"kfac_factors": optim.ppo_factors(trainer.networks, params, normalizer,
-                                              minibatch.observation, key)}
+    obs = minibatch.observation.reshape(-1, minibatch.observation.shape[-1])
+    x = running_statistics.normalize(obs, normalizer) if trainer.cfg.normalize_observations \
+        else obs
+    k_pol, k_val = jax.random.split(key)
+    act = trainer.activation
+    return {"kfac_factors": ppo_losses.PPONetworkParams(
+        policy=optim.mlp_kfac_factors(params.policy, x, act, optim.tanh_normal_sample_loss(),
+                                      k_pol),
+        value=optim.mlp_kfac_factors(params.value, x, act,
+                                     optim.gaussian_regression_sample_loss(), k_val))}
 
 
 def _iteration(trainer: PPO, state: PPOState):

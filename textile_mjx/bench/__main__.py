@@ -10,15 +10,20 @@ from textile_mjx import bench
 from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "accuracy")
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
+from textile_mjx.bench import training as _training  # noqa: F401  (registers "training")
+
+#: benchmarks that run only when named with --only (full training runs take long)
+OPT_IN = ("training",)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m textile_mjx.bench", description=__doc__)
-    parser.add_argument("--only", nargs="*", default=None, help="benchmarks to run (default all)")
+    parser.add_argument("--only", nargs="*", default=None,
+                        help="benchmarks to run (default: all but the opt-in training runs)")
     parser.add_argument("--out", default="BENCHMARKS.md", help="markdown file to update")
     parser.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
     args = parser.parse_args(argv)
-    names = args.only or sorted(bench.REGISTRY)
+    names = args.only or sorted(n for n in bench.REGISTRY if n not in OPT_IN)
     unknown = [n for n in names if n not in bench.REGISTRY]
     if unknown:
         parser.error(f"unknown benchmark(s) {unknown}; registered: {sorted(bench.REGISTRY)}")

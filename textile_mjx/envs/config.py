@@ -7,19 +7,25 @@ live here, with their units; :func:`default_config` gives the values for the thr
 Base reward per step (all terms in "steps of progress", so a full 0.03 m step straight toward B
 earns about +1)::
 
-    r_base = progress_scale * (D(TCP_{t-1}) - D(TCP_t))
+    r_base = P(TCP_t) - P(TCP_{t-1})
              + reach_bonus * success - collision_penalty * collision
-             - limit_penalty * at_joint_limit - time_penalty
+             - limit_penalty * at_joint_limit - time_penalty - distance_penalty * D(TCP_t)
 
+    P(p) = -progress_scale * D(p) - log_progress * log(1 + D(p) / 0.01 m)
     D(p) = sqrt(|p_xy - B_xy|^2 + (vertical_weight * (p_z - B_z))^2)
 
-The progress term is potential-based shaping (Ng et al. 1999) with potential -D. ``D`` weighs
-the height error by ``vertical_weight`` < 1: the spool is entered from above, so the greedy
-direction of the shaping is "over the spool first, then down", which keeps the tool above the
-gantry's cross beam (the Euclidean greedy line A->B goes through it). Success still uses the
-Euclidean distance. The collision and limit penalties are moderate (10, about a fifth of the
-progress an episode can collect): with penalties above the whole progress (50) PPO settled on
-hovering in front of the gantry, never risking the detour.
+The progress term is potential-based shaping (Ng et al. 1999) with potential P, so it changes
+how fast agents learn, not which paths are optimal. ``D`` weighs the height error by
+``vertical_weight`` < 1: the spool is entered from above, so the greedy direction of the
+shaping is "over the spool first, then down", which keeps the tool above the gantry's cross
+beam (the Euclidean greedy line A->B goes through it). Success still uses the Euclidean
+distance. The log term pays for the last centimetres (about 9 from 20 cm to B): with the linear
+term alone PPO, SAC and TD3 all learned to stop 10-20 cm above the spool, where the rest of the
+way is worth only ~3 and exploration rarely hits the 1 cm success ball. The collision and limit
+penalties are moderate (10, about a fifth of the progress an episode can collect): with
+penalties above the whole progress (50), PPO settled on hovering in front of the gantry, never
+risking the detour. The distance penalty is off by default: with it on, PPO learned to end
+episodes early at a joint limit.
 
 EA (Eq. 13): ``r = r_base - alpha * S`` with ``S = sigmoid(k (||theta_t - theta_{t-1}|| - d))``
 (Eq. 12). EM (Eq. 25): ``r = r_EA - cost_scale * sum_i w_i * delta f_i`` with the per-step
@@ -87,10 +93,12 @@ class ReachConfig:
     # base reward
     progress_scale: float = 1.0 / 0.03  # per metre of progress toward B
     vertical_weight: float = 0.5  # weight of the height error in the progress distance D
+    log_progress: float = 3.0  # weight of the log term of the progress potential (last cm)
     reach_bonus: float = 10.0
     collision_penalty: float = 10.0
     limit_penalty: float = 10.0
     time_penalty: float = 0.05
+    distance_penalty: float = 0.0  # per metre of D, every step (> 0 invites early crashes)
     # EA (Eqs 12-13)
     alpha: float = 0.0
     stability_k: float = 20.0  # [1/rad]
@@ -134,9 +142,10 @@ def _validate(cfg: ReachConfig) -> None:
         if not (isinstance(value, int) and value >= 1):
             raise InvalidConfigError(f"{name} must be an integer >= 1, got {value!r}")
     non_negative = ("start_noise", "reach_bonus", "collision_penalty", "limit_penalty",
-                    "time_penalty", "vertical_weight", "alpha", "cost_scale", "w_time",
-                    "w_energy", "w_safety", "w_smooth", "joint_limit_margin", "insertion_radius",
-                    "ik_posture_cost", "ik_lm_damping", "d_safe")
+                    "time_penalty", "distance_penalty", "vertical_weight", "log_progress",
+                    "alpha", "cost_scale", "w_time", "w_energy", "w_safety", "w_smooth",
+                    "joint_limit_margin", "insertion_radius", "ik_posture_cost", "ik_lm_damping",
+                    "d_safe")
     for name in non_negative:
         if not getattr(cfg, name) >= 0:
             raise InvalidConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")

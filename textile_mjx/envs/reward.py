@@ -31,7 +31,7 @@ def progress_distance(cfg: ReachConfig, tcp, b) -> jax.Array:
 
 
 def base_reward(cfg: ReachConfig, dist_prev, dist, success, collision, at_limit) -> jax.Array:
-    """Base reward: progress toward B, reach bonus, collision/limit penalties, time penalty.
+    """Base reward: progress toward B, reach bonus, collision/limit, time and distance penalties.
 
     Args:
         cfg: the task config (scales). dist_prev, dist: progress distances D (see
@@ -40,10 +40,12 @@ def base_reward(cfg: ReachConfig, dist_prev, dist, success, collision, at_limit)
     """
     return (
         cfg.progress_scale * (dist_prev - dist)
+        + cfg.log_progress * (jnp.log1p(dist_prev / 0.01) - jnp.log1p(dist / 0.01))
         + cfg.reach_bonus * jnp.asarray(success, jnp.float32)
         - cfg.collision_penalty * jnp.asarray(collision, jnp.float32)
         - cfg.limit_penalty * jnp.asarray(at_limit, jnp.float32)
         - cfg.time_penalty
+        - cfg.distance_penalty * dist
     )
 
 
