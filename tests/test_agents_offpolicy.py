@@ -587,16 +587,22 @@ def test_kfac_vmapped_updates_over_seeds(point_env, name):
 
 
 # ----------------------------------------------------------------------------- learning
+# K-FAC at learning rate 0.01 (KL clip 1e-3): at 0.05 the critic loss of some SAC seeds swings
+# up (to ~60) and back for a few calls while the success rate stays at 1
 @pytest.mark.slow
+@pytest.mark.parametrize("optimizer", ["adam", "kfac"])
 @pytest.mark.parametrize("name", ALGOS)
-def test_learns_point_env(name):
+def test_learns_point_env(name, optimizer):
     env = PointEnv(episode_length=20)
+    opt = {} if optimizer == "adam" else {**KFAC, "learning_rate": 0.01}
     cfg = config_class(name)(num_envs=8, batch_size=64, hidden_sizes=(32, 32),
                              replay_size=20_000, min_replay_size=256, grad_updates_per_step=8,
-                             updates_per_call=250)
+                             updates_per_call=250, **opt)
     t = make_trainer(name, env, cfg)
     state = jax.jit(t.init)(jax.random.PRNGKey(0))
     update = jax.jit(t.update)
     for _ in range(8):
         state, m = update(state)
     assert float(m["success"]) > 0.8, m
+    if optimizer == "kfac":
+        assert float(m["critic_loss"]) < 0.1, m
