@@ -13,6 +13,7 @@ import numpy as np
 import optax
 import pytest
 from brax.training import distribution, networks
+from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.sac import networks as sac_networks
 from flax import linen
@@ -525,6 +526,49 @@ def test_errors_without_or_with_unknown_factors():
         opt.update(params, state, params)
     bad = {"params": {"hidden_9": {"A": jnp.eye(3), "G": jnp.eye(3)}}}
     with pytest.raises(ValueError, match="not in the params"):
+        run(opt, params, params, bad, state)
+
+
+def test_ppo_network_params_container_is_preconditioned(x64):
+    """PPO's params are a brax ``PPONetworkParams`` (a flax struct dataclass, not a dict): its
+    dense layers must be found, preconditioned and KL-clipped exactly as in a dict of the two
+    heads.  (Found as "no dense layers", the update was the raw gradient x lr, unclipped: PPO
+    with K-FAC at lr 0.1 diverged to NaN in its first update.)"""
+    params, factors, grads = _policy_setup()
+    k = jax.random.split(jax.random.PRNGKey(5), 3)
+    value = ppo_networks.make_ppo_networks(4, 2, value_hidden_layer_sizes=(6, 5),
+                                           activation=linen.swish).value_network
+    v_params = f64(value.init(k[0]))
+    x = jax.random.normal(k[1], (16, 4))
+    v_factors = factors_of(v_params, x, linen.swish, REG, k[2])
+    v_grads = random_like(k[2], v_params, scale=30.0)  # a value gradient of large returns
+    ppo_p = ppo_losses.PPONetworkParams(policy=params, value=v_params)
+    ppo_f = ppo_losses.PPONetworkParams(policy=factors, value=v_factors)
+    ppo_g = ppo_losses.PPONetworkParams(policy=grads, value=v_grads)
+    as_dict = [{"policy": t.policy, "value": t.value} for t in (ppo_p, ppo_f, ppo_g)]
+    opt = optim.kfac(0.1, damping=1e-2, kl_clip=1e-3)
+    state = opt.init(ppo_p)
+    assert len(jax.tree.leaves(state[0].factors)) == 2 * 6  # A and G of 3 + 3 dense layers
+    upd, state = run(opt, ppo_g, ppo_p, ppo_f, state)
+    assert isinstance(upd, ppo_losses.PPONetworkParams)
+    ref, _ = run(opt, as_dict[2], as_dict[0], as_dict[1])
+    for a, b in zip(jax.tree.leaves(upd), jax.tree.leaves(ref), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    d = np.concatenate([flat_update(upd.policy, params), flat_update(upd.value, v_params)])
+    fhat = np_block_diag([np_damped(get(f, p)["A"], get(f, p)["G"], 1e-2, "pi")
+                          for f, tree in ((factors, params), (v_factors, v_params))
+                          for p in layer_paths(tree)])
+    assert abs(0.5 * d @ fhat @ d - 1e-3) < 1e-8  # on the KL ball, not the raw gradient
+    np.testing.assert_allclose(state[0].factors["value"]["params"]["hidden_0"]["A"],
+                               v_factors["params"]["hidden_0"]["A"], rtol=1e-12)
+
+
+def test_factor_pytree_that_cannot_be_read_is_an_error():
+    params = {"params": {"hidden_0": {"kernel": jnp.ones((2, 3)), "bias": jnp.zeros(3)}}}
+    opt = optim.kfac(0.1)
+    state = opt.init(params)
+    bad = {"params": {"hidden_0": (jnp.eye(3), jnp.eye(3))}}  # not {'A', 'G'}
+    with pytest.raises(ValueError, match="outside any"):
         run(opt, params, params, bad, state)
 
 

@@ -45,7 +45,10 @@ as ``damping > 0``.
 Use :func:`kfac` (``scale_by_kfac`` chained with optional momentum and the learning rate); its
 ``update`` takes the batch factors as the keyword extra argument ``kfac_factors``, a pytree
 mirroring the parameters at the layer level as returned by
-:func:`textile_mjx.optim.mlp_kfac_factors`.
+:func:`textile_mjx.optim.mlp_kfac_factors`.  Dense layers (``{'kernel', 'bias'}`` dicts) and
+factor layers (``{'A', 'G'}`` dicts) are found under any pytree container: dicts, but also
+registered nodes such as brax's ``PPONetworkParams`` (a flax ``struct.dataclass``), named
+tuples and lists.  Factor-pytree leaves outside an ``{'A', 'G'}`` layer are an error.
 
 kfac-jax.  ``kfac_jax.OptaxPreconditioner`` (kfac-jax 0.0.8, the version on PyPI, with
 jax 0.10.2 / flax 0.12.8 / optax 0.2.9 in a separate environment) was tried first on a brax
@@ -106,7 +109,7 @@ class ScaleByKFACState(NamedTuple):
 
 
 # ---------------------------------------------------------------------------------------------
-# pytree helpers (layer-level nested dicts)
+# pytree helpers (layers found under any pytree container; the state keeps nested dicts)
 
 
 def _is_dense(node: Any) -> bool:
@@ -118,28 +121,41 @@ def _is_dense(node: Any) -> bool:
     )
 
 
-def _dense_layers(tree: Any, path: Path = ()) -> dict[Path, Mapping[str, Array]]:
+def _key_name(key: Any) -> str:
+    """The string name of one pytree path entry (dict key, attribute, or sequence index)."""
+    for attr in ("key", "name", "idx"):
+        if hasattr(key, attr):
+            return str(getattr(key, attr))
+    return str(key)
+
+
+def _layers_with_paths(tree: Any, is_layer) -> dict[Path, Any]:
+    """``{path: node}`` of every node of ``tree`` that ``is_layer``, under any pytree container.
+
+    Dicts, but also registered pytree nodes such as flax ``struct.dataclass`` (brax's
+    ``PPONetworkParams``), named tuples and lists; the path is the tuple of the entries' names.
+    """
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=is_layer)
+    return {tuple(_key_name(k) for k in path): node for path, node in flat if is_layer(node)}
+
+
+def _is_factor(node: Any) -> bool:
+    return isinstance(node, Mapping) and "A" in node and "G" in node
+
+
+def _dense_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
     """``{path: {'kernel', 'bias'}}`` of every dense layer of a parameter pytree."""
-    if _is_dense(tree):
-        return {path: tree}
-    if isinstance(tree, Mapping):
-        out = {}
-        for k, v in tree.items():
-            out.update(_dense_layers(v, (*path, str(k))))
-        return out
-    return {}
+    return _layers_with_paths(tree, _is_dense)
 
 
-def _factor_layers(tree: Any, path: Path = ()) -> dict[Path, Mapping[str, Array]]:
-    """``{path: {'A', 'G'}}`` of a factor pytree."""
-    if isinstance(tree, Mapping) and "A" in tree and "G" in tree:
-        return {path: tree}
-    if isinstance(tree, Mapping):
-        out = {}
-        for k, v in tree.items():
-            out.update(_factor_layers(v, (*path, str(k))))
-        return out
-    return {}
+def _factor_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
+    """``{path: {'A', 'G'}}`` of a factor pytree; array leaves outside such a layer are an
+    error (a factor pytree the traversal cannot read must not pass as "no factors")."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=_is_factor)
+    stray = [jax.tree_util.keystr(path) for path, node in flat if not _is_factor(node)]
+    if stray:
+        raise ValueError(f"kfac_factors entries outside any {{'A', 'G'}} layer: {stray[:5]}")
+    return _layers_with_paths(tree, _is_factor)
 
 
 def _nest(flat: Mapping[Path, Any]) -> dict:
@@ -161,12 +177,13 @@ def _flatten_nested(tree: Any, leaf_keys: set[str], path: Path = ()) -> dict[Pat
     return out
 
 
-def _replace(tree: Any, new: Mapping[Path, Any], path: Path = ()) -> Any:
-    if path in new:
-        return type(tree)(new[path])
-    if isinstance(tree, Mapping):
-        return type(tree)({k: _replace(v, new, (*path, str(k))) for k, v in tree.items()})
-    return tree
+def _replace(tree: Any, new: Mapping[Path, Any]) -> Any:
+    """``tree`` with the dense layers at the paths of ``new`` replaced (same container types)."""
+    def swap(path, node):
+        key = tuple(_key_name(k) for k in path)
+        return type(node)(new[key]) if _is_dense(node) and key in new else node
+
+    return jax.tree_util.tree_map_with_path(swap, tree, is_leaf=_is_dense)
 
 
 # ---------------------------------------------------------------------------------------------
