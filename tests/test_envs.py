@@ -154,6 +154,21 @@ def test_non_finite_action_is_flagged_not_propagated():
         env.step(state, jnp.zeros(4))
 
 
+def test_standing_still_or_nan_policy_gives_finite_rewards():
+    """A NaN policy (actions zeroed by the env) or a zero action leaves the TCP where it is:
+    path length 0 at speed 0 must add 0 to f1, not 0 / 0 = NaN to the reward."""
+    env = _env("reach_em")
+    step = jax.jit(jax.vmap(env.step))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    for action in (jnp.nan, jnp.nan, 0.0):
+        state = step(state, jnp.full((4, 3), action))
+        assert np.all(np.isfinite(np.asarray(state.reward)))
+        for name, value in state.metrics.items():
+            assert np.all(np.isfinite(np.asarray(value))), name
+        assert np.all(np.asarray(state.metrics["bad_action"]) == float(np.isnan(action)))
+    assert np.any(np.asarray(state.metrics["f1"]) == 0.0)  # a step that did not move the TCP
+
+
 def test_gymnasium_adapter_passes_env_checker():
     from gymnasium.utils.env_checker import check_env
 

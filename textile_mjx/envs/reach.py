@@ -215,9 +215,15 @@ class ReachEnv(Env):
         b, q_prev = info["target"], info["qpos"]
         dist, success, collision, at_limit = self._flags(q, frame, b)
         d_prev, d_now = (reward.progress_distance(cfg, p, b) for p in (info["tcp"], frame.tcp))
-        # Eq 14 with the step's speed at Table 2's limits: f1 increment = its execution time
+        # Eq 14 with the step's speed at Table 2's limits: f1 increment = its execution time.
+        # A step that leaves the TCP where it was (a zero action, or a non-finite one zeroed
+        # above) has path length 0 and speed 0: give it speed 1 so that f1 adds 0 / 1 = 0
+        # instead of 0 / 0 = NaN in the reward.
         step_time = jnp.max(jnp.abs(q - q_prev) / jnp.asarray(self.cell.task.max_joint_speed))
-        speed = jnp.linalg.norm(frame.tcp - info["tcp"]) / jnp.maximum(step_time, 1e-6)
+        step_len = jnp.linalg.norm(frame.tcp - info["tcp"])
+        moved = step_len > 0
+        speed = jnp.where(moved, jnp.where(moved, step_len, 1.0) / jnp.maximum(step_time, 1e-6),
+                          1.0)
         carry, inc = costs.step_costs(info["carry"], frame.tcp, q, speed, cfg.control_dt,
                                       frame.d_cost, self.safety)
         s = costs.stability(q_prev, q, cfg.stability_k, cfg.stability_d)
