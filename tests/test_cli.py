@@ -26,8 +26,7 @@ def test_bad_train_options_are_rejected_by_name(capsys, argv, names):
 
 
 def test_unknown_flag_lists_the_valid_ones(capsys):
-    with pytest.raises(SystemExit):
-        cli.main(["train", "ppo", "--sedes", "2"])
+    assert cli.main(["train", "ppo", "--sedes", "2"]) == cli.BAD_INPUT
     err = capsys.readouterr().err
     assert "--seeds" in err and "--resume" in err
 

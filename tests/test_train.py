@@ -144,8 +144,9 @@ def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
                             env={**os.environ})
     deadline = time.time() + 600
     while time.time() < deadline and proc.poll() is None:
-        ckpts = [p for p in (run_dir / "checkpoints").glob("[0-9]*")] if run_dir.exists() else []
-        if ckpts:
+        committed = [p for p in (run_dir / "checkpoints").glob("*")
+                     if p.name.isdigit() and (p / "commit_success.txt").exists()]
+        if committed:  # a checkpoint orbax has finished writing (not a tmp directory)
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be killed"

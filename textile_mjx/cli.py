@@ -99,7 +99,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        valid = sorted(o for a in sub.choices[args.command]._actions for o in a.option_strings)
+        print(f"error: unrecognized argument(s) {' '.join(extra)} for {args.command!r}; "
+              f"valid options: {', '.join(valid)}", file=sys.stderr)
+        return BAD_INPUT
     return args.func(args)
 
 

@@ -7,7 +7,7 @@ so compile is not in it); ``wall s`` includes compile. Success is the determinis
 the held-out spool positions (collision-free by construction: a collision ends the episode).
 
 The runs can be chosen with ``TEXTILE_TRAIN_BENCH``: ``;``-separated
-``exp[:key=value,key=value...]`` items, e.g. ``em_ppo:agent.num_envs=1024;em_sac``.
+``exp[:key=value key=value ...]`` items, e.g. ``em_ppo:agent.num_envs=1024 run.seeds=3;em_sac``.
 """
 
 from __future__ import annotations
@@ -35,14 +35,17 @@ GPU_RUNS = {
 CPU_RUNS = {"em_sac": {}, "em_ppo": {}}
 
 
-def parse_runs(text: str) -> dict[str, dict]:
-    """``"em_ppo:agent.num_envs=1024,run.seeds=2;em_sac"`` -> ``{"em_ppo": {...}, ...}``."""
+def parse_runs(text: str) -> list[tuple[str, dict]]:
+    """``"em_ppo:agent.num_envs=1024 run.seeds=2;em_sac"`` -> ``[("em_ppo", {...}), ...]``.
+
+    Runs are separated by ``;``, overrides by whitespace (values may not contain spaces).
+    """
     from textile_mjx import experiments
 
-    runs = {}
+    runs = []
     for item in filter(None, (part.strip() for part in text.split(";"))):
         name, _, rest = item.partition(":")
-        runs[name] = experiments.parse_overrides([kv for kv in rest.split(",") if kv])
+        runs.append((name.strip(), experiments.parse_overrides(rest.split())))
     return runs
 
 
@@ -57,12 +60,16 @@ def _row(name: str, overrides: dict, runs_dir: Path) -> list[str]:
     rate = steps / max(last["wall_s"] - first["wall_s"], 1e-9)
     ev = result.final_eval
     succ = " ".join(f"{s:.2f}" for s in ev.get("success", []))
-    reached = next((r["env_steps"] for r in rows if r.get("eval/success", 0.0) >= 0.9), None)
+    reached = []
+    for i in range(exp.run.seeds):
+        hit = next((r["env_steps"] for r in rows
+                    if "eval/success_per_seed" in r and r["eval/success_per_seed"][i] >= 0.9), None)
+        reached.append(f"{hit:,}" if hit else "-")
     shown = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "experiment defaults"
     return [name, str(exp.run.seeds), f"{result.env_steps:,}", f"{result.wall_s:.0f}",
             f"{first['wall_s']:.0f}", f"{rate:,.0f}", succ or "-",
             f"{np.mean(ev['collision']):.2f}" if ev else "-",
-            f"{reached:,}" if reached else "not reached", shown]
+            " ".join(reached), shown]
 
 
 @register("training")
@@ -71,16 +78,17 @@ def training_bench(quick: bool = False) -> Section:
 
     on_cpu = jax.devices()[0].platform == "cpu"
     spec = os.environ.get("TEXTILE_TRAIN_BENCH")
-    runs = parse_runs(spec) if spec else (CPU_RUNS if on_cpu else GPU_RUNS)
+    runs = parse_runs(spec) if spec else list((CPU_RUNS if on_cpu else GPU_RUNS).items())
     if quick:
-        runs = {k: {**v, "run.total_steps": 20_000} for k, v in runs.items()}
+        runs = [(k, {**v, "run.total_steps": 20_000}) for k, v in runs]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for name, overrides in runs.items():
+        for name, overrides in runs:
             rows.append(_row(name, overrides, Path(tmp)))
+            print(" | ".join(rows[-1]), flush=True)
     header = ["experiment", "seeds", "env steps/seed", "wall s", "first update s",
               "env steps/s (all seeds)", "held-out success per seed", "collision",
-              "env steps to 90% eval success", "overrides"]
+              "env steps to 90% eval success per seed (-: not reached)", "overrides"]
     notes = ["wall s includes compile (first update s: compile + one update); env steps/s "
              "counts all seeds, measured after the first update; success: deterministic "
              "policy, held-out spool positions (run.eval_episodes), at the end of training."]

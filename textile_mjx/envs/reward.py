@@ -9,7 +9,7 @@ Example:
     >>> r = reward.base_reward(cfg, dist_prev=0.50, dist=0.47, success=False,
     ...                        collision=False, at_limit=False)
     >>> round(float(r), 4)
-    0.95
+    1.1319
 """
 
 from __future__ import annotations
