@@ -1,21 +1,29 @@
 """Learning: an experiment reaches a real success rate on held-out spool positions on the CPU.
 
-The experiment is ``ea_ppo`` (EA state and reward, PPO with Table 3's learning rate, gamma and
-2048-transition rollout) with minibatches of 256 instead of Table 3's 64, a budget of 600k env
-steps per seed (about two minutes of training on two CPU cores) and 64 held-out spool positions
-that no training episode uses. The run is the real one: the runner, its evaluation, its files.
+The experiment is ``ea_ppo`` (EA state and reward, PPO with Table 3's learning rate and gamma)
+with 128 envs x 16 steps per rollout, minibatches of 256 instead of Table 3's 64, a budget of
+1.5M env steps per seed and 64 held-out spool positions that no training episode uses. The run
+is the real one: the runner, its evaluation, its files.
+
+Marked slow: PPO on this task is seed-sensitive on the CPU budget. Measured on a 2-core CPU
+with this config, one seed: held-out success 0.56 at 666k env steps, 0.70 at 800k (about 5.5
+minutes); other configs and seeds ranged from 0.00 to 0.97 at 500k-800k. ``make test-slow``
+runs it.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from textile_mjx import experiments, train
 
-OVERRIDES = {"agent.batch_size": 256, "run.total_steps": 600_000, "run.eval_episodes": 64,
-             "run.eval_every": 10**6, "run.checkpoint_every": 10**6}
+OVERRIDES = {"agent.batch_size": 256, "agent.num_envs": 128, "agent.unroll_length": 16,
+             "run.total_steps": 1_500_000, "run.eval_episodes": 64, "run.eval_every": 10**6,
+             "run.checkpoint_every": 10**6}
 
 
+@pytest.mark.slow
 def test_ea_ppo_reaches_80_percent_on_held_out_spools(tmp_path):
     exp = experiments.load("ea_ppo", OVERRIDES)
     result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
