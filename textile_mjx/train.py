@@ -67,12 +67,28 @@ def _latest_run(exp_dir: Path) -> Path | None:
     return runs[-1] if runs else None
 
 
-def _to_py(tree) -> Any:
-    return jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), tree)
+def _means(metrics: dict, prefix: str) -> dict:
+    """Metrics (arrays over seeds) as their means, plus ``success_per_seed``; keys prefixed."""
+    out = {f"{prefix}{k}": float(np.mean(np.asarray(v))) for k, v in metrics.items()
+           if k != "env_steps"}
+    out[f"{prefix}success_per_seed"] = np.asarray(metrics["success"]).tolist()
+    return out
 
 
-def _mean_finite(x) -> float:
-    return float(np.mean(np.asarray(x)))
+def _run_dir(exp: experiments.Experiment, runs_dir: Path, resume: bool,
+             run_id: str | None) -> Path:
+    """The run's directory: the newest (or ``run_id``) to resume, else a new one."""
+    exp_dir = runs_dir / exp.name
+    if resume:
+        run_dir = exp_dir / run_id if run_id else _latest_run(exp_dir)
+        if run_dir is None or not (run_dir / "checkpoints").exists():
+            raise FileNotFoundError(f"nothing to resume under {exp_dir}"
+                                    + (f" (run {run_id})" if run_id else ""))
+        return run_dir
+    run_dir = exp_dir / (run_id or _new_run_id(exp_dir))
+    run_dir.mkdir(parents=True, exist_ok=False)
+    (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    return run_dir
 
 
 class _Metrics:
@@ -150,17 +166,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     steps_per_update = trainer.env_steps_per_update
     n_updates = max(1, math.ceil(cfg.total_steps / steps_per_update))
 
-    exp_dir = Path(runs_dir) / exp.name
-    if resume:
-        run_dir = exp_dir / run_id if run_id else _latest_run(exp_dir)
-        if run_dir is None or not (run_dir / "checkpoints").exists():
-            raise FileNotFoundError(f"nothing to resume under {exp_dir}"
-                                    + (f" (run {run_id})" if run_id else ""))
-    else:
-        run_dir = exp_dir / (run_id or _new_run_id(exp_dir))
-        run_dir.mkdir(parents=True, exist_ok=False)
-        (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
-
+    run_dir = _run_dir(exp, Path(runs_dir), resume, run_id)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
     init = jax.jit(jax.vmap(trainer.init))
     update = jax.jit(jax.vmap(trainer.update), donate_argnums=0)  # the state (replay buffer)
@@ -198,21 +204,16 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         if cfg.time_limit_s and time.time() - t0 > cfg.time_limit_s:
             jax.block_until_ready(m)
             n_updates = u  # the last update: evaluate, checkpoint, save
-        row = None
+        row = {}
         if u % cfg.log_every == 0 or u == n_updates:
-            m = jax.device_get(m)
-            row = {"update": u, "env_steps": u * steps_per_update,
-                   "wall_s": round(time.time() - t0, 3)}
-            row.update({k: _mean_finite(v) for k, v in m.items() if k != "env_steps"})
-            row["success_per_seed"] = np.asarray(m["success"]).tolist()
+            row.update(_means(jax.device_get(m), ""))
         if cfg.eval_episodes and (u % cfg.eval_every == 0 or u == n_updates):
             ev = jax.device_get(evaluate(trainer.policy_params(state), eval_keys))
             last_eval = {k: np.asarray(v).tolist() for k, v in ev.items()}
-            row = row or {"update": u, "env_steps": u * steps_per_update,
-                          "wall_s": round(time.time() - t0, 3)}
-            row.update({f"eval/{k}": _mean_finite(v) for k, v in ev.items()})
-            row["eval/success_per_seed"] = last_eval["success"]
-        if row is not None:
+            row.update(_means(ev, "eval/"))
+        if row:
+            row = {"update": u, "env_steps": u * steps_per_update,
+                   "wall_s": round(time.time() - t0, 3), **row}
             metrics_log.write(row)
             if bar is not None:
                 bar.set_postfix(reward=f"{row.get('step_reward', float('nan')):.3f}",

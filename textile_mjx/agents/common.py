@@ -19,7 +19,6 @@ limit as non-terminal.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -76,7 +75,8 @@ class Trainer(Protocol):
 # ----------------------------------------------------------------------------- validation
 def check_config(cfg: Any) -> None:
     """Named errors for bad values of the fields every agent config has (before compiling)."""
-    positive_int = ("num_envs", "batch_size", "updates_per_call")
+    positive_int = ("num_envs", "batch_size", "updates_per_call", "unroll_length", "num_epochs",
+                    "grad_updates_per_step", "replay_size", "policy_delay", "n_critics")
     for name in positive_int:
         if hasattr(cfg, name):
             value = getattr(cfg, name)
@@ -93,16 +93,6 @@ def check_config(cfg: Any) -> None:
             sizes = getattr(cfg, name)
             if not (len(sizes) >= 1 and all(isinstance(s, int) and s >= 1 for s in sizes)):
                 raise AgentConfigError(f"{name} must be positive integers, got {sizes!r}")
-
-
-def replace(cfg: Any, **changes) -> Any:
-    """``dataclasses.replace`` with a named error listing the valid fields for unknown keys."""
-    fields = {f.name for f in dataclasses.fields(cfg)}
-    unknown = sorted(set(changes) - fields)
-    if unknown:
-        raise AgentConfigError(
-            f"unknown option(s) {unknown} for {type(cfg).__name__}; valid: {sorted(fields)}")
-    return dataclasses.replace(cfg, **changes)
 
 
 # ----------------------------------------------------------------------------- optimizers

@@ -57,9 +57,6 @@ class PPOConfig:
 
     def __post_init__(self):
         common.check_config(self)
-        for name in ("unroll_length", "num_epochs"):
-            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
-                raise common.AgentConfigError(f"{name} must be an integer >= 1")
         rollout = self.num_envs * self.unroll_length
         if rollout % self.batch_size or self.num_envs % (rollout // self.batch_size):
             raise common.AgentConfigError(

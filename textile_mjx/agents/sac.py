@@ -103,11 +103,7 @@ def observation_preprocessor(normalize: bool):
 
 def check_offpolicy_config(cfg: Any) -> None:
     """Named errors for the fields SAC, DDPG and TD3 configs share (before compiling)."""
-    common.check_config(cfg)
-    for name in ("grad_updates_per_step", "replay_size"):
-        value = getattr(cfg, name)
-        if not (isinstance(value, (int, np.integer)) and value >= 1):
-            raise common.AgentConfigError(f"{name} must be an integer >= 1, got {value!r}")
+    common.check_config(cfg)  # positive integers among them
     if cfg.replay_size < cfg.num_envs:
         raise common.AgentConfigError(
             f"replay_size = {cfg.replay_size} must hold one step of all num_envs = "

@@ -36,7 +36,6 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from brax.training import networks, types
 
@@ -88,11 +87,7 @@ class TD3Config:
     updates_per_call: int = 1
 
     def __post_init__(self):
-        sac.check_offpolicy_config(self)
-        for name in ("policy_delay", "n_critics"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, np.integer)) and value >= 1):
-                raise common.AgentConfigError(f"{name} must be an integer >= 1, got {value!r}")
+        sac.check_offpolicy_config(self)  # policy_delay, n_critics: common.check_config
         for name in ("action_noise", "target_noise", "target_noise_clip"):
             if not getattr(self, name) >= 0:
                 raise common.AgentConfigError(f"{name} must be >= 0, got "
