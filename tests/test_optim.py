@@ -6,6 +6,7 @@ Kronecker products, never from the functions under test.
 """
 
 import functools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -611,6 +612,69 @@ def test_jit_vmap_over_seeds_matches_per_seed_updates():
         for a, b in zip(jax.tree.leaves(p), jax.tree.leaves(seed(p_v)), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
     assert finite((p_v, s_v))
+
+
+def test_vmap_with_unequal_step_counts_matches_per_member():
+    """Members at different points of the inverse-update period (counts 0, 1, 2; period 3):
+    the vmapped update refreshes each member's decomposition exactly when it alone would."""
+    opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=3)
+    x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))
+
+    def step(params, state, key, grads):
+        factors = optim.mlp_kfac_factors(params, x, linen.swish, TANH, key)
+        upd, state = opt.update(grads, state, params, kfac_factors=factors)
+        return optax.apply_updates(params, upd), state
+
+    jstep = jax.jit(step)
+    base = _policy_setup("float32")[0]
+    members = []
+    for s in range(3):
+        p = jax.tree.map(lambda a, b: a + 0.3 * b, base, random_like(jax.random.PRNGKey(s), base))
+        st = opt.init(p)
+        for i in range(s):  # member s has made s updates
+            grads = random_like(jax.random.PRNGKey(60 + i), base)
+            p, st = jstep(p, st, jax.random.PRNGKey(50 + i), grads)
+        members.append((p, st))
+    data = [[(jax.random.PRNGKey(100 + 10 * i + s),
+              random_like(jax.random.PRNGKey(200 + 10 * i + s), base)) for s in range(3)]
+            for i in range(4)]
+
+    def stack(trees):
+        return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+    p_v, s_v = stack([m[0] for m in members]), stack([m[1] for m in members])
+    vstep = jax.jit(jax.vmap(step))
+    for i in range(4):
+        p_v, s_v = vstep(p_v, s_v, stack([d[0] for d in data[i]]), stack([d[1] for d in data[i]]))
+    for s, (p, st) in enumerate(members):
+        for i in range(4):
+            p, st = jstep(p, st, *data[i][s])
+        mine = jax.tree.map(lambda leaf, s=s: np.asarray(leaf)[s], (p_v, s_v))
+        for a, b in zip(jax.tree.leaves((p, st)), jax.tree.leaves(mine), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU LAPACK lowering")
+def test_vmapped_update_makes_no_batched_lapack_eigh_call_on_cpu():
+    """jaxlib's batched CPU eigh can deadlock XLA's thread pool (see ``kfac._eigh``): vmapped
+    over seeds, the update must lower to unbatched eigendecomposition calls only."""
+    opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2)
+    x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))
+    base = _policy_setup("float32")[0]
+
+    def step(params, state, key):
+        factors = optim.mlp_kfac_factors(params, x, linen.swish, TANH, key)
+        return opt.update(params, state, params, kfac_factors=factors)
+
+    params = jax.tree.map(lambda a: jnp.stack([a] * 3), base)
+    hlo = jax.jit(jax.vmap(step)).lower(
+        params, jax.vmap(opt.init)(params), jax.random.split(jax.random.PRNGKey(1), 3)
+    ).compile().as_text()
+    calls = [line for line in hlo.splitlines() if "syevd" in line and "custom-call(" in line]
+    assert calls, "no eigendecomposition found in the compiled update"
+    for line in calls:  # "%eigh = (f32[5,5]{0,1}, f32[5]{0}, s32[]) custom-call(...)"
+        dims = re.search(r"= \(\w+\[([\d,]*)\]", line).group(1).split(",")
+        assert len(dims) == 2, f"batched eigh call: {line[:160]}"
 
 
 @pytest.mark.parametrize("damping_type", ["pi", "exact"])

@@ -16,8 +16,11 @@ What :func:`scale_by_kfac` does on each update, for every layer that has factors
    the averaged ``A`` and ``G`` (eigenvalues clipped at 0); in between the stored one is used,
    so the preconditioner is stale for ``p - 1`` updates.  The selection is a ``lax.cond`` on the
    step count: no Python control flow on traced values.  Under ``vmap`` with a batched count
-   (a trainer vmapping its whole state over seeds) ``cond`` becomes a select and the
-   decomposition is computed on every update;
+   (a trainer vmapping its whole state over seeds) a plain ``cond`` would become a select that
+   decomposes on every update; a custom batching rule keeps the ``cond`` (decompose the batch
+   when any member is due, then select per member), and on the CPU the batched
+   eigendecomposition runs as a loop of unbatched LAPACK calls (jaxlib's batched CPU eigh can
+   deadlock XLA's thread pool; see ``_eigh``);
 3. Tikhonov damping ``λ = damping``, one of
 
    * ``damping_type='pi'`` (default): factored Tikhonov damping with the π correction of
@@ -190,9 +193,78 @@ def _replace(tree: Any, new: Mapping[Path, Any]) -> Any:
 # the transformation
 
 
+@jax.custom_batching.custom_vmap
+def _eigh(mat: Array) -> tuple[Array, Array]:
+    """``jnp.linalg.eigh`` whose batched form on the CPU is a loop of unbatched calls.
+
+    jaxlib 0.10's batched LAPACK eigh on the CPU spreads the batch over XLA's intra-op thread
+    pool and blocks a pool thread until the batch is done; with two such calls in flight on a
+    small pool (2 cores) every worker waits and the program deadlocks (0 % CPU, stacks in
+    ``jax::ParallelBatchMap`` / ``BlockingCounter::Wait``).  A trainer vmapping K-FAC over
+    seeds batches every eigendecomposition, and hung intermittently there.  Under ``vmap`` this
+    runs ``lax.map`` of unbatched calls on the CPU and the batched solver elsewhere (GPU).
+    """
+    s, q = jnp.linalg.eigh(mat)
+    return s, q
+
+
+def _eigh_batched(mat: Array) -> tuple[Array, Array]:
+    s, q = jnp.linalg.eigh(mat)
+    return s, q
+
+
+@_eigh.def_vmap
+def _eigh_vmap(axis_size: int, in_batched, mat: Array):
+    del axis_size
+    if not in_batched[0]:
+        return _eigh(mat), (False, False)
+    out = jax.lax.platform_dependent(
+        mat, cpu=lambda m: jax.lax.map(_eigh, m), default=_eigh_batched)
+    return out, (True, True)
+
+
 def _eig(mat: Array) -> tuple[Array, Array]:
-    s, q = jnp.linalg.eigh(0.5 * (mat + mat.T))
+    s, q = _eigh(0.5 * (mat + mat.T))
     return jnp.maximum(s, 0.0), q
+
+
+def _eigen_of(factors: Mapping[Path, Mapping[str, Array]]) -> dict:
+    """``{'sA', 'QA', 'sG', 'QG'}`` per layer from its factors ``{'A', 'G'}``."""
+    out = {}
+    for p, f in factors.items():
+        (s_a, q_a), (s_g, q_g) = _eig(f["A"]), _eig(f["G"])
+        out[p] = {"sA": s_a, "QA": q_a, "sG": s_g, "QG": q_g}
+    return out
+
+
+@jax.custom_batching.custom_vmap
+def _refresh_eigen(refresh: Array, factors: dict, stale: dict) -> dict:
+    """The eigendecompositions of ``factors`` if ``refresh`` else ``stale`` (a ``lax.cond``).
+
+    Under ``vmap`` a plain ``cond`` on a batched predicate becomes a select that computes the
+    decompositions on every update.  Trainers vmap their whole state over seeds, so the step
+    count is batched though equal in every member; this rule decomposes (the whole batch)
+    only when some member's ``refresh`` is true, then selects per member.
+    """
+    return jax.lax.cond(refresh, lambda: _eigen_of(factors), lambda: stale)
+
+
+@_refresh_eigen.def_vmap
+def _refresh_eigen_vmap(axis_size: int, in_batched, refresh, factors, stale):
+    def batched(x, b):
+        return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
+
+    factors = jax.tree.map(batched, factors, in_batched[1])
+    stale = jax.tree.map(batched, stale, in_batched[2])
+    refresh = batched(refresh, in_batched[0])
+
+    def fresh():
+        new = jax.vmap(_eigen_of)(factors)
+        pick = lambda a, b: jnp.where(refresh.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
+        return jax.tree.map(pick, new, stale)
+
+    out = jax.lax.cond(jnp.any(refresh), fresh, lambda: stale)
+    return out, jax.tree.map(lambda _: True, out)
 
 
 def _precondition(w: Array, e: Mapping[str, Array], damping: float, damping_type: str) -> Array:
@@ -288,21 +360,12 @@ def scale_by_kfac(
             new_factors[p] = new
 
         # 2. eigendecompositions every `period` updates
-        def fresh():
-            out = {}
-            for p in active:
-                s_a, q_a = _eig(new_factors[p]["A"])
-                s_g, q_g = _eig(new_factors[p]["G"])
-                out[p] = {"sA": s_a, "QA": q_a, "sG": s_g, "QG": q_g}
-            return out
-
-        def stale():
-            return {p: eigen[p] for p in active}
-
+        act_factors = {p: new_factors[p] for p in active}
         if period == 1:
-            new_active_eigen = fresh()
+            new_active_eigen = _eigen_of(act_factors)
         else:
-            new_active_eigen = jax.lax.cond(count % period == 0, fresh, stale)
+            new_active_eigen = _refresh_eigen(count % period == 0, act_factors,
+                                              {p: eigen[p] for p in active})
         new_eigen = {**eigen, **new_active_eigen}
 
         # 3./4. damped preconditioning, layer by layer
