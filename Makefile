@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train test test-slow lint bench view picture clean
+.PHONY: setup train eval test test-slow lint bench view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -19,6 +19,10 @@ $(STAMP): pyproject.toml
 
 train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [RESUME=1] [ARGS=...]
 	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(RESUME),--resume) $(ARGS)
+
+eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-id> [EPISODES=100] [NO_NATIVE=1] [EXPORT=dir]
+	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }
+	$(PY) -m textile_mjx eval $(RUN) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(if $(EXPORT),--export $(EXPORT))
 
 test: setup  ## the default (fast) test suite
 	$(PY) -m pytest

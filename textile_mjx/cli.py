@@ -1,9 +1,14 @@
-"""Command line: ``python -m textile_mjx {train,picture,view} ...``.
+"""Command line: ``python -m textile_mjx {train,eval,picture,view} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
 :mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--set
 section.key=value`` overrides (sections agent, env, run), ``--resume`` the newest run. Every
 value is validated before anything compiles; errors name the valid choices.
+
+``eval RUN_DIR`` evaluates every seed of a run on held-out spools (:mod:`textile_mjx.evaluate`)
+and writes ``RUN_DIR/eval.json``: ``--episodes`` (default 100), ``--no-native`` skips the
+native-MuJoCo replay, ``--export DIR`` writes joint trajectories (CSV + JSON) of the successful
+episodes, or of ``--seed`` / ``--episode``, at ``--speed-fraction`` of Table 2's joint speeds.
 """
 
 from __future__ import annotations
@@ -40,6 +45,27 @@ def _train(args: argparse.Namespace) -> int:
         train.run(exp, runs_dir=args.runs_dir, resume=args.resume, run_id=args.run_id,
                   progress=not args.no_progress)
     except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from textile_mjx import evaluate
+
+    try:
+        if args.speed_fraction is not None and not 0 < args.speed_fraction <= 1:
+            raise evaluate.EvaluationInputError(
+                f"--speed-fraction must be in (0, 1], got {args.speed_fraction}")
+        result = evaluate.evaluate_run(args.run_dir, episodes=args.episodes,
+                                       native_check=not args.no_native, log=print)
+        print(evaluate.summary(result))
+        if args.export is not None:
+            written = evaluate.export_run(args.run_dir, args.export, seed_index=args.seed,
+                                          episode=args.episode,
+                                          speed_fraction=args.speed_fraction or 1.0)
+            print(f"exported {len(written)} trajectories to {args.export}")
+    except evaluate.EvaluationError as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
     return 0
@@ -90,6 +116,18 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--runs-dir", default="runs", help="where runs are written")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
+    ev = sub.add_parser("eval", help="evaluate a run's policies on held-out spools")
+    ev.add_argument("run_dir", help="runs/<exp>/<run-id>")
+    ev.add_argument("--episodes", type=int, default=100, help="held-out episodes per seed")
+    ev.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
+    ev.add_argument("--export", default=None, metavar="DIR",
+                    help="write joint trajectories (CSV + JSON) into DIR")
+    ev.add_argument("--seed", type=int, default=None, help="export only this seed index")
+    ev.add_argument("--episode", type=int, default=None,
+                    help="export only this episode (default: every successful one)")
+    ev.add_argument("--speed-fraction", type=float, default=None,
+                    help="export at this fraction of Table 2's joint speeds (default 1)")
+    ev.set_defaults(func=_eval)
     pic = sub.add_parser("picture", help="offscreen render of the cell to a PNG")
     pic.add_argument("--out", default="docs/cell.png")
     pic.set_defaults(func=_picture)

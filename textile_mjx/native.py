@@ -45,17 +45,22 @@ def tool_down_rotation(target: np.ndarray) -> np.ndarray:
 
 
 def arm_contacts(
-    cell: Scene, qpos: np.ndarray, spool_pos: np.ndarray | None = None
+    cell: Scene, qpos: np.ndarray, spool_pos: np.ndarray | None = None,
+    data: mujoco.MjData | None = None,
 ) -> list[Contact]:
     """Penetrating arm-environment contacts (signed distance < 0) at ``qpos``, in native MuJoCo.
 
     Args:
         cell: the loaded scene.
         qpos: (6,) arm joint angles [rad].
-        spool_pos: (3,) spool body origin (bottom centre) [m]; default: the model's.
+        spool_pos: (3,) spool body origin (bottom centre) [m]; default: the model's (or, with
+            ``data``, where ``data`` has it).
+        data: an ``MjData`` of ``cell.model`` to reuse (its arm qpos and spool are overwritten);
+            default: a fresh one. Reusing one saves the allocation (most of the cost of a call)
+            when many configurations are checked.
     """
     model = cell.model
-    data = mujoco.MjData(model)
+    data = mujoco.MjData(model) if data is None else data
     data.qpos[cell.ids.arm_qpos] = qpos
     if spool_pos is not None:
         data.mocap_pos[cell.ids.spool_mocap] = spool_pos

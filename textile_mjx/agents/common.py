@@ -42,6 +42,7 @@ __all__ = [
     "init_normalizer",
     "make_optimizer",
     "reset_pool",
+    "rollout_steps",
 ]
 
 #: Optimizer names accepted by every trainer config (``optimizer=...``).
@@ -205,50 +206,80 @@ def held_out_targets(env, n: int, seed: int = EVAL_SEED) -> jax.Array:
     return env.cell.task.region_1.uniform(jax.random.PRNGKey(seed), (n,))
 
 
-def evaluate(env, policy: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
+def rollout_steps(env, policy: Callable, targets: jax.Array,
+                  key: jax.Array) -> dict[str, jax.Array]:
     """Run one episode per target with ``policy(obs, key) -> action`` (deterministic policies
-    ignore the key), each to its end or the time limit, all in one ``lax.scan``.
+    ignore the key), each to its end or the time limit, all in one ``lax.scan``; every step kept.
 
-    Returns per-episode means: ``success`` (ended at B, collision-free by construction of the
-    termination), ``collision``, ``return``, ``length`` [steps], ``path_length`` [m] of the TCP,
-    ``stability`` (mean S), ``joint_speed`` (mean max joint speed [rad/s]), and the MIEGO path
-    costs ``f1``..``f4`` (sums of the per-step increments).
+    Args:
+        env: a reach env (``reset_at``, ``step``). policy: ``policy(obs, key) -> action``.
+        targets: ``(n, 3)`` B positions [m]. key: PRNG key (start perturbations, policy noise).
+
+    Returns:
+        A dict of arrays, episode axis first, ``T = env.cfg.episode_length``. Per configuration
+        (index 0 after the reset, index t after step t; frozen at the last real state once the
+        episode has ended): ``q`` (n, T+1, 6) joint angles [rad], ``tcp`` (n, T+1, 3) [m],
+        ``d_min`` (n, T+1) clearance [m], ``tilt`` (n, T+1) tool tilt [rad]. Per step:
+        ``alive`` (n, T) 1 where step t+1 was taken (the episode had not ended before it), and
+        the env's step metrics, 0 where not alive: ``reward``, ``success``, ``collision``,
+        ``at_limit``, ``stability`` (S, Eq. 12), ``joint_speed`` (max over joints [rad/s]),
+        ``bad_action`` (1 where the action was non-finite and zeroed), ``f1``..``f4`` (the
+        step's increments of Eqs 14-21). Per episode: ``spool_pos``
+        (n, 3) [m].
     """
     n = targets.shape[0]
     k_reset, k_act = jax.random.split(key)
     state = jax.vmap(env.reset_at)(jax.random.split(k_reset, n), targets)
-    zeros = jnp.zeros(n)
-    acc0 = {"alive": jnp.ones(n), "success": zeros, "collision": zeros, "return": zeros,
-            "length": zeros, "path_length": zeros, "stability": zeros, "joint_speed": zeros,
-            "f1": zeros, "f2": zeros, "f3": zeros, "f4": zeros}
+    step_keys = ("reward", "success", "collision", "at_limit", "stability", "joint_speed",
+                 "bad_action", "f1", "f2", "f3", "f4")
+
+    def config(s):
+        return {"q": s.info["qpos"], "tcp": s.info["tcp"], "d_min": s.metrics["d_min"],
+                "tilt": s.metrics["tilt"]}
 
     def body(carry, k):
-        state, acc = carry
+        state, alive = carry
         action = jax.vmap(policy)(state.obs, jax.random.split(k, n))
         nxt = jax.vmap(env.step)(state, action)
-        alive, m = acc["alive"], nxt.metrics
-        step_len = jnp.linalg.norm(nxt.info["tcp"] - state.info["tcp"], axis=-1)
-        acc = {
-            "alive": alive * (1.0 - nxt.done),
-            "success": acc["success"] + alive * m["success"],
-            "collision": acc["collision"] + alive * m["collision"],
-            "return": acc["return"] + alive * nxt.reward,
-            "length": acc["length"] + alive,
-            "path_length": acc["path_length"] + alive * step_len,
-            "stability": acc["stability"] + alive * m["stability"],
-            "joint_speed": acc["joint_speed"] + alive * m["joint_speed"],
-            **{f: acc[f] + alive * m[f] for f in ("f1", "f2", "f3", "f4")},
-        }
+        out = {name: alive * nxt.metrics[name] for name in step_keys if name != "reward"}
+        out["reward"] = alive * nxt.reward
+        out["alive"] = alive
         # a finished episode stays frozen at its last state
         state = jax.tree_util.tree_map(
             lambda new, old: jnp.where(
                 (alive > 0).reshape((n,) + (1,) * (new.ndim - 1)), new, old), nxt, state)
-        return (state, acc), None
+        out.update(config(state))
+        return (state, alive * (1.0 - nxt.done)), out
 
     steps = env.cfg.episode_length
-    (_, acc), _ = jax.lax.scan(body, (state, acc0), jax.random.split(k_act, steps))
+    (_, _), per_step = jax.lax.scan(body, (state, jnp.ones(n)), jax.random.split(k_act, steps))
+    out = {name: jnp.swapaxes(v, 0, 1) for name, v in per_step.items()}  # (n, T, ...)
+    for name, first in config(state).items():
+        out[name] = jnp.concatenate([first[:, None], out[name]], axis=1)
+    out["spool_pos"] = state.info["spool_pos"]
+    return out
+
+
+def evaluate(env, policy: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
+    """Held-out means of :func:`rollout_steps` (one episode per target, one ``lax.scan``).
+
+    Returns per-episode means: ``success`` (ended at B, collision-free by construction of the
+    termination), ``collision``, ``return``, ``length`` [steps], ``path_length`` [m] of the TCP,
+    ``stability`` (mean S), ``joint_speed`` (mean max joint speed [rad/s]), and the MIEGO path
+    costs ``f1``..``f4`` (sums of the per-step increments); ``path_length_success`` averages
+    the successful episodes only (0 when none succeeded). :mod:`textile_mjx.evaluate` reports
+    the full per-episode metrics.
+    """
+    r = rollout_steps(env, policy, targets, key)
+    acc = {name: jnp.sum(r[name], axis=1)
+           for name in ("success", "collision", "stability", "joint_speed",
+                        "f1", "f2", "f3", "f4")}
+    acc["return"] = jnp.sum(r["reward"], axis=1)
+    acc["length"] = jnp.sum(r["alive"], axis=1)
+    step_len = jnp.linalg.norm(r["tcp"][:, 1:] - r["tcp"][:, :-1], axis=-1)
+    acc["path_length"] = jnp.sum(r["alive"] * step_len, axis=1)
     length = jnp.maximum(acc["length"], 1.0)
-    out = {k: jnp.mean(v) for k, v in acc.items() if k != "alive"}
+    out = {k: jnp.mean(v) for k, v in acc.items()}
     out["stability"] = jnp.mean(acc["stability"] / length)
     out["joint_speed"] = jnp.mean(acc["joint_speed"] / length)
     # path length over successful episodes only (a crash's path is not a path)
