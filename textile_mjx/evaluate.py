@@ -118,6 +118,7 @@ import datetime
 import json
 import math
 import os
+import weakref
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -399,24 +400,53 @@ def _default_key() -> jax.Array:
     return jax.random.PRNGKey(common.EVAL_SEED + 1)
 
 
+_LOADED_FNS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _loaded_rollout_fn(env, experiment) -> Callable:
+    """``jit((params, targets, key) -> rollout_steps)`` for a saved policy of ``experiment``.
+
+    The policy parameters are an argument, not constants, so one compiled program serves every
+    seed of a run (and, through JAX's compilation cache, every run of the same experiment).
+    """
+    from textile_mjx import agents
+
+    per_env = _LOADED_FNS.setdefault(env, {})
+    cache_key = (experiment.algorithm, repr(experiment.agent))  # the config holds dicts
+    if cache_key not in per_env:
+        trainer = agents.make_trainer(experiment.algorithm, env, experiment.agent)
+
+        def run(params, targets, key):
+            policy = trainer.make_policy(params, deterministic=True)
+            return common.rollout_steps(env, policy, targets, key)
+
+        per_env[cache_key] = jax.jit(run)
+    return per_env[cache_key]
+
+
 def rollout(env, policy: Callable, targets, key: jax.Array | None = None) -> Rollouts:
     """Roll ``policy`` out once per target, deterministically, in one jitted ``lax.scan``.
 
     Args:
         env: a reach env (:mod:`textile_mjx.envs`).
-        policy: a :class:`textile_mjx.train.LoadedPolicy`, or ``policy(obs, key) -> action``
-            (a trainer's ``make_policy(params, deterministic=True)``).
+        policy: a :class:`textile_mjx.train.LoadedPolicy` (its parameters go in as an argument
+            of a program compiled once per env and experiment), or ``policy(obs, key) ->
+            action`` (e.g. a trainer's ``make_policy(params, deterministic=True)``; compiled
+            per call).
         targets: ``(N, 3)`` spool positions B [m] (e.g. ``common.held_out_targets(env, N)``).
         key: PRNG key of the start perturbations around A; default ``PRNGKey(EVAL_SEED + 1)``.
 
     Returns:
         :class:`Rollouts`.
     """
+    from textile_mjx.train import LoadedPolicy
+
     targets = _check_targets(targets)
     key = _default_key() if key is None else key
-    act = getattr(policy, "act", None)
-    fn = (lambda obs, _key: act(obs)) if act is not None else policy
-    raw = jax.jit(lambda t, k: common.rollout_steps(env, fn, t, k))(targets, key)
+    if isinstance(policy, LoadedPolicy):
+        raw = _loaded_rollout_fn(env, policy.experiment)(policy.params, targets, key)
+    else:
+        raw = jax.jit(lambda t, k: common.rollout_steps(env, policy, t, k))(targets, key)
     return _to_rollouts(raw, targets)
 
 
@@ -626,6 +656,21 @@ def _run_paths(run_dir) -> tuple[Path, Path]:
                               "a run saves it when training ends)")
 
 
+def _seed_params(policy_path: Path, like, seeds: int) -> list:
+    """The policy parameters of every seed of a saved policy, restored in one read.
+
+    ``like`` is one seed's parameters (from :func:`textile_mjx.train.load_policy`), which gives
+    the structure; the checkpoint holds them stacked over the seeds.
+    """
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(np.shape(x)), x.dtype), like)
+    with ocp.StandardCheckpointer() as ckpt:
+        stacked = ckpt.restore(Path(policy_path).resolve() / "params", abstract)
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(seeds)]
+
+
 def _write_json(path: Path, obj: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, allow_nan=False) + "\n")
@@ -653,30 +698,23 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     Raises:
         RunNotFoundError, PolicyNotFoundError, EvaluationInputError.
     """
-    from textile_mjx import agents, train
+    from textile_mjx import train
 
     episodes = _check_episodes(episodes)
     run_path, policy_path = _run_paths(run_dir)
     log = log or (lambda _msg: None)
     first = train.load_policy(policy_path, 0)
     exp, env = first.experiment, first.env
-    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
     params = MetricParams.from_env(env)
     targets = common.held_out_targets(env, episodes)
     key = _default_key() if key is None else key
-
-    @jax.jit
-    def run_seed(policy_params, targets, key):
-        policy = trainer.make_policy(policy_params, deterministic=True)
-        return common.rollout_steps(env, policy, targets, key)
-
     cell = env.cell
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
     data = mujoco.MjData(cell.model)
     seeds, disagreements, configs = [], [], 0
-    for s in range(exp.run.seeds):
-        loaded = first if s == 0 else train.load_policy(policy_path, s)
-        ro = _to_rollouts(run_seed(loaded.params, targets, key), targets)
+    run_seed = _loaded_rollout_fn(env, exp)
+    for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
+        ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
         eps = rollout_metrics(ro, params)
         for i, ep in enumerate(eps):
             q, tcp = ro.path(i)
