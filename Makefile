@@ -24,6 +24,10 @@ eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-i
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }
 	$(PY) -m textile_mjx eval $(RUN) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(if $(EXPORT),--export $(EXPORT))
 
+.PHONY: render
+render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]
+	$(PY) -m textile_mjx render $(EXP) $(if $(RUN),--run $(RUN)) $(if $(EPISODE),--episode $(EPISODE)) $(if $(SEED),--seed $(SEED)) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(FPS),--fps $(FPS)) $(ARGS)
+
 test: setup  ## the default (fast) test suite
 	$(PY) -m pytest
 
