@@ -344,7 +344,9 @@ def test_bad_run_inputs_raise_named_errors(tmp_path, run_dir):
         evaluate.export_run(tmp_path, tmp_path / "out")
     assert cli.main(["eval", str(tmp_path / "missing")]) == cli.BAD_INPUT
     assert cli.main(["eval", str(run_dir), "--episodes", "0"]) == cli.BAD_INPUT
-    assert cli.main(["eval", str(run_dir), "--speed-fraction", "2"]) == cli.BAD_INPUT
+    assert cli.main(["eval", str(run_dir), "--export", str(tmp_path), "--speed-fraction", "2"]) \
+        == cli.BAD_INPUT
+    assert cli.main(["eval", str(run_dir), "--episode", "1"]) == cli.BAD_INPUT  # no --export
 
 
 def test_cli_eval_exports_a_chosen_episode(result, run_dir, tmp_path, capsys):

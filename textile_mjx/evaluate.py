@@ -81,8 +81,23 @@ of the ``n`` per-seed values; ``null`` for n < 2). Per-joint metrics are aggrega
       "native": {"checked": bool, "resolution": rad, "clearance_tol": m, "configs": int,
                  "count": int, "episodes": [[seed_index, episode], ...],
                  "disagreements": [
-                   {"seed_index", "episode", "kind": "collision_flag" | "clearance", ...}]}
+                   {"seed_index": int, "episode": int, "kind": "collision_flag",
+                    "jax_collision": bool, "native_collision": bool,
+                    "first_step": float | null,    # where native MuJoCo's first contact is
+                    "between_steps": bool,         # ... between two step configurations
+                    "contacts": [[arm geom, env geom, dist m], ...],
+                    "jax_d_min": m,                # at that step (native only) or the last
+                    "native_depth": m,             # native only: its deepest contact there
+                    "native_d_min": m,             # JAX only: MuJoCo's distance at the end
+                    "within_tol": bool},           # the depth is within clearance_tol
+                   {"seed_index": int, "episode": int, "kind": "clearance",
+                    "step": int,                   # the episode's JAX minimum-clearance step
+                    "jax_d_min": m, "native_d_min": m, "difference": m (JAX - native)},
+                   ...]}
     }
+
+``metrics`` (per seed) holds every name of ``METRIC_UNITS`` the episodes have, and
+``<name>_success`` for each name in ``SUCCESS_METRICS``; ``aggregate`` has the same keys.
 
 Native replay: each step is densified by linear interpolation in joint space (the motion the
 exported trajectory commands) so that no joint moves more than ``resolution`` rad between checked
