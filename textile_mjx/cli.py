@@ -9,6 +9,11 @@ value is validated before anything compiles; errors name the valid choices.
 and writes ``RUN_DIR/eval.json``: ``--episodes`` (default 100), ``--no-native`` skips the
 native-MuJoCo replay, ``--export DIR`` writes joint trajectories (CSV + JSON) of the successful
 episodes, or of ``--seed`` / ``--episode``, at ``--speed-fraction`` of Table 2's joint speeds.
+
+``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
+episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
+through MuJoCo's offscreen renderer (:func:`textile_mjx.render.render_run`); it prints the
+files and the GL backend that opened.
 """
 
 from __future__ import annotations
@@ -89,6 +94,31 @@ def _picture(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from textile_mjx import evaluate, render
+
+    try:
+        out = render.render_run(
+            args.exp, run=args.run, episode=args.episode, seed_index=args.seed,
+            episodes=args.episodes, runs_dir=args.runs_dir, out_dir=args.out_dir,
+            fps=args.fps or None, size=(args.height, args.width), k=args.frames)
+    except (render.RenderInputError, evaluate.EvaluationError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    except render.RenderError as err:
+        print(err, file=sys.stderr)
+        return 1
+    f = out.files
+    end = "success" if out.success else "collision" if out.collision else "no success"
+    b = [round(float(x), 4) for x in out.target]
+    print(f"{out.experiment} run {out.run_dir.name}, seed {out.seed_index}, episode "
+          f"{out.episode}: B = {b} m, {out.steps} steps, {end}")
+    print(f"wrote {f.mp4} ({f.frames} frames at {f.fps:g} fps)")
+    print(f"wrote {f.filmstrip}")
+    print(f"GL backend: {f.gl}")
+    return 0
+
+
 def _view(args: argparse.Namespace) -> int:
     from textile_mjx import scene
 
@@ -134,6 +164,22 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--speed-fraction", type=float, default=None,
                     help="export at this fraction of Table 2's joint speeds (default 1)")
     ev.set_defaults(func=_eval)
+    ren = sub.add_parser("render", help="MP4 and PNG filmstrip of a trained policy's path")
+    ren.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
+    ren.add_argument("--run", default=None,
+                     help="runs/<exp>/<run-id> (default: the newest run of EXP with a policy)")
+    ren.add_argument("--episode", type=int, default=0, help="held-out episode index")
+    ren.add_argument("--seed", type=int, default=0, help="seed index of the run's policies")
+    ren.add_argument("--episodes", type=int, default=None,
+                     help="size of the held-out set (default: the run's eval.json, else 100)")
+    ren.add_argument("--fps", type=float, default=30.0,
+                     help="video frame rate, path interpolated (0: one frame per env step)")
+    ren.add_argument("--width", type=int, default=640, help="frame width [px] (even)")
+    ren.add_argument("--height", type=int, default=480, help="frame height [px] (even)")
+    ren.add_argument("--frames", type=int, default=8, help="filmstrip frames")
+    ren.add_argument("--runs-dir", default="runs", help="where the runs are")
+    ren.add_argument("--out-dir", default="renders", help="where the files are written")
+    ren.set_defaults(func=_render)
     pic = sub.add_parser("picture", help="offscreen render of the cell to a PNG")
     pic.add_argument("--out", default="docs/cell.png")
     pic.set_defaults(func=_picture)
