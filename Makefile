@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval test test-slow lint bench view picture clean
+.PHONY: setup train eval report test test-slow lint bench view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -23,6 +23,9 @@ train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] 
 eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-id> [EPISODES=100] [NO_NATIVE=1] [EXPORT=dir]
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }
 	$(PY) -m textile_mjx eval $(RUN) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(if $(EXPORT),--export $(EXPORT))
+
+report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPISODES=100] [NO_EVAL=1]
+	$(PY) -m textile_mjx report --runs-dir $(or $(RUNS),runs) --out $(or $(OUT),report) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_EVAL),--no-eval)
 
 .PHONY: render
 render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]

@@ -1,9 +1,13 @@
-"""Command line: ``python -m textile_mjx {train,eval,picture,view} ...``.
+"""Command line: ``python -m textile_mjx {train,eval,report,picture,view} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
 :mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--set
 section.key=value`` overrides (sections agent, env, run), ``--resume`` the newest run. Every
 value is validated before anything compiles; errors name the valid choices.
+
+``report`` builds the reproduction report (:func:`textile_mjx.report.build_report`) from the
+runs under ``--runs-dir`` into ``--out``, evaluating runs that have no ``eval.json`` yet
+(``--episodes`` held-out episodes per seed; ``--no-eval`` leaves them unevaluated).
 
 ``eval RUN_DIR`` evaluates every seed of a run on held-out spools (:mod:`textile_mjx.evaluate`)
 and writes ``RUN_DIR/eval.json``: ``--episodes`` (default 100), ``--no-native`` skips the
@@ -50,6 +54,20 @@ def _train(args: argparse.Namespace) -> int:
         train.run(exp, runs_dir=args.runs_dir, resume=args.resume, run_id=args.run_id,
                   progress=not args.no_progress)
     except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from textile_mjx.report import ReportError, build_report
+
+    if args.episodes < 1:
+        print(f"error: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
+        return BAD_INPUT
+    try:
+        build_report(args.runs_dir, args.out, evaluate=not args.no_eval, episodes=args.episodes)
+    except ReportError as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
     return 0
@@ -152,6 +170,15 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--runs-dir", default="runs", help="where runs are written")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
+    rep = sub.add_parser("report", help="figures, tables and claims of the trained runs")
+    rep.add_argument("--runs-dir", default="runs", help="where the runs are")
+    rep.add_argument("--out", default="report", help="the report folder to write")
+    rep.add_argument("--episodes", type=int, default=100,
+                     help="held-out episodes per seed when evaluating a run without eval.json")
+    rep.add_argument("--no-eval", action="store_true",
+                     help="do not evaluate runs that lack eval.json (they stay out of the "
+                          "evaluation-based figures and tables)")
+    rep.set_defaults(func=_report)
     ev = sub.add_parser("eval", help="evaluate a run's policies on held-out spools")
     ev.add_argument("run_dir", help="runs/<exp>/<run-id>")
     ev.add_argument("--episodes", type=int, default=100, help="held-out episodes per seed")

@@ -1,0 +1,86 @@
+"""The reproduction report: ``build_report(runs_dir, out)`` reads the training runs, evaluates
+those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and writes ``out/``:
+
+    index.md                   the page: coverage, figures with captions, tables
+    fig10_training_curves.png  training success and return, base vs EA (paper Fig. 10)
+    fig11_stability.png        held-out stability S over training (Fig. 11)
+    fig12_radar.png            radar chart of the held-out metrics (Fig. 12)
+    fig13_paths.png            3-D TCP paths among the obstacles (Fig. 13)
+    fig14_joint_angles.png     joint angles along those paths (Fig. 14)
+    metrics.md, metrics.csv    held-out metrics, mean +- 95% CI across seeds
+    claims.md                  each claim of Section 6.3: reproduced or not, with the numbers
+
+A figure no run can feed is not drawn, and the page says what it waits for; experiments without
+runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
+:mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
+:mod:`.page`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+from textile_mjx.report.runs import NoRunsError, ReportError, RunFormatError
+
+__all__ = ["NoRunsError", "Report", "ReportError", "RunFormatError", "build_report"]
+
+
+class Report(NamedTuple):
+    """What :func:`build_report` wrote."""
+
+    out: Path
+    files: tuple[Path, ...]
+    verdicts: list  # claims.Verdict
+    evaluated_now: list[str]
+
+
+def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
+                 evaluate: bool = True, episodes: int = 100, log=print) -> Report:
+    """Build the report of the runs under ``runs_dir`` into ``out`` (see the module docstring).
+
+    Args:
+        evaluate: evaluate runs that have no ``eval.json`` (``episodes`` held-out episodes per
+            seed); False leaves them out of the evaluation-based parts.
+
+    Raises:
+        NoRunsError: no training run under ``runs_dir``.
+        RunFormatError: a run's file is malformed.
+        ReportError: evaluation was asked for but is unavailable.
+    """
+    from textile_mjx.experiments import EXPERIMENTS
+    from textile_mjx.report import claims, evals, figures, page, runs, tables
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    runs_dir, out = Path(runs_dir), Path(out)
+    groups = runs.discover(runs_dir)
+    evaluated_now = evals.evaluate_missing(groups, episodes, log) if evaluate else []
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(EXPERIMENTS) + sorted(set(groups) - set(EXPERIMENTS))
+
+    figs = {
+        "fig10_training_curves.png": figures.fig10_training_curves(groups, out),
+        "fig11_stability.png": figures.fig11_stability(groups, out),
+        "fig12_radar.png": figures.fig12_radar(groups, out),
+        "fig13_paths.png": figures.fig13_paths(groups, out),
+        "fig14_joint_angles.png": figures.fig14_joint_angles(groups, out),
+    }
+    for file, fig in figs.items():  # a stale figure of an earlier build must not stay
+        if fig is None and (out / file).exists():
+            (out / file).unlink()
+    rows = tables.metrics_rows(groups, names)
+    metrics_md = tables.metrics_markdown(rows, groups, names, tables.KEY_METRICS)
+    (out / "metrics.md").write_text(
+        "# Held-out metrics\n\n" + tables.METRICS_NOTE + "\n\n## Key metrics\n\n" + metrics_md
+        + "\n## Every metric\n\n" + tables.metrics_by_metric_markdown(rows))
+    (out / "metrics.csv").write_text(tables.metrics_csv(rows))
+    verdicts = claims.evaluate_claims(groups)
+    claims_md = claims.claims_markdown(verdicts)
+    (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
+    (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
+                                                     claims_md, evaluated_now))
+    files = [out / "index.md", out / "metrics.md", out / "metrics.csv", out / "claims.md"]
+    files += [f.path for f in figs.values() if f is not None]
+    log(f"wrote {out / 'index.md'} ({len(files)} files)")
+    return Report(out, tuple(files), verdicts, evaluated_now)

@@ -1,0 +1,82 @@
+"""The report page ``index.md``: coverage of the twelve experiments, the figures with their
+captions, the metrics table and the claims table."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from textile_mjx.report import stats, tables
+from textile_mjx.report.figures import FigureOut
+from textile_mjx.report.runs import ExperimentRuns
+from textile_mjx.report.tables import display
+
+__all__ = ["FIGURES", "coverage_markdown", "page_markdown"]
+
+#: File name, title and what a figure needs when it cannot be drawn.
+FIGURES = (
+    ("fig10_training_curves.png", "Figure 10: training curves, base vs EA",
+     "finished runs of a base or EA experiment"),
+    ("fig11_stability.png", "Figure 11: stability S over training",
+     "finished runs with held-out evaluations during training (run.eval_episodes > 0)"),
+    ("fig12_radar.png", "Figure 12: radar chart of the held-out metrics",
+     "evaluated runs (eval.json)"),
+    ("fig13_paths.png", "Figure 13: final paths among the obstacles",
+     "evaluated runs of EM-SAC, SAC, DDPG or EM-DDPG with TCP paths"),
+    ("fig14_joint_angles.png", "Figure 14: joint angles along the final paths",
+     "evaluated runs of EM-SAC, SAC, DDPG or EM-DDPG with joint paths"),
+)
+
+
+def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str]) -> str:
+    """One line per experiment: runs used, seeds, env steps, evaluation; then runs left out."""
+    lines = ["| experiment | status | runs used | seeds | env steps / seed | evaluated seeds |",
+             "|---|---|---|---|---|---|"]
+    for name in experiments:
+        er = groups.get(name)
+        if er is None or not er.used:
+            why = "no runs" if er is None else "no finished runs"
+            lines.append(f"| {display(name)} | **missing** ({why}) | - | - | - | - |")
+            continue
+        n_eval = sum(len(r.eval["seeds"]) for r in er.evaluated)
+        status = "evaluated" if n_eval else "trained, not evaluated"
+        runs = ", ".join(r.run_id for r in er.used)
+        lines.append(f"| {display(name)} | {status} | {runs} | {er.seeds} | "
+                     f"{er.env_steps:,} | {n_eval} |")
+    skipped = [(er.name, rid, why) for er in groups.values() for rid, why in er.skipped]
+    if skipped:
+        lines += ["", "Runs left out:", ""]
+        lines += [f"- {name}/{rid}: {why}" for name, rid, why in skipped]
+    return "\n".join(lines) + "\n"
+
+
+def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments: list[str],
+                  figures: dict[str, FigureOut | None], metrics_md: str, claims_md: str,
+                  evaluated_now: list[str]) -> str:
+    """The whole ``index.md``."""
+    n_runs = sum(len(er.used) for er in groups.values())
+    parts = [
+        "# Reproduction report: DRL path planning for the textile robot arm",
+        "",
+        f"Built {time.strftime('%Y-%m-%d %H:%M')} from `{runs_dir}` ({n_runs} run(s) used). "
+        f"Every interval is a {stats.CONFIDENCE:.0%} confidence interval across seeds "
+        "(Student t); seeds are the unit of replication.",
+        "",
+        "## Experiments",
+        "",
+        coverage_markdown(groups, experiments),
+    ]
+    if evaluated_now:
+        parts += [f"Evaluated while building this report: {', '.join(evaluated_now)}.", ""]
+    parts += ["## Figures", ""]
+    for file, title, needs in FIGURES:
+        parts += [f"### {title}", ""]
+        fig = figures.get(file)
+        if fig is None:
+            parts += [f"*Not drawn: no {needs}.*", ""]
+        else:
+            parts += [f"![{title}]({file})", "", fig.caption, ""]
+    parts += ["## Metrics (held-out evaluation)", "", tables.METRICS_NOTE,
+              "The full table: [metrics.md](metrics.md).", "", metrics_md,
+              "## The paper's claims (Section 6.3)", "", claims_md]
+    return "\n".join(parts)
