@@ -49,7 +49,7 @@ def _straight(n=5):
 def test_path_metrics_of_a_straight_path_match_hand_computed_values():
     q, tcp = _straight(5)
     d_min = np.array([0.3, 0.2, 0.1, 0.2, 0.3])
-    m = evaluate.path_metrics(q, tcp, _params(dt=0.1), d_min)
+    m = evaluate.path_metrics(q, tcp, _params(dt=0.1), d_min, d_obstacles=d_min + [0, 0, 1, 0, 0])
     assert m["path_length"] == pytest.approx(0.08, rel=1e-6)
     # each step: J1 needs 0.1 / 2.967 s, J2 0.05 / 2.618 s: J1 sets the pace
     tau = max(0.1 / VMAX[0], 0.05 / VMAX[1])
@@ -63,6 +63,7 @@ def test_path_metrics_of_a_straight_path_match_hand_computed_values():
     assert m["f2"] == pytest.approx(4 * 0.15, rel=1e-6)
     assert m["f4"] == pytest.approx(0.0, abs=1e-12)  # constant steps: no TCP acceleration
     assert m["min_clearance"] == pytest.approx(0.1, rel=1e-6)
+    assert m["min_clearance_obstacles"] == pytest.approx(0.2, rel=1e-6)
     s = 1.0 / (1.0 + math.exp(-20.0 * (math.hypot(0.1, 0.05) - 0.15)))
     assert m["stability"] == pytest.approx(s, rel=1e-5)
     # f3 with only the velocity term: sum over 4 steps of (1/v1)^2 + (0.5/v2)^2 (Eq 18)
@@ -82,7 +83,7 @@ def test_path_metrics_of_a_corner_and_of_joints_turning_in_place():
     tcp[2:, 0] = 0.04
     tcp[4] = tcp[3]  # the last step turns the joints but leaves the TCP where it was
     m = evaluate.path_metrics(q, tcp, _params())
-    assert "f3" not in m and "min_clearance" not in m  # no clearance given
+    assert not {"f3", "min_clearance", "min_clearance_obstacles"} & set(m)  # no clearance
     assert m["path_length"] == pytest.approx(0.06, rel=1e-6)
     # f4 (Eq 21): second differences (0,0), (-0.02, 0.02), (0, -0.02) at points 1, 2, 3
     assert m["f4"] == pytest.approx(0.02**2 * 2 + 0.02**2, rel=1e-5)
@@ -186,7 +187,9 @@ def _one_episode(q, d_min, collision):
     n = len(q)
     return evaluate.Rollouts(
         targets=np.zeros((1, 3)), spool_pos=np.array([[0.75, -1.3, 0.9]]), q=q[None],
-        tcp=np.zeros((1, n, 3)), d_min=np.asarray(d_min, float)[None], tilt=np.zeros((1, n)),
+        tcp=np.zeros((1, n, 3)), d_min=np.asarray(d_min, float)[None],
+        d_obstacles=np.asarray(d_min, float)[None], closest=np.zeros((1, n), int),
+        tilt=np.zeros((1, n)),
         valid=np.ones((1, n), bool), steps=np.array([n - 1]), success=np.array([False]),
         collision=np.array([collision]), at_limit=np.array([False]),
         reward=np.zeros((1, n - 1)), stability=np.zeros((1, n - 1)),
@@ -218,10 +221,33 @@ def test_disagreements_between_the_jax_flags_and_native_mujoco_are_reported(cell
     assert [d["kind"] for d in found] == ["collision_flag", "clearance"]
     assert found[0]["jax_collision"] and found[0]["jax_d_min"] == -0.01
     assert found[0]["native_d_min"] == pytest.approx(d_home, abs=1e-6)
-    # agreement: nothing reported
+    # agreement: nothing reported, also for the clearance to the obstacles to avoid
     ro = _one_episode(home, [d_home, d_home], collision=False)
-    assert evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data, 0)[1] \
-        == []
+    geoms = evaluate._obstacle_geoms(clearance.build(cell))
+    assert len(geoms) == len(cell.ids.env_geoms) - 1 - 12  # no pedestal, no spool ring
+    d_obst = evaluate.native_clearance(cell, home[0], ro.spool_pos[0], data, geoms=geoms)
+    assert d_obst > d_home + 0.05  # the pedestal is what is closest at home
+    ro.d_obstacles[:] = d_obst
+    rec, found = evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data,
+                                          0, geoms)
+    assert found == [] and rec["min_clearance_obstacles"] == pytest.approx(d_obst)
+    ro.d_obstacles[:] = d_obst + 0.01
+    found = evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data, 0,
+                                     geoms)[1]
+    assert [(d["kind"], d["which"]) for d in found] == [("clearance", "obstacles")]
+
+
+def test_a_non_finite_rollout_is_a_named_error():
+    n, T = 3, 4
+    raw = {name: np.zeros((n, T)) for name in ("success", "collision", "at_limit", "reward",
+                                              "stability", "bad_action", "f1", "f2", "f3", "f4")}
+    raw.update(alive=np.ones((n, T)), spool_pos=np.zeros((n, 3)), q=np.zeros((n, T + 1, 6)),
+               tcp=np.zeros((n, T + 1, 3)), d_min=np.ones((n, T + 1)), tilt=np.zeros((n, T + 1)),
+               d_obstacles=np.ones((n, T + 1)), closest=np.zeros((n, T + 1), int))
+    assert evaluate._to_rollouts(raw, np.zeros((n, 3))).steps.tolist() == [T] * n
+    raw["q"][2, 3, 1] = np.nan
+    with pytest.raises(evaluate.NonFiniteError, match=r"q .*episode\(s\) \[2\]"):
+        evaluate._to_rollouts(raw, np.zeros((n, 3)))
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -266,6 +292,8 @@ def _check_eval(res: dict, episodes: int, seeds: int, native_checked: bool) -> N
             assert sum(ep[f] for f in ("success", "collision", "at_limit", "timeout")) >= 1
             assert ep["collision"] == (ep["d_min"][-1] < 0)
             assert ep["min_clearance"] == pytest.approx(min(ep["d_min"]), abs=1e-7)
+            assert ep["min_clearance_obstacles"] >= ep["min_clearance"]
+            assert ep["closest_obstacle"] not in evaluate.CLEARANCE_EXCLUDE
             assert len(ep["joint_speed_mean"]) == 6
             assert (ep["native"] is not None) == native_checked
         m = sd["metrics"]
@@ -292,6 +320,10 @@ def test_evaluate_run_writes_a_consistent_eval_json(result, run_dir, cell):
     _check_eval(result, EPISODES, seeds=2, native_checked=True)
     nat = result["native"]
     assert nat["checked"] and nat["configs"] >= 2 * EPISODES
+    # the JAX clearance model agrees with MuJoCo's distances on every episode's closest
+    # configurations (to every obstacle, and to those the path must avoid)
+    assert [d for d in nat["disagreements"] if d["kind"] == "clearance"] == []
+    assert all("obstacle_step" in ep["native"] for sd in result["seeds"] for ep in sd["episodes"])
     assert nat["count"] == len({(d["seed_index"], d["episode"]) for d in nat["disagreements"]})
     for sd in result["seeds"]:
         for ep in sd["episodes"]:
@@ -306,6 +338,7 @@ def test_evaluate_run_writes_a_consistent_eval_json(result, run_dir, cell):
                                   ep["d_min"])
     for name, value in again.items():
         np.testing.assert_allclose(ep[name], value, rtol=2e-5, atol=1e-7, err_msg=name)
+    assert "min_clearance_obstacles" not in again  # path_metrics got no d_obstacles
     assert result["params"]["joint_names"][0] == "er10_joint1"
     np.testing.assert_allclose(result["params"]["max_joint_speed"], cell.task.max_joint_speed)
 
@@ -318,6 +351,7 @@ def test_rollout_of_a_loaded_policy_reproduces_eval_json_and_the_env_costs(resul
     T = env.cfg.episode_length
     assert ro.q.shape == (EPISODES, T + 1, 6) and ro.valid.shape == (EPISODES, T + 1)
     assert ro.stability.shape == (EPISODES, T)
+    assert np.all(ro.d_obstacles >= ro.d_min)  # fewer obstacles, never closer
     for i, ep in enumerate(result["seeds"][1]["episodes"]):
         n = ep["steps"] + 1
         assert ro.valid[i].tolist() == [True] * n + [False] * (T + 1 - n)

@@ -37,7 +37,13 @@ Metrics of one episode (``path_metrics`` plus the rollout's flags; units in ``ME
                      summed f3 can be smaller near B)
     f4               smoothness, Eq. 21 [m^2]
     min_clearance    minimum over the path of the arm-obstacle clearance d_min
-                     (:mod:`textile_mjx.clearance`, negative = penetration) [m]
+                     (:mod:`textile_mjx.clearance`, negative = penetration) [m]; every obstacle
+                     counts, so it is mostly link 1 over its pedestal (a constant 0.09 m) or the
+                     fingers over the spool at B
+    min_clearance_obstacles   the same without the pedestal and the spool
+                     (``CLEARANCE_EXCLUDE``): how close the path comes to what it must avoid
+                     (beams, table, obstacles, platform, floor) [m]; ``closest_obstacle`` names
+                     the obstacle where it is smallest
     stability        mean over steps of S, Eq. 12, with the env's k and d [-]
     native_collision the native replay found a penetrating contact (only with the native check)
 
@@ -67,13 +73,15 @@ of the ``n`` per-seed values; ``null`` for n < 2). Per-joint metrics are aggrega
            {"episode": int, "target": [3] m (B), "spool_pos": [3] m,
             "success": bool, "collision": bool, "at_limit": bool, "timeout": bool,
             "steps": int, "bad_actions": int, "return": float,
-            <every path metric>: float or [6 floats],
+            <every path metric>: float or [6 floats], "closest_obstacle": str,
             "q": [[6 floats] x (steps + 1)] joint path [rad],
             "tcp": [[3 floats] x (steps + 1)] TCP path [m],
             "d_min": [steps + 1 floats] clearance per configuration [m],
             "native": {"collision": bool, "configs": int, "first_step": float | null,
                        "contacts": [[arm geom, env geom, dist m], ...],
-                       "clearance_step": int, "min_clearance": m}   # or null: no native check
+                       "clearance_step": int, "min_clearance": m,   # at JAX's d_min argmin
+                       "obstacle_step": int, "min_clearance_obstacles": m}
+                                                          # or null: no native check
            }, ...]},
         ...],
       "aggregate": {metric: {"mean": float | [6] | null, "ci95": float | [6] | null,
@@ -91,7 +99,8 @@ of the ``n`` per-seed values; ``null`` for n < 2). Per-joint metrics are aggrega
                     "native_d_min": m,             # JAX only: MuJoCo's distance at the end
                     "within_tol": bool},           # the depth is within clearance_tol
                    {"seed_index": int, "episode": int, "kind": "clearance",
-                    "step": int,                   # the episode's JAX minimum-clearance step
+                    "which": "all" | "obstacles",  # min_clearance or min_clearance_obstacles
+                    "step": int,                   # the episode's JAX minimum of that clearance
                     "jax_d_min": m, "native_d_min": m, "difference": m (JAX - native)},
                    ...]}
     }
@@ -105,10 +114,11 @@ configurations, and :func:`textile_mjx.native.arm_contacts` looks for penetratin
 each, with the episode's spool position. A ``collision_flag`` disagreement is an episode whose
 JAX collision flag differs from the native verdict (``between_steps`` says whether the first
 native contact lies between the env's step configurations, which the env never checks); a
-``clearance`` disagreement is an episode whose JAX minimum clearance differs from MuJoCo's
-``mj_geomDistance`` (minimum over the arm's capsules and the cell's geoms, at the same
-configuration) by more than ``clearance_tol`` (the clearance model's spool-annulus error + 0.1
-mm; see :mod:`textile_mjx.clearance`). Both carry the numbers (depths, distances) to judge them.
+``clearance`` disagreement is an episode whose JAX minimum clearance (``which``: over every
+obstacle, or without ``CLEARANCE_EXCLUDE``) differs from MuJoCo's ``mj_geomDistance`` (minimum
+over the arm's capsules and the same geoms, at the same configuration) by more than
+``clearance_tol`` (the clearance model's spool-annulus error + 0.1 mm; see
+:mod:`textile_mjx.clearance`). Both carry the numbers (depths, distances) to judge them.
 
 Trajectory export (:func:`export_trajectory`): the joint path is time-parameterised within Table
 2's joint speed limits, each segment lasting ``max_j |dq_j| / (speed_fraction vmax_j)`` so that no
@@ -143,7 +153,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from textile_mjx import costs, native
+from textile_mjx import clearance, costs, native
 from textile_mjx.agents import common
 from textile_mjx.scene import Scene
 
@@ -158,6 +168,7 @@ __all__ = [
     "EvaluationInputError",
     "MetricParams",
     "NativeReplay",
+    "NonFiniteError",
     "PolicyNotFoundError",
     "RunNotFoundError",
     "Rollouts",
@@ -183,6 +194,10 @@ EVAL_FILE = "eval.json"
 DEFAULT_EPISODES = 100
 DEFAULT_RESOLUTION = 0.005  # [rad] largest joint motion between natively checked configurations
 
+#: Obstacles that ``min_clearance_obstacles`` leaves out: the arm's own pedestal (link 1 turns on
+#: it at a fixed 0.09 m) and the spool (the target: the fingers stop 2-3 cm above it at B).
+CLEARANCE_EXCLUDE = ("pedestal", "spool")
+
 #: Unit (or meaning) of every per-episode metric in ``eval.json``.
 METRIC_UNITS = {
     "success": "fraction", "collision": "fraction", "at_limit": "fraction",
@@ -190,19 +205,21 @@ METRIC_UNITS = {
     "path_length": "m", "f1": "s", "duration": "s", "control_time": "s",
     "joint_speed": "rad/s", "joint_speed_mean": "rad/s (J1..J6)",
     "joint_speed_max": "rad/s (J1..J6)", "joint_speed_limit_ratio": "-",
-    "f2": "rad", "f3": "-", "f4": "m^2", "min_clearance": "m", "stability": "-",
+    "f2": "rad", "f3": "-", "f4": "m^2", "min_clearance": "m",
+    "min_clearance_obstacles": "m", "stability": "-",
     "native_collision": "fraction",
 }
 
 #: Path metrics that also get a ``<name>_success`` mean over successful episodes only.
 SUCCESS_METRICS = ("steps", "return", "path_length", "f1", "duration", "control_time",
                    "joint_speed", "joint_speed_mean", "joint_speed_max",
-                   "joint_speed_limit_ratio", "f2", "f3", "f4", "min_clearance", "stability")
+                   "joint_speed_limit_ratio", "f2", "f3", "f4", "min_clearance",
+                   "min_clearance_obstacles", "stability")
 
 _FLAGS = ("success", "collision", "at_limit", "timeout")
 _PATH_KEYS = ("path_length", "f1", "duration", "control_time", "joint_speed",
               "joint_speed_mean", "joint_speed_max", "joint_speed_limit_ratio", "f2", "f3", "f4",
-              "min_clearance", "stability")
+              "min_clearance", "min_clearance_obstacles", "stability")
 
 
 class EvaluationError(Exception):
@@ -211,6 +228,10 @@ class EvaluationError(Exception):
 
 class EvaluationInputError(EvaluationError, ValueError):
     """A bad argument: episode count, path shape, speed fraction, seed or episode index."""
+
+
+class NonFiniteError(EvaluationError, ValueError):
+    """A rollout or a metric came out NaN or infinite (named with the episodes concerned)."""
 
 
 class RunNotFoundError(EvaluationError, FileNotFoundError):
@@ -242,14 +263,15 @@ class MetricParams(NamedTuple):
                    env.safety, float(env.cfg.stability_k), float(env.cfg.stability_d))
 
 
-def _padded_metrics(q, tcp, valid, d_min, p: MetricParams) -> dict[str, jax.Array]:
+def _padded_metrics(q, tcp, valid, d_min, d_obst, p: MetricParams) -> dict[str, jax.Array]:
     """Metrics of a path whose real configurations are the prefix ``valid`` of ``q``/``tcp``.
 
     ``q`` (n, 6) [rad], ``tcp`` (n, 3) [m], ``valid`` (n,) bool (a prefix, >= 2 True),
-    ``d_min`` (n,) [m]. f1..f4 are the masked sums of :func:`textile_mjx.costs.step_costs`
-    (equal to :func:`textile_mjx.costs.path_costs` of the valid prefix).
+    ``d_min``, ``d_obst`` (n,) clearance to every obstacle / to those not excluded [m].
+    f1..f4 are the masked sums of :func:`textile_mjx.costs.step_costs` (equal to
+    :func:`textile_mjx.costs.path_costs` of the valid prefix).
     """
-    q, tcp, d_min = (jnp.asarray(a, jnp.float32) for a in (q, tcp, d_min))
+    q, tcp, d_min, d_obst = (jnp.asarray(a, jnp.float32) for a in (q, tcp, d_min, d_obst))
     vmax = jnp.asarray(p.vmax, jnp.float32)
     dt = jnp.asarray(p.control_dt, jnp.float32)
     step = valid[1:] & valid[:-1]  # (n-1,) real steps
@@ -285,12 +307,13 @@ def _padded_metrics(q, tcp, valid, d_min, p: MetricParams) -> dict[str, jax.Arra
         "f3": jnp.sum(inc.safety),
         "f4": jnp.sum(inc.smoothness),
         "min_clearance": jnp.min(jnp.where(valid, d_min, jnp.inf)),
+        "min_clearance_obstacles": jnp.min(jnp.where(valid, d_obst, jnp.inf)),
         "stability": jnp.sum(w * s) / n_steps,
     }
 
 
 _padded_metrics_jit = jax.jit(_padded_metrics)
-_batch_metrics_jit = jax.jit(jax.vmap(_padded_metrics, in_axes=(0, 0, 0, 0, None)))
+_batch_metrics_jit = jax.jit(jax.vmap(_padded_metrics, in_axes=(0, 0, 0, 0, 0, None)))
 
 
 def _number(x) -> float:
@@ -305,7 +328,8 @@ def _json_value(x):
     return [_json_value(v) for v in a]
 
 
-def path_metrics(q, tcp, params: MetricParams, d_min=None) -> dict[str, float | list[float]]:
+def path_metrics(q, tcp, params: MetricParams, d_min=None,
+                 d_obstacles=None) -> dict[str, float | list[float]]:
     """Metrics of one path (see the module docstring for each name and its equation).
 
     Args:
@@ -314,13 +338,16 @@ def path_metrics(q, tcp, params: MetricParams, d_min=None) -> dict[str, float | 
         params: :class:`MetricParams` (``MetricParams.from_env(env)`` for an env's values).
         d_min: ``(n,)`` arm-obstacle clearance of each configuration [m]; without it ``f3`` and
             ``min_clearance`` are left out.
+        d_obstacles: ``(n,)`` the clearance without ``CLEARANCE_EXCLUDE`` [m]; without it
+            ``min_clearance_obstacles`` is left out.
 
     Returns:
         ``path_length`` [m], ``f1`` [s] (Eq. 14 at Table 2's limits), ``duration`` [s],
         ``control_time`` [s], ``joint_speed`` [rad/s], ``joint_speed_mean`` and
         ``joint_speed_max`` (lists of 6) [rad/s], ``joint_speed_limit_ratio``, ``f2`` [rad]
-        (Eq. 15), ``f3`` (Eq. 16), ``f4`` [m^2] (Eq. 21), ``min_clearance`` [m], ``stability``
-        (mean S, Eq. 12), as Python floats (float32 precision).
+        (Eq. 15), ``f3`` (Eq. 16), ``f4`` [m^2] (Eq. 21), ``min_clearance`` and
+        ``min_clearance_obstacles`` [m], ``stability`` (mean S, Eq. 12), as Python floats
+        (float32 precision).
 
     Example:
         >>> import numpy as np
@@ -340,16 +367,21 @@ def path_metrics(q, tcp, params: MetricParams, d_min=None) -> dict[str, float | 
         raise EvaluationInputError(f"q must have shape (n, 6) with n >= 2, got {q.shape}")
     if tcp.shape != (q.shape[0], 3):
         raise EvaluationInputError(f"tcp must have shape ({q.shape[0]}, 3), got {tcp.shape}")
-    has_d = d_min is not None
-    d = np.zeros(q.shape[0]) if d_min is None else np.asarray(d_min, dtype=float)
-    if d.shape != (q.shape[0],):
-        raise EvaluationInputError(f"d_min must have shape ({q.shape[0]},), got {d.shape}")
-    for name, a in (("q", q), ("tcp", tcp), ("d_min", d)):
+    dists = {}
+    for name, value in (("d_min", d_min), ("d_obstacles", d_obstacles)):
+        dists[name] = np.zeros(q.shape[0]) if value is None else np.asarray(value, dtype=float)
+        if dists[name].shape != (q.shape[0],):
+            raise EvaluationInputError(f"{name} must have shape ({q.shape[0]},), got "
+                                       f"{dists[name].shape}")
+    for name, a in (("q", q), ("tcp", tcp), *dists.items()):
         if not np.all(np.isfinite(a)):
             raise EvaluationInputError(f"{name} holds non-finite values")
-    out = jax.device_get(_padded_metrics_jit(q, tcp, np.ones(q.shape[0], bool), d, params))
-    if not has_d:
+    out = jax.device_get(_padded_metrics_jit(q, tcp, np.ones(q.shape[0], bool), dists["d_min"],
+                                             dists["d_obstacles"], params))
+    if d_min is None:
         out = {k: v for k, v in out.items() if k not in ("f3", "min_clearance")}
+    if d_obstacles is None:
+        out.pop("min_clearance_obstacles")
     return {k: _json_value(v) for k, v in out.items()}
 
 
@@ -366,6 +398,8 @@ class Rollouts(NamedTuple):
     q: np.ndarray  # (N, T+1, 6) joint angles [rad]
     tcp: np.ndarray  # (N, T+1, 3) TCP [m]
     d_min: np.ndarray  # (N, T+1) clearance of each configuration [m]
+    d_obstacles: np.ndarray  # (N, T+1) the clearance without CLEARANCE_EXCLUDE [m]
+    closest: np.ndarray  # (N, T+1) int index (clearance model) of the obstacle giving d_obstacles
     tilt: np.ndarray  # (N, T+1) tool tilt from vertical-down [rad]
     valid: np.ndarray  # (N, T+1) bool, True for real configurations (a prefix)
     steps: np.ndarray  # (N,) int steps taken
@@ -397,8 +431,16 @@ def _to_rollouts(raw: dict, targets) -> Rollouts:
         return np.asarray(raw[name]).sum(axis=1) > 0
 
     inc = np.stack([np.asarray(raw[f"f{i}"]) for i in range(1, 5)], axis=-1)
+    for name in ("q", "tcp", "d_min", "d_obstacles", "reward", "stability"):
+        arr = np.asarray(raw[name])
+        bad = ~np.all(np.isfinite(arr), axis=tuple(range(1, arr.ndim)))
+        if bad.any():
+            raise NonFiniteError(f"the rollout's {name} is not finite in episode(s) "
+                                 f"{np.flatnonzero(bad).tolist()}")
     return Rollouts(np.asarray(targets), np.asarray(raw["spool_pos"]), np.asarray(raw["q"]),
-                    np.asarray(raw["tcp"]), np.asarray(raw["d_min"]), np.asarray(raw["tilt"]),
+                    np.asarray(raw["tcp"]), np.asarray(raw["d_min"]),
+                    np.asarray(raw["d_obstacles"]), np.asarray(raw["closest"]),
+                    np.asarray(raw["tilt"]),
                     valid, alive.sum(axis=1).astype(int), ended("success"), ended("collision"),
                     ended("at_limit"), np.asarray(raw["reward"]), np.asarray(raw["stability"]),
                     np.asarray(raw["bad_action"]), inc)
@@ -418,6 +460,29 @@ def _default_key() -> jax.Array:
 _LOADED_FNS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+def _obstacle_clearance(env, q, spool_pos):
+    """Clearance without ``CLEARANCE_EXCLUDE`` [m] and its obstacle index, per configuration.
+
+    ``q`` (N, T+1, 6) [rad], ``spool_pos`` (N, 3) [m] -> two (N, T+1) arrays.
+    """
+    cm = env.clearance_model
+    keep = jnp.asarray([name not in CLEARANCE_EXCLUDE for name in cm.obstacle_names])
+
+    def one(qi, spool):
+        xpos, xmat, _, _ = env.arm.body_poses(qi)
+        per = jnp.where(keep, clearance.clearance(cm, xpos, xmat, spool).per_obstacle, jnp.inf)
+        return jnp.min(per), jnp.argmin(per)
+
+    return jax.vmap(jax.vmap(one, in_axes=(0, None)))(q, spool_pos)
+
+
+def _rollout_arrays(env, policy, targets, key) -> dict:
+    """:func:`textile_mjx.agents.common.rollout_steps` plus ``d_obstacles`` and ``closest``."""
+    raw = common.rollout_steps(env, policy, targets, key)
+    raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"], raw["spool_pos"])
+    return raw
+
+
 def _loaded_rollout_fn(env, experiment) -> Callable:
     """``jit((params, targets, key) -> rollout_steps)`` for a saved policy of ``experiment``.
 
@@ -433,7 +498,7 @@ def _loaded_rollout_fn(env, experiment) -> Callable:
 
         def run(params, targets, key):
             policy = trainer.make_policy(params, deterministic=True)
-            return common.rollout_steps(env, policy, targets, key)
+            return _rollout_arrays(env, policy, targets, key)
 
         per_env[cache_key] = jax.jit(run)
     return per_env[cache_key]
@@ -461,13 +526,24 @@ def rollout(env, policy: Callable, targets, key: jax.Array | None = None) -> Rol
     if isinstance(policy, LoadedPolicy):
         raw = _loaded_rollout_fn(env, policy.experiment)(policy.params, targets, key)
     else:
-        raw = jax.jit(lambda t, k: common.rollout_steps(env, policy, t, k))(targets, key)
+        raw = jax.jit(lambda t, k: _rollout_arrays(env, policy, t, k))(targets, key)
     return _to_rollouts(raw, targets)
 
 
-def rollout_metrics(ro: Rollouts, params: MetricParams) -> list[dict]:
-    """Per-episode metrics of :class:`Rollouts` (:func:`path_metrics` of each path, batched)."""
-    m = jax.device_get(_batch_metrics_jit(ro.q, ro.tcp, ro.valid, ro.d_min, params))
+def rollout_metrics(ro: Rollouts, params: MetricParams,
+                    obstacle_names: Sequence[str] | None = None) -> list[dict]:
+    """Per-episode metrics of :class:`Rollouts` (:func:`path_metrics` of each path, batched).
+
+    With ``obstacle_names`` (the clearance model's), each episode also names its
+    ``closest_obstacle`` (where ``min_clearance_obstacles`` is reached).
+    """
+    m = jax.device_get(_batch_metrics_jit(ro.q, ro.tcp, ro.valid, ro.d_min, ro.d_obstacles,
+                                          params))
+    for name, v in m.items():
+        bad = ~np.all(np.isfinite(np.asarray(v).reshape(len(ro.steps), -1)), axis=1)
+        if bad.any():
+            raise NonFiniteError(f"metric {name} is not finite in episode(s) "
+                                 f"{np.flatnonzero(bad).tolist()}")
     out = []
     for i in range(len(ro.steps)):
         ep = {flag: bool(getattr(ro, flag)[i]) for flag in _FLAGS}
@@ -475,6 +551,9 @@ def rollout_metrics(ro: Rollouts, params: MetricParams) -> list[dict]:
         ep["bad_actions"] = int(np.sum(ro.bad_action[i]))
         ep["return"] = _number(np.sum(ro.reward[i]))
         ep.update({k: _json_value(m[k][i]) for k in _PATH_KEYS})
+        if obstacle_names is not None:
+            k = int(np.argmin(np.where(ro.valid[i], ro.d_obstacles[i], np.inf)))
+            ep["closest_obstacle"] = obstacle_names[int(ro.closest[i, k])]
         out.append(ep)
     return out
 
@@ -532,13 +611,13 @@ def native_replay(cell: Scene, q_path, spool_pos=None, resolution: float = DEFAU
 
 
 def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None = None,
-                     distmax: float = 10.0) -> float:
+                     distmax: float = 10.0, geoms: Sequence[int] | None = None) -> float:
     """MuJoCo's minimum signed distance [m] between the arm's collision capsules and the cell.
 
     ``mujoco.mj_geomDistance`` over every pair of ``cell.ids.arm_collision_geoms`` and
-    ``cell.ids.env_geoms`` at ``q`` (6,) [rad] with the spool at ``spool_pos`` (3,) [m];
-    distances beyond ``distmax`` read as ``distmax``. The native counterpart of
-    :func:`textile_mjx.clearance.clearance`'s ``d_min``.
+    ``geoms`` (default ``cell.ids.env_geoms``, every geom the arm can touch) at ``q`` (6,) [rad]
+    with the spool at ``spool_pos`` (3,) [m]; distances beyond ``distmax`` read as ``distmax``.
+    The native counterpart of :func:`textile_mjx.clearance.clearance`'s ``d_min``.
     """
     model = cell.model
     data = mujoco.MjData(model) if data is None else data
@@ -547,12 +626,24 @@ def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None 
         data.mocap_pos[cell.ids.spool_mocap] = np.asarray(spool_pos, dtype=float)
     mujoco.mj_kinematics(model, data)
     return float(min(mujoco.mj_geomDistance(model, data, int(g1), int(g2), distmax, None)
-                     for g1 in cell.ids.arm_collision_geoms for g2 in cell.ids.env_geoms))
+                     for g1 in cell.ids.arm_collision_geoms
+                     for g2 in (cell.ids.env_geoms if geoms is None else geoms)))
+
+
+def _obstacle_geoms(cm) -> list[int]:
+    """MuJoCo geoms of the clearance model's obstacles not in ``CLEARANCE_EXCLUDE``."""
+    return [g for name, gs in zip(cm.obstacle_names, cm.obstacle_geoms, strict=True)
+            if name not in CLEARANCE_EXCLUDE for g in gs]
 
 
 def _native_episode(cell, ep: dict, ro: Rollouts, i: int, resolution: float, tol: float,
-                    data, seed_index: int) -> tuple[dict, list[dict]]:
-    """Native replay and clearance of episode ``i``: its ``native`` record and disagreements."""
+                    data, seed_index: int,
+                    obstacle_geoms: Sequence[int] = ()) -> tuple[dict, list[dict]]:
+    """Native replay and clearance of episode ``i``: its ``native`` record and disagreements.
+
+    The clearance is compared at the JAX minimum of ``d_min`` (every geom) and, with
+    ``obstacle_geoms``, at the JAX minimum of ``d_obstacles`` (those geoms only).
+    """
     q, _ = ro.path(i)
     spool = ro.spool_pos[i]
     rep = native_replay(cell, q, spool, resolution, data)
@@ -566,6 +657,13 @@ def _native_episode(cell, ep: dict, ro: Rollouts, i: int, resolution: float, tol
               "clearance_step": k, "min_clearance": _number(d_native)}
     where = {"seed_index": seed_index, "episode": i}
     out = []
+    checks = [("all", k, float(d_jax[k]), d_native)]
+    if len(obstacle_geoms):
+        d_obst = ro.d_obstacles[i, :n]
+        k_o = int(np.argmin(d_obst))
+        d_native_o = native_clearance(cell, q[k_o], spool, data, geoms=obstacle_geoms)
+        record.update(obstacle_step=k_o, min_clearance_obstacles=_number(d_native_o))
+        checks.append(("obstacles", k_o, float(d_obst[k_o]), d_native_o))
     if rep.collision != ep["collision"]:
         if rep.collision:  # native only: where, and what the JAX model says at that step
             step = min(math.ceil(rep.first_step), n - 1)
@@ -581,10 +679,11 @@ def _native_episode(cell, ep: dict, ro: Rollouts, i: int, resolution: float, tol
                         "contacts": [], "jax_d_min": _number(d_jax[-1]),
                         "native_d_min": _number(native_clearance(cell, q[-1], spool, data)),
                         "within_tol": bool(-d_jax[-1] <= tol)})
-    if abs(d_native - float(d_jax[k])) > tol:
-        out.append({**where, "kind": "clearance", "step": k, "jax_d_min": _number(d_jax[k]),
-                    "native_d_min": _number(d_native),
-                    "difference": _number(float(d_jax[k]) - d_native)})
+    for which, step, d_j, d_n in checks:
+        if abs(d_n - d_j) > tol:
+            out.append({**where, "kind": "clearance", "which": which, "step": step,
+                        "jax_d_min": _number(d_j), "native_d_min": _number(d_n),
+                        "difference": _number(d_j - d_n)})
     return record, out
 
 
@@ -711,7 +810,8 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         The ``eval.json`` dict (schema in the module docstring).
 
     Raises:
-        RunNotFoundError, PolicyNotFoundError, EvaluationInputError.
+        RunNotFoundError, PolicyNotFoundError, EvaluationInputError; NonFiniteError if a
+        rollout or metric is NaN or infinite (nothing is written then).
     """
     from textile_mjx import train
 
@@ -726,16 +826,18 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     cell = env.cell
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
     data = mujoco.MjData(cell.model)
+    obstacle_geoms = _obstacle_geoms(env.clearance_model)
     seeds, disagreements, configs = [], [], 0
     run_seed = _loaded_rollout_fn(env, exp)
     for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
         ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
-        eps = rollout_metrics(ro, params)
+        eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
         for i, ep in enumerate(eps):
             q, tcp = ro.path(i)
             ep["native"] = None
             if native_check:
-                ep["native"], found = _native_episode(cell, ep, ro, i, resolution, tol, data, s)
+                ep["native"], found = _native_episode(cell, ep, ro, i, resolution, tol, data, s,
+                                                      obstacle_geoms)
                 configs += ep["native"]["configs"]
                 disagreements.extend(found)
             ep.update(episode=i, target=_json_value(ro.targets[i]),
@@ -774,13 +876,13 @@ def summary(result: dict) -> str:
     lines = [f"{result['experiment']} ({result['algorithm']}, {result['env']}): "
              f"{result['episodes']} held-out episodes x {n} seed(s); mean +- 95% CI over seeds"]
     for name in ("success", "collision", "steps", "path_length_success", "f1_success",
-                 "f2_success", "f3_success", "f4_success", "min_clearance_success",
+                 "f2_success", "f3_success", "f4_success", "min_clearance_obstacles_success",
                  "stability_success"):
         a = agg.get(name)
         if a is None or a["mean"] is None:
             continue
         ci = "" if a["ci95"] is None else f" +- {a['ci95']:.4g}"
-        lines.append(f"  {name:<24} {a['mean']:.4g}{ci}")
+        lines.append(f"  {name:<32} {a['mean']:.4g}{ci}")
     nat = result["native"]
     if nat["checked"]:
         lines.append(f"  native replay: {nat['configs']} configurations, {nat['count']} "
