@@ -160,3 +160,16 @@ def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
                         log=lambda *_: None)
     assert [r["update"] for r in _rows(run_dir)] == list(range(1, updates + 1))
     assert resumed.updates == updates
+
+
+def test_metric_rows_keep_every_metric_per_seed():
+    """Several seeds: every metric as its mean and as ``<key>_per_seed``; one seed: only the
+    mean (plus ``success_per_seed``)."""
+    from textile_mjx.train import _means
+
+    two = _means({"success": np.array([1.0, 0.0]), "episode_return": np.array([1.0, 3.0]),
+                  "env_steps": np.array([64, 64])}, "eval/")
+    assert two == {"eval/success": 0.5, "eval/success_per_seed": [1.0, 0.0],
+                   "eval/episode_return": 2.0, "eval/episode_return_per_seed": [1.0, 3.0]}
+    one = _means({"success": np.array([1.0]), "episode_return": np.array([2.0])}, "")
+    assert one == {"success": 1.0, "success_per_seed": [1.0], "episode_return": 2.0}

@@ -6,7 +6,7 @@ trainer's ``init`` and ``update``, compiled once), and writes under
 
     experiment.json   the validated experiment (algorithm, env, all three configs)
     metrics.jsonl     one line per logged update: update, env_steps (per seed), wall time, the
-                      training metrics (mean over seeds, and ``success_per_seed``), and the
+                      training metrics (mean over seeds, and ``<key>_per_seed`` lists), and the
                       held-out evaluation (``eval/...``) on evaluation updates
     events.*          the same scalars as TensorBoard events
     checkpoints/      orbax checkpoints of the whole training state every ``checkpoint_every``
@@ -68,10 +68,16 @@ def _latest_run(exp_dir: Path) -> Path | None:
 
 
 def _means(metrics: dict, prefix: str) -> dict:
-    """Metrics (arrays over seeds) as their means, plus ``success_per_seed``; keys prefixed."""
-    out = {f"{prefix}{k}": float(np.mean(np.asarray(v))) for k, v in metrics.items()
-           if k != "env_steps"}
-    out[f"{prefix}success_per_seed"] = np.asarray(metrics["success"]).tolist()
+    """Metrics (arrays over seeds) as their means and, for several seeds, the per-seed
+    values as ``<key>_per_seed`` lists (``success_per_seed`` always); keys prefixed."""
+    out = {}
+    for k, v in metrics.items():
+        if k == "env_steps":
+            continue
+        v = np.asarray(v)
+        out[f"{prefix}{k}"] = float(np.mean(v))
+        if v.size > 1 or k == "success":
+            out[f"{prefix}{k}_per_seed"] = np.atleast_1d(v).astype(float).tolist()
     return out
 
 
