@@ -203,50 +203,49 @@ class Claim(NamedTuple):
     check: Callable[[Groups], tuple[str, str]]
 
 
-def _compare(a: str, b: str, source: Source, sign: int) -> Callable[[Groups], tuple[str, str]]:
-    """a > b (``sign`` +1) or a < b (-1), by the Welch interval of ``a - b``."""
+def _pairwise(a: str, b: str, source: Source, decide: Callable, suffix: str = "") -> Callable:
+    """A check of ``a`` against ``b``: the Welch interval ``d`` of ``a - b`` over seeds and the
+    text naming both sides, handed to ``decide(d, text) -> (status, text)``."""
 
     def check(groups: Groups) -> tuple[str, str]:
         vals, status, text = _gather(groups, (a, b), source)
         if vals is None:
             return status, text
         d = stats.welch_diff(vals[a].v, vals[b].v)
-        text = f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(d)}"
+        return decide(d, f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(d)}{suffix}")
+
+    return check
+
+
+def _compare(a: str, b: str, source: Source, sign: int) -> Callable[[Groups], tuple[str, str]]:
+    """a > b (``sign`` +1) or a < b (-1), by the Welch interval of ``a - b``."""
+
+    def decide(d, text):
         if (sign > 0 and d.lo > 0) or (sign < 0 and d.hi < 0):
             return REPRODUCED, text
         wrong = (sign > 0 and d.hi < 0) or (sign < 0 and d.lo > 0)
         return NOT_REPRODUCED, text + ("; significant the other way" if wrong
                                        else "; not significant")
 
-    return check
+    return _pairwise(a, b, source, decide)
 
 
 def _similar(a: str, b: str, source: Source, margin: float) -> Callable:
-    def check(groups: Groups) -> tuple[str, str]:
-        vals, status, text = _gather(groups, (a, b), source)
-        if vals is None:
-            return status, text
-        d = stats.welch_diff(vals[a].v, vals[b].v)
-        text = f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(d)}, margin ±{margin:g}"
+    def decide(d, text):
         if -margin <= d.lo and d.hi <= margin:
             return REPRODUCED, text
         return NOT_REPRODUCED, text + "; the interval leaves the margin"
 
-    return check
+    return _pairwise(a, b, source, decide, f", margin ±{margin:g}")
 
 
 def _not_lower(a: str, b: str, source: Source) -> Callable:
-    def check(groups: Groups) -> tuple[str, str]:
-        vals, status, text = _gather(groups, (a, b), source)
-        if vals is None:
-            return status, text
-        d = stats.welch_diff(vals[a].v, vals[b].v)
-        text = f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(d)}"
+    def decide(d, text):
         if d.hi < 0:
             return NOT_REPRODUCED, text + f"; {display(a)} significantly lower"
         return REPRODUCED, text
 
-    return check
+    return _pairwise(a, b, source, decide)
 
 
 def _at_least(names: tuple[str, ...], source: Source, threshold: float) -> Callable:
