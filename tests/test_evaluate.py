@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from textile_mjx import clearance, cli, costs, evaluate, experiments, native, train
+from textile_mjx import clearance, cli, costs, evaluate, experiments, native, train, trajectory
 from textile_mjx.agents import common
 
 VMAX = np.deg2rad([170.0, 150.0, 146.0, 360.0, 360.0, 550.0])  # Table 2 [rad/s]
@@ -118,7 +118,7 @@ def test_export_respects_the_speed_limits_and_round_trips(tmp_path, cell):
     rng = np.random.default_rng(0)
     q = np.cumsum(rng.normal(scale=0.05, size=(30, 6)), axis=0)
     q[10] = q[9]  # a step without motion is dropped
-    traj = evaluate.export_trajectory(q, tmp_path, "ep", metadata={"episode": 7})
+    traj = trajectory.export_trajectory(q, tmp_path, "ep", metadata={"episode": 7})
     assert traj.q.shape == (29, 6)
     dt = np.diff(traj.t)
     assert np.all(dt > 0)
@@ -126,7 +126,7 @@ def test_export_respects_the_speed_limits_and_round_trips(tmp_path, cell):
     vmax = cell.task.max_joint_speed
     assert np.all(speed <= vmax * (1 + 1e-12))
     np.testing.assert_allclose(np.max(speed / vmax, axis=1), 1.0, rtol=1e-12)  # one at its limit
-    t, q_back = evaluate.read_trajectory_csv(traj.csv)
+    t, q_back = trajectory.read_trajectory_csv(traj.csv)
     assert np.array_equal(q_back, np.delete(q, 10, axis=0)) and np.array_equal(t, traj.t)
     assert traj.csv.read_text().splitlines()[0] == "t,q1,q2,q3,q4,q5,q6"
     doc = json.loads(traj.json.read_text())
@@ -136,12 +136,12 @@ def test_export_respects_the_speed_limits_and_round_trips(tmp_path, cell):
                                [170, 150, 146, 360, 360, 550])
     assert doc["limits"]["acceleration"] is None and doc["metadata"] == {"episode": 7}
     assert np.array_equal(np.array(doc["q"]), q_back) and doc["duration"] == t[-1]
-    half = evaluate.export_trajectory(q, tmp_path, "half", speed_fraction=0.5)
+    half = trajectory.export_trajectory(q, tmp_path, "half", speed_fraction=0.5)
     assert half.t[-1] == pytest.approx(2 * traj.t[-1], rel=1e-12)
     with pytest.raises(evaluate.EvaluationInputError, match="speed_fraction"):
-        evaluate.export_trajectory(q, tmp_path, speed_fraction=1.5)
+        trajectory.export_trajectory(q, tmp_path, speed_fraction=1.5)
     with pytest.raises(evaluate.EvaluationInputError, match="q_path"):
-        evaluate.time_parameterize(q[:, :5], vmax)
+        trajectory.time_parameterize(q[:, :5], vmax)
 
 
 # ----------------------------------------------------------------------------- native replay
@@ -375,7 +375,7 @@ def test_bad_run_inputs_raise_named_errors(tmp_path, run_dir):
         with pytest.raises(evaluate.EvaluationInputError, match="episodes"):
             evaluate.evaluate_run(run_dir, episodes=bad)
     with pytest.raises(evaluate.RunNotFoundError, match="eval"):
-        evaluate.export_run(tmp_path, tmp_path / "out")
+        trajectory.export_run(tmp_path, tmp_path / "out")
     assert cli.main(["eval", str(tmp_path / "missing")]) == cli.BAD_INPUT
     assert cli.main(["eval", str(run_dir), "--episodes", "0"]) == cli.BAD_INPUT
     assert cli.main(["eval", str(run_dir), "--export", str(tmp_path), "--speed-fraction", "2"]) \
@@ -396,14 +396,14 @@ def test_cli_eval_exports_a_chosen_episode(result, run_dir, tmp_path, capsys):
     _check_eval(res, EPISODES, seeds=2, native_checked=False)
     ep = res["seeds"][1]["episodes"][2]
     assert ep["q"] == result["seeds"][1]["episodes"][2]["q"]  # deterministic
-    t, q = evaluate.read_trajectory_csv(out / "seed1_ep002.csv")
+    t, q = trajectory.read_trajectory_csv(out / "seed1_ep002.csv")
     keep = np.concatenate([[True], np.any(np.diff(ep["q"], axis=0) != 0, axis=1)])
     assert np.array_equal(q, np.asarray(ep["q"])[keep])
     assert t[-1] == pytest.approx(ep["duration"], rel=1e-4)
     meta = json.loads((out / "seed1_ep002.json").read_text())["metadata"]
     assert (meta["seed_index"], meta["episode"], meta["success"]) == (1, 2, ep["success"])
     with pytest.raises(evaluate.EvaluationInputError, match="seed_index"):
-        evaluate.export_run(run_dir, out, seed_index=5)
+        trajectory.export_run(run_dir, out, seed_index=5)
 
 
 @pytest.mark.slow
@@ -418,5 +418,5 @@ def test_trained_run_end_to_end(tmp_path):
     run = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
     res = evaluate.evaluate_run(run.run_dir, episodes=EPISODES)
     _check_eval(res, EPISODES, seeds=2, native_checked=True)
-    written = evaluate.export_run(run.run_dir, tmp_path / "traj", seed_index=0, episode=0)
+    written = trajectory.export_run(run.run_dir, tmp_path / "traj", seed_index=0, episode=0)
     assert len(written) == 1 and written[0].csv.exists()

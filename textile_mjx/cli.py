@@ -74,7 +74,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from textile_mjx import evaluate
+    from textile_mjx import evaluate, trajectory
 
     try:
         orphans = [flag for flag, value in (("--seed", args.seed), ("--episode", args.episode),
@@ -90,7 +90,7 @@ def _eval(args: argparse.Namespace) -> int:
                                        native_check=not args.no_native, log=print)
         print(evaluate.summary(result))
         if args.export is not None:
-            written = evaluate.export_run(args.run_dir, args.export, seed_index=args.seed,
+            written = trajectory.export_run(args.run_dir, args.export, seed_index=args.seed,
                                           episode=args.episode,
                                           speed_fraction=args.speed_fraction or 1.0)
             print(f"exported {len(written)} trajectories to {args.export}")
