@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from textile_mjx.batching import unbatched_on_cpu
 from textile_mjx.envs.config import InvalidConfigError, ReachConfig
 from textile_mjx.scene import Scene
 
@@ -56,8 +57,10 @@ class Physics:
         self._qpos_adr = np.asarray(cell.ids.arm_qpos)
         self._ctrl_adr = np.asarray(cell.ids.arm_actuators)
         self._mocap = int(cell.ids.spool_mocap)
+        self.init = unbatched_on_cpu(self._init)
+        self.step = unbatched_on_cpu(self._step)
 
-    def init(self, q: jax.Array, spool: jax.Array):
+    def _init(self, q: jax.Array, spool: jax.Array):
         """``mjx.Data`` at rest at ``q`` (6,) [rad], servos holding it, the spool at ``spool``."""
         mjx = self._mjx
         d = mjx.make_data(self.model)
@@ -70,7 +73,7 @@ class Physics:
         """The arm's joint angles (6,) [rad] in ``data``."""
         return data.qpos[self._qpos_adr]
 
-    def step(self, data, q_set: jax.Array):
+    def _step(self, data, q_set: jax.Array):
         """Advance ``data`` one env step toward the servo set point ``q_set`` (6,) [rad]."""
         mjx = self._mjx
         data = data.replace(ctrl=data.ctrl.at[self._ctrl_adr].set(q_set))

@@ -91,6 +91,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from textile_mjx.batching import unbatched_on_cpu
+
 Array = jax.Array
 Path = tuple[str, ...]
 
@@ -193,34 +195,15 @@ def _replace(tree: Any, new: Mapping[Path, Any]) -> Any:
 # the transformation
 
 
-@jax.custom_batching.custom_vmap
-def _eigh(mat: Array) -> tuple[Array, Array]:
-    """``jnp.linalg.eigh`` whose batched form on the CPU is a loop of unbatched calls.
-
-    jaxlib 0.10's batched LAPACK eigh on the CPU spreads the batch over XLA's intra-op thread
-    pool and blocks a pool thread until the batch is done; with two such calls in flight on a
-    small pool (2 cores) every worker waits and the program deadlocks (0 % CPU, stacks in
-    ``jax::ParallelBatchMap`` / ``BlockingCounter::Wait``).  A trainer vmapping K-FAC over
-    seeds batches every eigendecomposition, and hung intermittently there.  Under ``vmap`` this
-    runs ``lax.map`` of unbatched calls on the CPU and the batched solver elsewhere (GPU).
-    """
+def _eigh_one(mat: Array) -> tuple[Array, Array]:
     s, q = jnp.linalg.eigh(mat)
     return s, q
 
 
-def _eigh_batched(mat: Array) -> tuple[Array, Array]:
-    s, q = jnp.linalg.eigh(mat)
-    return s, q
-
-
-@_eigh.def_vmap
-def _eigh_vmap(axis_size: int, in_batched, mat: Array):
-    del axis_size
-    if not in_batched[0]:
-        return _eigh(mat), (False, False)
-    out = jax.lax.platform_dependent(
-        mat, cpu=lambda m: jax.lax.map(_eigh, m), default=_eigh_batched)
-    return out, (True, True)
+#: ``jnp.linalg.eigh`` whose batched form on the CPU is a loop of unbatched LAPACK calls:
+#: jaxlib 0.10's batched CPU eigh can deadlock XLA's thread pool, and a trainer vmapping K-FAC
+#: over seeds batches every eigendecomposition (see :mod:`textile_mjx.batching`).
+_eigh = unbatched_on_cpu(_eigh_one)
 
 
 def _eig(mat: Array) -> tuple[Array, Array]:

@@ -1,0 +1,60 @@
+"""``unbatched_on_cpu``: run a function's batched (vmapped) form as a loop on the CPU.
+
+jaxlib 0.10's LAPACK kernels on the CPU (Cholesky ``lapack_spotrf_ffi``, symmetric eigh
+``lapack_ssyevd_ffi``, ...) spread a batch over XLA's intra-op thread pool
+(``jax::ParallelBatchMap``) and block the calling thread until it is done. With two such calls in
+flight the program can hang for good (0 % CPU; native stacks in ``absl::BlockingCounter::Wait``
+under ``ParallelBatchMap``); on this project's 2-core CPU machine it happened intermittently to
+K-FAC's eigendecompositions vmapped over seeds and every time to ``mjx.step`` vmapped over 4096
+envs (MJX factors the mass matrix with ``jax.scipy.linalg.cho_factor``). A batched call is what
+``vmap`` makes of an unbatched one, so :func:`unbatched_on_cpu` gives a function a batching rule
+that, on the CPU, maps the unbatched function over the batch with ``lax.map`` (each LAPACK call
+unbatched) and, on other platforms (GPU), uses the ordinary ``vmap``.
+
+The wrapped function supports ``jit``, ``vmap`` (nested too) and ``lax`` control flow, but not
+reverse-mode differentiation (``jax.custom_batching.custom_vmap``).
+
+Example:
+    >>> import jax, jax.numpy as jnp
+    >>> chol = unbatched_on_cpu(jnp.linalg.cholesky)
+    >>> a = jnp.stack([jnp.eye(2) * k for k in (1.0, 4.0)])
+    >>> jax.vmap(chol)(a)[:, 0, 0].tolist()
+    [1.0, 2.0]
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["unbatched_on_cpu"]
+
+
+def unbatched_on_cpu(fn: Callable) -> Callable:
+    """``fn`` whose ``vmap`` is ``lax.map`` on the CPU and ``vmap`` elsewhere (module docstring).
+
+    ``fn`` takes and returns pytrees of arrays (positional arguments only).
+    """
+
+    @jax.custom_batching.custom_vmap
+    def wrapped(*args):
+        return fn(*args)
+
+    @wrapped.def_vmap
+    def rule(axis_size, in_batched, *args):
+        def full(x, batched):
+            return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+        args = jax.tree.map(full, args, tuple(in_batched))
+        out = jax.lax.platform_dependent(
+            *args,
+            # ``wrapped`` again inside the loop, so an outer vmap meets this rule, not fn
+            cpu=lambda *a: jax.lax.map(lambda xs: wrapped(*xs), a),
+            default=jax.vmap(fn),
+        )
+        return out, jax.tree.map(lambda _: True, out)
+
+    return functools.wraps(fn)(wrapped)
