@@ -59,15 +59,17 @@ def env_bench(quick: bool = False) -> Section:
     """Env steps/s of ``reach_ea`` per batch, kinematic (with its parts) and physics mode."""
     on_cpu = jax.devices()[0].platform == "cpu"
     batches = BATCHES[:3] if quick else BATCHES + (() if on_cpu else GPU_EXTRA)
-    physics_batches = batches[:2] if on_cpu else batches[:-1]
+    physics_batches = batches if on_cpu else batches[:-1]
     repeats = 2 if quick else 5
+    physics_repeats = 2 if on_cpu else repeats  # a CPU physics call at 16384 takes about a minute
     rows = []
     for mode, sizes in (("kinematic", batches), ("physics", physics_batches)):
         env = envs.make("reach_ea", mode=mode)
+        reps = repeats if mode == "kinematic" else physics_repeats
         for n in sizes:
             states, actions = _states(env, n), _actions(n)
             rows.append(_row(mode, "step", n, *time_compiled(jax.vmap(env.step), (states, actions),
-                                                     repeats)))
+                                                     reps)))
             if mode == "kinematic":
                 for part, (fn, args) in _parts(env, states, actions).items():
                     rows.append(_row(mode, part, n, *time_compiled(fn, args, repeats)))
@@ -75,11 +77,13 @@ def env_bench(quick: bool = False) -> Section:
     notes = [
         f"reach_ea, float32, random actions; IK = {cfg.ik_steps} differential steps per env step; "
         f"physics = {cfg.physics_substeps} mjx.step substeps per env step (control_dt "
-        f"{cfg.control_dt} s); best of {repeats} calls, compile excluded (own column).",
+        f"{cfg.control_dt} s); best of {repeats} calls ({physics_repeats} in physics mode), "
+        "compile excluded (own column).",
         "parts are timed alone (their sum exceeds the fused step, which XLA overlaps); "
         "`kinematics + clearance` includes the body poses it needs.",
     ]
     if on_cpu:
-        notes.append("physics mode only at small batches on the CPU (mjx.step is slow there).")
+        notes.append("on the CPU the physics step runs env by env (textile_mjx.batching: "
+                     "jaxlib's batched CPU Cholesky inside mjx.step can deadlock).")
     header = ["mode", "part", "batch", "per s", "ms/call", "compile s"]
     return Section(f"Environment step ({jax.devices()[0].device_kind})", header, rows, notes)
