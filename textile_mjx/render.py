@@ -104,26 +104,22 @@ class EpisodeFiles(NamedTuple):
     gl: GLInfo
 
 
-def default_camera() -> mujoco.MjvCamera:
-    """A free camera that shows the arm at A, the gantry, the table with the spool and C."""
+def _free_camera(lookat, distance: float, azimuth: float, elevation: float) -> mujoco.MjvCamera:
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = (0.65, -0.45, 1.05)
-    cam.distance = 4.4
-    cam.azimuth = 55.0
-    cam.elevation = -26.0
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
     return cam
+
+
+def default_camera() -> mujoco.MjvCamera:
+    """A free camera that shows the arm at A, the gantry, the table with the spool and C."""
+    return _free_camera((0.65, -0.45, 1.05), 4.4, 55.0, -26.0)
 
 
 def path_camera() -> mujoco.MjvCamera:
     """A free camera on the reach A -> B: the arm, the gantry, the table, obstacles and spool."""
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = (0.80, -0.70, 1.10)
-    cam.distance = 3.0
-    cam.azimuth = 40.0
-    cam.elevation = -40.0
-    return cam
+    return _free_camera((0.80, -0.70, 1.10), 3.0, 40.0, -40.0)
 
 
 def _path_model(cell: Scene) -> mujoco.MjModel:
