@@ -30,7 +30,16 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["unbatched_on_cpu"]
+__all__ = ["broadcast_unbatched", "unbatched_on_cpu"]
+
+
+def broadcast_unbatched(axis_size: int, in_batched, *args) -> tuple:
+    """``args`` with every leaf that a ``custom_vmap`` rule got unbatched broadcast to a
+    leading axis of ``axis_size`` (``in_batched``: the rule's flags, one pytree per argument)."""
+    def full(x, batched):
+        return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+    return jax.tree.map(full, args, tuple(in_batched))
 
 
 def unbatched_on_cpu(fn: Callable) -> Callable:
@@ -45,10 +54,7 @@ def unbatched_on_cpu(fn: Callable) -> Callable:
 
     @wrapped.def_vmap
     def rule(axis_size, in_batched, *args):
-        def full(x, batched):
-            return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
-
-        args = jax.tree.map(full, args, tuple(in_batched))
+        args = broadcast_unbatched(axis_size, in_batched, *args)
         out = jax.lax.platform_dependent(
             *args,
             # ``wrapped`` again inside the loop, so an outer vmap meets this rule, not fn

@@ -91,7 +91,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from textile_mjx.batching import unbatched_on_cpu
+from textile_mjx.batching import broadcast_unbatched, unbatched_on_cpu
 
 Array = jax.Array
 Path = tuple[str, ...]
@@ -195,15 +195,10 @@ def _replace(tree: Any, new: Mapping[Path, Any]) -> Any:
 # the transformation
 
 
-def _eigh_one(mat: Array) -> tuple[Array, Array]:
-    s, q = jnp.linalg.eigh(mat)
-    return s, q
-
-
 #: ``jnp.linalg.eigh`` whose batched form on the CPU is a loop of unbatched LAPACK calls:
 #: jaxlib 0.10's batched CPU eigh can deadlock XLA's thread pool, and a trainer vmapping K-FAC
 #: over seeds batches every eigendecomposition (see :mod:`textile_mjx.batching`).
-_eigh = unbatched_on_cpu(_eigh_one)
+_eigh = unbatched_on_cpu(jnp.linalg.eigh)
 
 
 def _eig(mat: Array) -> tuple[Array, Array]:
@@ -234,12 +229,7 @@ def _refresh_eigen(refresh: Array, factors: dict, stale: dict) -> dict:
 
 @_refresh_eigen.def_vmap
 def _refresh_eigen_vmap(axis_size: int, in_batched, refresh, factors, stale):
-    def batched(x, b):
-        return x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
-
-    factors = jax.tree.map(batched, factors, in_batched[1])
-    stale = jax.tree.map(batched, stale, in_batched[2])
-    refresh = batched(refresh, in_batched[0])
+    refresh, factors, stale = broadcast_unbatched(axis_size, in_batched, refresh, factors, stale)
 
     def fresh():
         new = jax.vmap(_eigen_of)(factors)
