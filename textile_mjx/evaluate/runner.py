@@ -1,0 +1,177 @@
+"""Evaluation of a training run: every seed's rollouts, metrics and replay into eval.json."""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import mujoco
+import numpy as np
+
+from textile_mjx.agents import common
+from textile_mjx.evaluate.base import (
+    DEFAULT_EPISODES,
+    DEFAULT_RESOLUTION,
+    EVAL_FILE,
+    METRIC_UNITS,
+    SCHEMA_VERSION,
+    EvaluationInputError,
+    PolicyNotFoundError,
+    RunNotFoundError,
+    _json_value,
+)
+from textile_mjx.evaluate.metrics import MetricParams, aggregate, rollout_metrics, seed_metrics
+from textile_mjx.evaluate.replay import _native_episode, _obstacle_geoms
+from textile_mjx.evaluate.rollouts import _default_key, _loaded_rollout_fn, _to_rollouts
+from textile_mjx.scene import Scene
+
+
+def _check_episodes(episodes) -> int:
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise EvaluationInputError(f"episodes must be an integer >= 1, got {episodes!r}")
+    return int(episodes)
+
+
+def _run_paths(run_dir) -> tuple[Path, Path]:
+    """(run directory, policy directory) of ``run_dir`` (the run or its ``policy/``)."""
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise RunNotFoundError(f"run directory not found: {path}")
+    if (path / "policy" / "experiment.json").is_file():
+        return path, path / "policy"
+    if path.name == "policy" and (path / "experiment.json").is_file():
+        return path.parent, path
+    raise PolicyNotFoundError(f"{path} holds no saved policy (policy/experiment.json missing; "
+                              "a run saves it when training ends)")
+
+
+def _seed_params(policy_path: Path, like, seeds: int) -> list:
+    """The policy parameters of every seed of a saved policy, restored in one read.
+
+    ``like`` is one seed's parameters (from :func:`textile_mjx.train.load_policy`), which gives
+    the structure; the checkpoint holds them stacked over the seeds.
+    """
+    import orbax.checkpoint as ocp
+
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(np.shape(x)), x.dtype), like)
+    with ocp.StandardCheckpointer() as ckpt:
+        stacked = ckpt.restore(Path(policy_path).resolve() / "params", abstract)
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(seeds)]
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool = True,
+                 key: jax.Array | None = None, resolution: float = DEFAULT_RESOLUTION,
+                 write: bool = True, log: Callable[[str], Any] | None = None) -> dict:
+    """Evaluate every seed of a training run on ``episodes`` held-out spools; write eval.json.
+
+    Args:
+        run_dir: ``runs/<exp>/<run-id>`` (or its ``policy/``).
+        episodes: held-out episodes per seed (the same B positions for every seed), >= 1.
+        native_check: replay every path in native MuJoCo (:func:`native_replay`) and compare
+            the clearance (:func:`native_clearance`).
+        key: PRNG key of the start perturbations; default ``PRNGKey(EVAL_SEED + 1)``.
+        resolution: joint-space densification of the native replay [rad].
+        write: write ``<run_dir>/eval.json``.
+        log: called with progress lines (e.g. ``print``); default: silent.
+
+    Returns:
+        The ``eval.json`` dict (schema in the module docstring).
+
+    Raises:
+        RunNotFoundError, PolicyNotFoundError, EvaluationInputError; NonFiniteError if a
+        rollout or metric is NaN or infinite (nothing is written then).
+    """
+    from textile_mjx import train
+
+    episodes = _check_episodes(episodes)
+    run_path, policy_path = _run_paths(run_dir)
+    log = log or (lambda _msg: None)
+    first = train.load_policy(policy_path, 0)
+    exp, env = first.experiment, first.env
+    params = MetricParams.from_env(env)
+    targets = common.held_out_targets(env, episodes)
+    key = _default_key() if key is None else key
+    cell = env.cell
+    tol = float(env.clearance_model.spool_ring_error) + 1e-4
+    data = mujoco.MjData(cell.model)
+    obstacle_geoms = _obstacle_geoms(env.clearance_model)
+    seeds, disagreements, configs = [], [], 0
+    run_seed = _loaded_rollout_fn(env, exp)
+    for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
+        ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
+        eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
+        for i, ep in enumerate(eps):
+            q, tcp = ro.path(i)
+            ep["native"] = None
+            if native_check:
+                ep["native"], found = _native_episode(cell, ep, ro, i, resolution, tol, data, s,
+                                                      obstacle_geoms)
+                configs += ep["native"]["configs"]
+                disagreements.extend(found)
+            ep.update(episode=i, target=_json_value(ro.targets[i]),
+                      spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
+                      tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+        metrics = seed_metrics(eps)
+        seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
+        log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
+            + (f", native collision {metrics['native_collision']:.2f}" if native_check else ""))
+    flagged = sorted({(d["seed_index"], d["episode"]) for d in disagreements})
+    result = {
+        "schema": SCHEMA_VERSION, "experiment": exp.name, "algorithm": exp.algorithm,
+        "env": exp.env, "run_dir": str(run_path),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "episodes": episodes, "eval_seed": common.EVAL_SEED,
+        "params": {"control_dt": float(env.cfg.control_dt),
+                   "episode_length": int(env.cfg.episode_length),
+                   "max_joint_speed": np.asarray(cell.task.max_joint_speed).tolist(),
+                   "joint_names": joint_names(cell)},
+        "units": dict(METRIC_UNITS),
+        "seeds": seeds,
+        "aggregate": aggregate([sd["metrics"] for sd in seeds]),
+        "native": {"checked": bool(native_check), "resolution": float(resolution),
+                   "clearance_tol": tol, "configs": configs, "count": len(flagged),
+                   "episodes": [list(f) for f in flagged], "disagreements": disagreements},
+    }
+    if write:
+        _write_json(run_path / EVAL_FILE, result)
+    return result
+
+
+def summary(result: dict) -> str:
+    """A few lines of an ``eval.json`` dict: the main metrics (mean +- ci95) and the replay."""
+    agg = result["aggregate"]
+    n = len(result["seeds"])
+    lines = [f"{result['experiment']} ({result['algorithm']}, {result['env']}): "
+             f"{result['episodes']} held-out episodes x {n} seed(s); mean +- 95% CI over seeds"]
+    for name in ("success", "collision", "steps", "path_length_success", "f1_success",
+                 "f2_success", "f3_success", "f4_success", "min_clearance_obstacles_success",
+                 "stability_success"):
+        a = agg.get(name)
+        if a is None or a["mean"] is None:
+            continue
+        ci = "" if a["ci95"] is None else f" +- {a['ci95']:.4g}"
+        lines.append(f"  {name:<32} {a['mean']:.4g}{ci}")
+    nat = result["native"]
+    if nat["checked"]:
+        lines.append(f"  native replay: {nat['configs']} configurations, {nat['count']} "
+                     f"episode(s) disagreeing with the JAX flag/clearance"
+                     + (f": {nat['episodes'][:10]}" if nat["count"] else ""))
+    lines.append(f"  written: {Path(result['run_dir']) / EVAL_FILE}")
+    return "\n".join(lines)
+
+
+def joint_names(cell: Scene) -> list[str]:
+    """The arm's six joint names, J1..J6 order, from the MJCF."""
+    return [cell.model.joint(int(j)).name for j in cell.ids.arm_joints]
