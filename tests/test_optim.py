@@ -454,6 +454,40 @@ def test_damping_scales_down_step_and_zero_factors_give_gradient_over_damping(x6
         np.testing.assert_allclose(step, g / 0.5, rtol=1e-10)
 
 
+def test_per_child_gives_each_network_its_own_kl_ball(x64):
+    """``optim.per_child(kfac)`` on PPO's params: each network's update is K-FAC on that
+    network alone, and each lies on its own KL ball (not one ball shared with the critic,
+    whose large regression gradient would otherwise take most of it)."""
+    params, factors, grads = _policy_setup()
+    k = jax.random.split(jax.random.PRNGKey(6), 3)
+    value = ppo_networks.make_ppo_networks(4, 2, value_hidden_layer_sizes=(6, 5),
+                                           activation=linen.swish).value_network
+    v_params = f64(value.init(k[0]))
+    v_factors = factors_of(v_params, jax.random.normal(k[1], (16, 4)), linen.swish, REG, k[2])
+    v_grads = random_like(k[2], v_params, scale=30.0)
+    ppo_p = ppo_losses.PPONetworkParams(policy=params, value=v_params)
+    ppo_f = ppo_losses.PPONetworkParams(policy=factors, value=v_factors)
+    ppo_g = ppo_losses.PPONetworkParams(policy=grads, value=v_grads)
+    delta = 1e-3
+    opt = optim.kfac(0.1, damping=1e-2, kl_clip=delta)
+    split = optim.per_child(opt)
+    state = split.init(ppo_p)
+    assert len(state) == 2
+    upd, state = split.update(ppo_g, state, ppo_p, kfac_factors=ppo_f)
+    assert isinstance(upd, ppo_losses.PPONetworkParams)
+    for u, g, p, f in ((upd.policy, grads, params, factors),
+                       (upd.value, v_grads, v_params, v_factors)):
+        alone, _ = run(opt, g, p, f)
+        for a, b in zip(jax.tree.leaves(u), jax.tree.leaves(alone), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-12)
+        d = flat_update(u, p)
+        fhat = np_block_diag([np_damped(get(f, q)["A"], get(f, q)["G"], 1e-2, "pi")
+                              for q in layer_paths(p)])
+        assert abs(0.5 * d @ fhat @ d - delta) < 1e-8
+    with pytest.raises(ValueError, match="top-level structure"):
+        split.update(ppo_g, state, ppo_p, kfac_factors={"policy": factors})
+
+
 def test_kl_clip_bounds_quadratic_kl(x64):
     params, factors, grads = _policy_setup()
     lr, damping, delta = 0.5, 1e-2, 1e-3

@@ -101,6 +101,10 @@ class PPO:
             value_hidden_layer_sizes=cfg.value_hidden_sizes)
         self.optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
                                                cfg.max_grad_norm, **cfg.kfac)
+        if cfg.optimizer == "kfac":  # policy and value each get their own trust region
+            from textile_mjx import optim
+
+            self.optimizer = optim.per_child(self.optimizer)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs * cfg.unroll_length
         self._inference = ppo_networks.make_inference_fn(self.networks)
 

@@ -8,6 +8,7 @@ the held-out spool positions (collision-free by construction: a collision ends t
 
 The runs can be chosen with ``TEXTILE_TRAIN_BENCH``: ``;``-separated
 ``exp[:key=value key=value ...]`` items, e.g. ``em_ppo:agent.num_envs=1024 run.seeds=3;em_sac``.
+The run folders go to a temporary directory, or to ``TEXTILE_TRAIN_BENCH_RUNS`` when it is set.
 """
 
 from __future__ import annotations
@@ -62,9 +63,9 @@ def _row(name: str, overrides: dict, runs_dir: Path) -> list[str]:
     succ = " ".join(f"{s:.2f}" for s in ev.get("success", []))
     reached = []
     for i in range(exp.run.seeds):
-        hit = next((r["env_steps"] for r in rows
+        hit = next((r for r in rows
                     if "eval/success_per_seed" in r and r["eval/success_per_seed"][i] >= 0.9), None)
-        reached.append(f"{hit:,}" if hit else "-")
+        reached.append(f"{hit['env_steps']:,} ({hit['wall_s']:.0f} s)" if hit else "-")
     shown = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "experiment defaults"
     return [name, str(exp.run.seeds), f"{result.env_steps:,}", f"{result.wall_s:.0f}",
             f"{first['wall_s']:.0f}", f"{rate:,.0f}", succ or "-",
@@ -82,13 +83,14 @@ def training_bench(quick: bool = False) -> Section:
     if quick:
         runs = [(k, {**v, "run.total_steps": 20_000}) for k, v in runs]
     rows = []
+    keep = os.environ.get("TEXTILE_TRAIN_BENCH_RUNS")  # keep the run folders there
     with tempfile.TemporaryDirectory() as tmp:
         for name, overrides in runs:
-            rows.append(_row(name, overrides, Path(tmp)))
+            rows.append(_row(name, overrides, Path(keep or tmp)))
             print(" | ".join(rows[-1]), flush=True)
     header = ["experiment", "seeds", "env steps/seed", "wall s", "first update s",
               "env steps/s (all seeds)", "held-out success per seed", "collision",
-              "env steps to 90% eval success per seed (-: not reached)", "overrides"]
+              "env steps (wall s) to 90% eval success per seed (-: not reached)", "overrides"]
     notes = ["wall s includes compile (first update s: compile + one update); env steps/s "
              "counts all seeds, measured after the first update; success: deterministic "
              "policy, held-out spool positions (run.eval_episodes), at the end of training."]

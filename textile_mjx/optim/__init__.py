@@ -21,6 +21,8 @@ Public API:
     normal_sample_loss(...)                        Gaussian policy heads, concat(loc, raw_scale)
     gaussian_regression_sample_loss(*, exact=False, num_samples=1)     unit-variance critics
     with_extra_args(tx)                            any optax optimiser, accepting kfac_factors=
+    per_child(tx)                                  a separate copy of tx (own state, own trust
+                                                   region) on each network of an actor-critic
 
 In a trainer's jitted update, with the policy's params (brax ``make_ppo_networks`` layout) and
 the observations after the normaliser::
@@ -66,6 +68,7 @@ from textile_mjx.optim.curvature import (
     tanh_normal_sample_loss,
 )
 from textile_mjx.optim.kfac import ScaleByKFACState, kfac, scale_by_kfac, with_extra_args
+from textile_mjx.optim.partition import per_child
 
 __all__ = [
     "ScaleByKFACState",
@@ -74,6 +77,7 @@ __all__ = [
     "mlp_forward",
     "mlp_kfac_factors",
     "normal_sample_loss",
+    "per_child",
     "scale_by_kfac",
     "tanh_normal_sample_loss",
     "with_extra_args",
