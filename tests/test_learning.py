@@ -1,6 +1,14 @@
 """Learning: an experiment reaches a real success rate on held-out spool positions on the CPU.
 
-The experiment is ``ea_ppo`` (EA state and reward, PPO with Table 3's learning rate and gamma)
+In the default suite: ``em_sac``, the ``make train`` default (EM reward, SAC with the K-FAC
+natural gradient), exactly as configured but for a budget of 160k env steps (about 5 minutes
+on 2 cores) and 64 held-out spool positions that no training episode uses. Measured with this
+seed on a 2-core CPU: held-out success 0.41 at 96k env steps, 1.00 at 112k and at every
+evaluation from there to 268k but one (0.91 at 208k). K-FAC is seed-sensitive here: of three
+further seeds trained together, two reached 90% by 112k and one not by 179k (its SAC
+temperature ran away; BENCHMARKS.md), so the test fixes its seed.
+
+Marked slow, ``ea_ppo`` (EA state and reward, PPO with Table 3's learning rate and gamma)
 with 128 envs x 16 steps per rollout, minibatches of 256 instead of Table 3's 64, a budget of
 1.5M env steps per seed and 64 held-out spool positions that no training episode uses. The run
 is the real one: the runner, its evaluation, its files.
@@ -18,6 +26,8 @@ import pytest
 
 from textile_mjx import experiments, train
 
+EM_SAC_OVERRIDES = {"run.total_steps": 160_000, "run.eval_episodes": 64, "run.seed": 0,
+                    "run.seeds": 1, "run.eval_every": 10**6, "run.checkpoint_every": 10**6}
 OVERRIDES = {"agent.batch_size": 256, "agent.num_envs": 128, "agent.unroll_length": 16,
              "run.total_steps": 1_500_000, "run.eval_episodes": 64, "run.eval_every": 10**6,
              "run.checkpoint_every": 10**6}
@@ -27,6 +37,17 @@ OVERRIDES = {"agent.batch_size": 256, "agent.num_envs": 128, "agent.unroll_lengt
 def test_ea_ppo_reaches_80_percent_on_held_out_spools(tmp_path):
     exp = experiments.load("ea_ppo", OVERRIDES)
     result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
+    success = float(np.mean(result.final_eval["success"]))
+    collision = float(np.mean(result.final_eval["collision"]))
+    assert success >= 0.8, f"held-out success {success:.2f} (collision {collision:.2f})"
+    assert success + collision <= 1.0 + 1e-6
+
+
+def test_em_sac_with_kfac_reaches_80_percent_on_held_out_spools(tmp_path):
+    exp = experiments.load("em_sac", EM_SAC_OVERRIDES)
+    assert exp.agent.optimizer == "kfac"
+    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
+    assert result.env_steps >= 160_000
     success = float(np.mean(result.final_eval["success"]))
     collision = float(np.mean(result.final_eval["collision"]))
     assert success >= 0.8, f"held-out success {success:.2f} (collision {collision:.2f})"

@@ -62,8 +62,14 @@ def test_every_experiment_file_loads_with_its_table3_values():
         assert exp.algorithm == algo
         assert exp.env == {"": "reach", "ea": "reach_ea", "em": "reach_em"}[
             name[:-len(algo)].rstrip("_")]
-        assert (exp.agent.learning_rate, exp.agent.batch_size) == table3[algo]
+        lr, batch = table3[algo]
+        assert exp.agent.batch_size == batch
         assert exp.agent.gamma == 0.99
+        if exp.agent.optimizer == "kfac":  # Table 3's rate is Adam's; K-FAC's step is KL-bound
+            assert name.startswith("em_") and exp.agent.kfac.get("kl_clip", 0) > 0
+        else:
+            assert exp.agent.optimizer == "adam" and exp.agent.learning_rate == lr
+    assert experiments.load("em_sac").agent.optimizer == "kfac"  # the make train default
     assert experiments.load("ppo").agent.num_envs * experiments.load("ppo").agent.unroll_length \
         == 2048
 
