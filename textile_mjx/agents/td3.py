@@ -17,7 +17,7 @@ Built from brax.training pieces: the actor is :func:`brax.training.networks.make
 with ``action_size`` outputs (a plain MLP; the tanh is applied here), the critics
 :func:`brax.training.networks.make_q_network` with ``n_critics`` heads, and the running
 observation statistics. The replay buffer, the Bellman target with time-limit bootstrapping
-and the collection/training loop are those of :mod:`.sac`.
+and the collection/training loop are those of :mod:`.offpolicy`, shared with :mod:`.sac`.
 
 ``optimizer="kfac"`` preconditions the actor and the critics with
 :func:`textile_mjx.optim.kfac`: the critics as in :mod:`.sac` (unit-variance Gaussian
@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import optax
 from brax.training import networks, types
 
-from textile_mjx.agents import common, sac
+from textile_mjx.agents import common, offpolicy, sac
 
 __all__ = [
     "DDPG",
@@ -87,7 +87,7 @@ class TD3Config:
     updates_per_call: int = 1
 
     def __post_init__(self):
-        sac.check_offpolicy_config(self)  # policy_delay, n_critics: common.check_config
+        offpolicy.check_offpolicy_config(self)  # policy_delay, n_critics: common.check_config
         for name in ("action_noise", "target_noise", "target_noise_clip"):
             if not getattr(self, name) >= 0:
                 raise common.AgentConfigError(f"{name} must be >= 0, got "
@@ -126,7 +126,7 @@ class TD3State(NamedTuple):
     params: TD3Params
     opt_state: TD3OptState
     normalizer: Any
-    buffer: sac.ReplayState
+    buffer: offpolicy.ReplayState
     env_state: Any
     stats: common.EpisodeStats
     key: jax.Array
@@ -144,7 +144,7 @@ class TD3:
         self.env, self.cfg = env, cfg
         # kept so that the K-FAC factors see exactly the networks' inputs (relu: brax's
         # default for both networks, stated so that it cannot drift)
-        self.preprocess = sac.observation_preprocessor(cfg.normalize_observations)
+        self.preprocess = offpolicy.observation_preprocessor(cfg.normalize_observations)
         self.activation = jax.nn.relu
         self.policy_network = networks.make_policy_network(
             env.action_size, env.observation_size, preprocess_observations_fn=self.preprocess,
@@ -168,13 +168,14 @@ class TD3:
         params = TD3Params(policy, q, policy, q)
         opt_state = TD3OptState(self.policy_optimizer.init(policy), self.q_optimizer.init(q))
         return TD3State(params, opt_state, common.init_normalizer(self.env.observation_size),
-                        sac.replay_init(sac.dummy_transition(self.env), cfg.replay_size),
+                        offpolicy.replay_init(offpolicy.dummy_transition(self.env),
+                                              cfg.replay_size),
                         common.reset_pool(self.env, k_env, cfg.num_envs),
                         common.EpisodeStats.zeros(cfg.num_envs), key,
                         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
     def update(self, state: TD3State) -> tuple[TD3State, dict[str, jax.Array]]:
-        return sac.offpolicy_update(self, state)
+        return offpolicy.offpolicy_update(self, state)
 
     def policy_params(self, state: TD3State):
         return (state.normalizer, state.params.policy)
@@ -234,8 +235,8 @@ def critic_target(trainer: TD3, target_policy_params, target_q_params, normalize
                                 batch.next_observation, key)
     next_q = trainer.q_network.apply(normalizer, target_q_params, batch.next_observation,
                                      next_action)
-    return jax.lax.stop_gradient(sac.td_target(batch, jnp.min(next_q, axis=-1), cfg.gamma,
-                                               cfg.reward_scaling))
+    return jax.lax.stop_gradient(offpolicy.td_target(batch, jnp.min(next_q, axis=-1),
+                                                     cfg.gamma, cfg.reward_scaling))
 
 
 def critic_loss(q_params, trainer: TD3, target_policy_params, target_q_params, normalizer,
@@ -244,7 +245,7 @@ def critic_loss(q_params, trainer: TD3, target_policy_params, target_q_params, n
     target = critic_target(trainer, target_policy_params, target_q_params, normalizer, batch,
                            key)
     q = trainer.q_network.apply(normalizer, q_params, batch.observation, batch.action)
-    return sac.critic_regression_loss(q, target), jnp.mean(q)
+    return offpolicy.critic_regression_loss(q, target), jnp.mean(q)
 
 
 def actor_loss(policy_params, trainer: TD3, q_params, normalizer, batch: types.Transition):
@@ -316,8 +317,8 @@ def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer
         extra = actor_kfac_factors(trainer, policy, normalizer, batch, k_fa)
         updates, p_opt = trainer.policy_optimizer.update(p_grads, p_opt, policy, **extra)
         policy = optax.apply_updates(policy, updates)
-        return (policy, p_opt, sac.polyak(target_policy, policy, cfg.tau),
-                sac.polyak(target_q, q, cfg.tau), a_loss)
+        return (policy, p_opt, offpolicy.polyak(target_policy, policy, cfg.tau),
+                offpolicy.polyak(target_q, q, cfg.tau), a_loss)
 
     def hold(operand):
         return (*operand, actor_loss(operand[0], trainer, q, normalizer, batch))
