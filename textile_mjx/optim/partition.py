@@ -19,7 +19,7 @@ params; child ``i`` receives child ``i`` of each.
 >>> len(state)
 2
 >>> updates, state = tx.update({'policy': jnp.ones(2), 'value': 2 * jnp.ones(3)}, state, params)
->>> [float(x) for x in updates['value']]
+>>> [round(float(x), 6) for x in updates["value"]]
 [-0.2, -0.2, -0.2]
 """
 
