@@ -92,6 +92,13 @@ import jax.numpy as jnp
 import optax
 
 from textile_mjx.batching import broadcast_unbatched, unbatched_on_cpu
+from textile_mjx.optim._trees import (
+    _dense_layers,
+    _factor_layers,
+    _flatten_nested,
+    _nest,
+    _replace,
+)
 
 Array = jax.Array
 Path = tuple[str, ...]
@@ -111,84 +118,6 @@ class ScaleByKFACState(NamedTuple):
     count: Array
     factors: Any
     eigen: Any
-
-
-# ---------------------------------------------------------------------------------------------
-# pytree helpers (layers found under any pytree container; the state keeps nested dicts)
-
-
-def _is_dense(node: Any) -> bool:
-    return (
-        isinstance(node, Mapping)
-        and "kernel" in node
-        and set(node) <= {"kernel", "bias"}
-        and getattr(node["kernel"], "ndim", 0) == 2
-    )
-
-
-def _key_name(key: Any) -> str:
-    """The string name of one pytree path entry (dict key, attribute, or sequence index)."""
-    for attr in ("key", "name", "idx"):
-        if hasattr(key, attr):
-            return str(getattr(key, attr))
-    return str(key)
-
-
-def _layers_with_paths(tree: Any, is_layer) -> dict[Path, Any]:
-    """``{path: node}`` of every node of ``tree`` that ``is_layer``, under any pytree container.
-
-    Dicts, but also registered pytree nodes such as flax ``struct.dataclass`` (brax's
-    ``PPONetworkParams``), named tuples and lists; the path is the tuple of the entries' names.
-    """
-    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=is_layer)
-    return {tuple(_key_name(k) for k in path): node for path, node in flat if is_layer(node)}
-
-
-def _is_factor(node: Any) -> bool:
-    return isinstance(node, Mapping) and "A" in node and "G" in node
-
-
-def _dense_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
-    """``{path: {'kernel', 'bias'}}`` of every dense layer of a parameter pytree."""
-    return _layers_with_paths(tree, _is_dense)
-
-
-def _factor_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
-    """``{path: {'A', 'G'}}`` of a factor pytree; array leaves outside such a layer are an
-    error (a factor pytree the traversal cannot read must not pass as "no factors")."""
-    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=_is_factor)
-    stray = [jax.tree_util.keystr(path) for path, node in flat if not _is_factor(node)]
-    if stray:
-        raise ValueError(f"kfac_factors entries outside any {{'A', 'G'}} layer: {stray[:5]}")
-    return _layers_with_paths(tree, _is_factor)
-
-
-def _nest(flat: Mapping[Path, Any]) -> dict:
-    out: dict = {}
-    for path, value in flat.items():
-        node = out
-        for k in path[:-1]:
-            node = node.setdefault(k, {})
-        node[path[-1]] = value
-    return out
-
-
-def _flatten_nested(tree: Any, leaf_keys: set[str], path: Path = ()) -> dict[Path, Any]:
-    if isinstance(tree, Mapping) and set(tree) == leaf_keys:
-        return {path: tree}
-    out = {}
-    for k, v in tree.items():
-        out.update(_flatten_nested(v, leaf_keys, (*path, k)))
-    return out
-
-
-def _replace(tree: Any, new: Mapping[Path, Any]) -> Any:
-    """``tree`` with the dense layers at the paths of ``new`` replaced (same container types)."""
-    def swap(path, node):
-        key = tuple(_key_name(k) for k in path)
-        return type(node)(new[key]) if _is_dense(node) and key in new else node
-
-    return jax.tree_util.tree_map_with_path(swap, tree, is_leaf=_is_dense)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -253,6 +182,55 @@ def _precondition(w: Array, e: Mapping[str, Array], damping: float, damping_type
     else:
         denom = jnp.outer(s_a, s_g) + damping
     return q_a @ ((q_a.T @ w @ q_g) / denom) @ q_g.T
+
+
+def _moving_average(factors: dict, batch: dict, active: list, w: Array) -> dict:
+    """``F + w (F_batch - F)`` of the ``A`` and ``G`` factors of the ``active`` layers."""
+    out = {}
+    for p in active:
+        new = {}
+        for name in ("A", "G"):
+            old, b = factors[p][name], jnp.asarray(batch[p][name], factors[p][name].dtype)
+            if b.shape != old.shape:
+                raise ValueError(f"factor {name} of layer {p}: shape {b.shape}, "
+                                 f"expected {old.shape}")
+            new[name] = old + w.astype(old.dtype) * (b - old)
+        out[p] = new
+    return out
+
+
+def _preconditioned_steps(grads: dict, factors: dict, eigen: dict, active: list,
+                          damping: float, damping_type: str, fdtype) -> tuple[dict, Array]:
+    """``A⁻¹ ∇W G⁻¹`` per ``active`` layer (as ``{'kernel', 'bias'}``) and ``gᵀ F̂⁻¹ g``."""
+    steps, quad = {}, jnp.zeros([], fdtype)
+    for p in active:
+        g, e = grads[p], eigen[p]
+        has_bias = "bias" in g
+        w_grad = (jnp.concatenate([g["kernel"], g["bias"][None]], axis=0)
+                  if has_bias else g["kernel"])
+        if w_grad.shape[0] != factors[p]["A"].shape[0]:
+            raise ValueError(f"layer {p}: gradient rows {w_grad.shape[0]} do not match A")
+        step = _precondition(w_grad.astype(e["QA"].dtype), e, damping, damping_type)
+        quad = quad + jnp.sum(w_grad * step).astype(quad.dtype)
+        step = step.astype(g["kernel"].dtype)
+        steps[p] = {"kernel": step[:-1], "bias": step[-1]} if has_bias else {"kernel": step}
+    return steps, quad
+
+
+def _step_scale(lr2: Array, quad: Array, updates: Any, kl_clip: float | None,
+                norm_constraint: float | None) -> Array:
+    """``η`` of the KL clip and/or norm constraint, for learning rate² ``lr2``."""
+    eta = jnp.ones([], quad.dtype)
+    if kl_clip is not None:
+        kl = lr2 * quad  # = 2 x the quadratic KL estimate of the unscaled step
+        ratio = 2.0 * kl_clip / jnp.where(kl > 0, kl, 1.0)
+        eta = jnp.where(kl > 2.0 * kl_clip, jnp.sqrt(ratio), 1.0)
+    if norm_constraint is not None:
+        sq = sum(jnp.sum(jnp.square(x.astype(quad.dtype))) for x in jax.tree.leaves(updates))
+        norm = eta * jnp.sqrt(lr2 * sq)
+        eta = jnp.where(norm > norm_constraint,
+                        eta * norm_constraint / jnp.where(norm > 0, norm, 1.0), eta)
+    return eta
 
 
 def scale_by_kfac(
@@ -321,16 +299,7 @@ def scale_by_kfac(
 
         # 1. moving average (the first update takes the batch factors)
         w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
-        new_factors = dict(factors)
-        for p in active:
-            new = {}
-            for name in ("A", "G"):
-                old, b = factors[p][name], jnp.asarray(batch[p][name], factors[p][name].dtype)
-                if b.shape != old.shape:
-                    raise ValueError(f"factor {name} of layer {p}: shape {b.shape}, "
-                                     f"expected {old.shape}")
-                new[name] = old + w.astype(old.dtype) * (b - old)
-            new_factors[p] = new
+        new_factors = {**factors, **_moving_average(factors, batch, active, w)}
 
         # 2. eigendecompositions every `period` updates
         act_factors = {p: new_factors[p] for p in active}
@@ -344,37 +313,15 @@ def scale_by_kfac(
         # 3./4. damped preconditioning, layer by layer
         leaves = jax.tree.leaves(updates)
         fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
-        steps, quad = {}, jnp.zeros([], fdtype)
-        for p in active:
-            g = grads[p]
-            has_bias = "bias" in g
-            w_grad = (jnp.concatenate([g["kernel"], g["bias"][None]], axis=0)
-                      if has_bias else g["kernel"])
-            if w_grad.shape[0] != factors[p]["A"].shape[0]:
-                raise ValueError(f"layer {p}: gradient rows {w_grad.shape[0]} do not match A")
-            e = new_active_eigen[p]
-            step = _precondition(w_grad.astype(e["QA"].dtype), e, damping, damping_type)
-            quad = quad + jnp.sum(w_grad * step).astype(quad.dtype)
-            step = step.astype(g["kernel"].dtype)
-            steps[p] = ({"kernel": step[:-1], "bias": step[-1]} if has_bias
-                        else {"kernel": step})
+        steps, quad = _preconditioned_steps(grads, factors, new_active_eigen, active,
+                                            damping, damping_type, fdtype)
         new_updates = _replace(updates, steps)
 
         # 5. step-size control
         if kl_clip is not None or norm_constraint is not None:
             lr = learning_rate(count) if callable(learning_rate) else learning_rate
-            lr2 = jnp.asarray(lr, fdtype) ** 2
-            eta = jnp.ones([], fdtype)
-            if kl_clip is not None:
-                kl = lr2 * quad  # = 2 x the quadratic KL estimate of the unscaled step
-                ratio = 2.0 * kl_clip / jnp.where(kl > 0, kl, 1.0)
-                eta = jnp.where(kl > 2.0 * kl_clip, jnp.sqrt(ratio), 1.0)
-            if norm_constraint is not None:
-                sq = sum(jnp.sum(jnp.square(x.astype(fdtype)))
-                         for x in jax.tree.leaves(new_updates))
-                norm = eta * jnp.sqrt(lr2 * sq)
-                eta = jnp.where(norm > norm_constraint,
-                                eta * norm_constraint / jnp.where(norm > 0, norm, 1.0), eta)
+            eta = _step_scale(jnp.asarray(lr, fdtype) ** 2, quad, new_updates, kl_clip,
+                              norm_constraint)
             new_updates = jax.tree.map(lambda x: (eta * x).astype(x.dtype), new_updates)
 
         new_state = ScaleByKFACState(
