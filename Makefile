@@ -17,8 +17,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $@
 
-train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [RESUME=1] [ARGS=...]
-	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(RESUME),--resume) $(ARGS)
+train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [DEVICES=n|all] [RESUME=1] [ARGS=...]
+	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(DEVICES),--devices $(DEVICES)) $(if $(RESUME),--resume) $(ARGS)
 
 eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-id> [EPISODES=100] [NO_NATIVE=1] [EXPORT=dir]
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }

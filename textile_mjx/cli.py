@@ -1,7 +1,8 @@
 """Command line: ``python -m textile_mjx {train,eval,report,picture,view} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
-:mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--set
+:mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--devices`` (an
+integer or ``all``: data-parallel over that many devices, :mod:`textile_mjx.parallel`), ``--set
 section.key=value`` overrides (sections agent, env, run), ``--resume`` the newest run. Every
 value is validated before anything compiles; errors name the valid choices.
 
@@ -43,6 +44,8 @@ def _train(args: argparse.Namespace) -> int:
             overrides["run.seeds"] = args.seeds
         if args.steps is not None:
             overrides["run.total_steps"] = args.steps
+        if args.devices is not None:
+            overrides["run.devices"] = args.devices
         exp = experiments.load(args.exp, overrides)
     except (KeyError, ValueError) as err:
         message = err.args[0] if isinstance(err, KeyError) and err.args else err
@@ -155,6 +158,12 @@ def _view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _devices(text: str) -> int | str:
+    """``--devices``: an integer, or any other word as given (``all``; ``run.devices`` names
+    the valid values of a wrong one)."""
+    return int(text) if text.lstrip("-").isdigit() else text
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -162,6 +171,8 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
     train.add_argument("--seeds", type=int, default=None, help="seeds trained together (vmap)")
     train.add_argument("--steps", type=int, default=None, help="env steps per seed")
+    train.add_argument("--devices", type=_devices, default=None,
+                       help="devices each seed trains on, data-parallel: N or 'all'")
     train.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                        help="override a config value (sections: agent, env, run)")
     train.add_argument("--resume", action="store_true",

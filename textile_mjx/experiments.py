@@ -4,8 +4,8 @@ An experiment names an algorithm (``ppo``, ``sac``, ``ddpg``, ``td3``), an envir
 (``reach``, ``reach_ea``, ``reach_em``), and overrides of three configs: ``[agent]`` (the
 algorithm's config dataclass, :mod:`textile_mjx.agents`), ``[env]`` (the env's
 ``default_config``, :mod:`textile_mjx.envs`) and ``[run]`` (:class:`RunConfig`: budget, seeds,
-evaluation and checkpoint periods). :func:`load` validates all three before anything compiles,
-and accepts further ``section.key=value`` overrides (the command line's ``--set``).
+devices, evaluation and checkpoint periods). :func:`load` validates all three before anything
+compiles, and accepts further ``section.key=value`` overrides (the command line's ``--set``).
 
 Example:
     >>> from textile_mjx import experiments
@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from textile_mjx import agents, envs
+from textile_mjx import agents, envs, parallel
 
 __all__ = [
     "EXPERIMENTS",
@@ -68,9 +68,18 @@ class RunConfig:
     checkpoint_every: int = 50  # updates between orbax checkpoints
     log_every: int = 1  # updates between metrics lines
     time_limit_s: int = 0  # stop (evaluate, checkpoint, save) after this wall time; 0: none
+    # devices each seed trains on, data-parallel (textile_mjx.parallel); "all": every device
+    devices: int | str = 1
 
     def __post_init__(self):
+        if self.devices != "all" and not (isinstance(self.devices, int)
+                                          and not isinstance(self.devices, bool)
+                                          and self.devices >= 1):
+            raise ExperimentError(f"run.devices must be an integer >= 1 or 'all', "
+                                  f"got {self.devices!r}")
         for f in dataclasses.fields(self):
+            if f.name == "devices":
+                continue
             value = getattr(self, f.name)
             minimum = 0 if f.name in ("seed", "eval_episodes", "time_limit_s") else 1
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= minimum):
@@ -142,8 +151,9 @@ def load(name: str, overrides: dict[str, Any] | None = None,
     """The experiment ``name`` from ``experiments/<name>.toml`` with ``overrides`` applied.
 
     Raises :class:`UnknownExperimentError` (lists the valid names), :class:`ExperimentError`,
-    :class:`textile_mjx.agents.AgentConfigError` or the env's config errors, all before any
-    compilation.
+    :class:`textile_mjx.agents.AgentConfigError`, :class:`textile_mjx.parallel.DevicesError`
+    (``run.devices`` more than there are, or not dividing the agent's envs and batches) or the
+    env's config errors, all before any compilation.
     """
     directory = Path(directory) if directory is not None else EXPERIMENTS_DIR
     path = directory / f"{name}.toml"
@@ -173,6 +183,7 @@ def load(name: str, overrides: dict[str, Any] | None = None,
     cfg_cls = agents.config_class(algorithm)
     agent_cfg = cfg_cls(**_coerce(cfg_cls, sections["agent"], "agent"))
     run = RunConfig(**_coerce(RunConfig, sections["run"], "run"))
+    parallel.check_devices(agent_cfg, run.devices)
     return Experiment(name, spec.get("description", ""), algorithm, env_name,
                       sections["env"], agent_cfg, run)
 

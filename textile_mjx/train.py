@@ -1,7 +1,8 @@
 """The training runner: seeds in one program, evaluation, metrics, checkpoints, resume, policy.
 
 ``run(exp)`` trains ``exp.run.seeds`` seeds of one experiment at once (``jax.vmap`` of the
-trainer's ``init`` and ``update``, compiled once), and writes under
+trainer's ``init`` and ``update``, compiled once), each data-parallel over ``exp.run.devices``
+devices when more than one (:mod:`textile_mjx.parallel`), and writes under
 ``runs/<experiment>/<run-id>/``:
 
     experiment.json   the validated experiment (algorithm, env, all three configs)
@@ -34,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx import agents, experiments
+from textile_mjx import agents, experiments, parallel
 from textile_mjx.agents import common
 
 __all__ = ["LoadedPolicy", "RunResult", "load_policy", "run"]
@@ -50,7 +51,7 @@ class RunResult(NamedTuple):
     env_steps: int  # per seed
     final_eval: dict  # eval metric -> list over seeds
     wall_s: float
-    state: Any = None  # the final training state (all seeds)
+    state: Any = None  # the final training state (all seeds; data-parallel: per device)
 
 
 def _new_run_id(exp_dir: Path) -> str:
@@ -162,11 +163,26 @@ def _restore(manager, update: int, like):
     return manager.restore(update, args=ocp.args.StandardRestore(abstract))
 
 
+def _programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int):
+    """``init(keys)`` and ``update(state)``, jitted, all seeds in one program (``vmap``) and,
+    for ``n_devices > 1``, data-parallel over the devices (:mod:`textile_mjx.parallel`); and
+    ``one_copy(tree)``, the copy of a state's or metrics' pytree to read
+    (:func:`textile_mjx.parallel.first`)."""
+    if n_devices == 1:
+        return (jax.jit(jax.vmap(trainer.init)),
+                jax.jit(jax.vmap(trainer.update), donate_argnums=0),  # the state (replay buffer)
+                lambda tree: tree)
+    dp = parallel.make(exp.algorithm, env, exp.agent, n_devices)
+    return (lambda keys: dp.init(parallel.replicate(keys, n_devices)), dp.update,
+            parallel.first)
+
+
 def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bool = False,
         run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
     """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
     t0 = time.time()
     cfg = exp.run
+    n_devices = parallel.check_devices(exp.agent, cfg.devices)
     env = exp.make_env()
     trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
     steps_per_update = trainer.env_steps_per_update
@@ -174,8 +190,9 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
 
     run_dir = _run_dir(exp, Path(runs_dir), resume, run_id)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
-    init = jax.jit(jax.vmap(trainer.init))
-    update = jax.jit(jax.vmap(trainer.update), donate_argnums=0)  # the state (replay buffer)
+    init, update, one_copy = _programs(exp, env, trainer, n_devices)
+    if n_devices > 1:
+        log(f"{exp.name}: data-parallel over {n_devices} {jax.default_backend()} devices")
     targets = common.held_out_targets(env, max(cfg.eval_episodes, 1))
 
     def eval_one(params, key):
@@ -212,9 +229,9 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
             n_updates = u  # the last update: evaluate, checkpoint, save
         row = {}
         if u % cfg.log_every == 0 or u == n_updates:
-            row.update(_means(jax.device_get(m), ""))
+            row.update(_means(jax.device_get(one_copy(m)), ""))
         if cfg.eval_episodes and (u % cfg.eval_every == 0 or u == n_updates):
-            ev = jax.device_get(evaluate(trainer.policy_params(state), eval_keys))
+            ev = jax.device_get(evaluate(one_copy(trainer.policy_params(state)), eval_keys))
             last_eval = {k: np.asarray(v).tolist() for k, v in ev.items()}
             row.update(_means(ev, "eval/"))
         if row:
@@ -234,7 +251,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     if bar is not None:
         bar.close()
     metrics_log.close()
-    save_policy(run_dir / "policy", exp, trainer.policy_params(state))
+    save_policy(run_dir / "policy", exp, one_copy(trainer.policy_params(state)))
     result = RunResult(run_dir, u, u * steps_per_update, last_eval,
                        time.time() - t0, state)
     log(summary(exp, result))

@@ -42,7 +42,9 @@ def config_class(name: str):
     return _lookup(name)[1]
 
 
-def make_trainer(name: str, env, cfg=None) -> Trainer:
-    """Trainer of algorithm ``name`` on ``env`` with config ``cfg`` (its defaults if None)."""
+def make_trainer(name: str, env, cfg=None, axis_name: str | None = None) -> Trainer:
+    """Trainer of algorithm ``name`` on ``env`` with config ``cfg`` (its defaults if None);
+    ``axis_name``: the device axis it averages over when data-parallel
+    (:mod:`textile_mjx.parallel`)."""
     trainer, config = _lookup(name)
-    return trainer(env, cfg if cfg is not None else config())
+    return trainer(env, cfg if cfg is not None else config(), axis_name=axis_name)

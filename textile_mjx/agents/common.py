@@ -6,6 +6,11 @@ The trainers (:mod:`.ppo`, :mod:`.sac`, :mod:`.td3`) all follow the :class:`Trai
 so the runner jit-compiles them once and ``vmap``s them over seeds. ``update`` performs
 ``updates_per_call`` updates (collection included) inside one ``lax.scan``.
 
+Data-parallel training (:mod:`textile_mjx.parallel`) builds a trainer with ``axis_name``, the
+name of the device axis of a ``jax.shard_map``: its step functions then average across the
+devices, through :func:`pmean` and :func:`psum`, what must be global (gradients, normaliser
+updates, K-FAC factors, metrics). Both are the identity when ``axis_name`` is None.
+
 Auto-reset: every env that finishes during a collection is replaced by a fresh reset state from a
 *pool* drawn once per ``update`` (``vmap(env.reset)`` over new keys), so each episode gets its own
 spool position without paying a reset per env step. An env that finishes twice within one
@@ -35,12 +40,15 @@ __all__ = [
     "EpisodeStats",
     "Trainer",
     "auto_reset_step",
+    "axis_size",
     "check_config",
     "episode_metrics",
     "evaluate",
     "held_out_targets",
     "init_normalizer",
     "make_optimizer",
+    "pmean",
+    "psum",
     "reset_pool",
     "rollout_steps",
 ]
@@ -62,6 +70,7 @@ class Trainer(Protocol):
     env: Any
     cfg: Any
     env_steps_per_update: int  # env steps (over all parallel envs) consumed by one update()
+    axis_name: str | None  # the device axis to average over (data-parallel), or None
 
     def init(self, key: jax.Array) -> Any: ...
 
@@ -96,6 +105,24 @@ def check_config(cfg: Any) -> None:
                 raise AgentConfigError(f"{name} must be positive integers, got {sizes!r}")
 
 
+# ----------------------------------------------------------------------------- devices
+def pmean(tree: Any, axis_name: str | None) -> Any:
+    """The mean of every leaf of ``tree`` over the devices of ``axis_name``
+    (``jax.lax.pmean``); ``tree`` itself when ``axis_name`` is None."""
+    return tree if axis_name is None else jax.lax.pmean(tree, axis_name)
+
+
+def psum(tree: Any, axis_name: str | None) -> Any:
+    """The sum of every leaf of ``tree`` over the devices of ``axis_name``
+    (``jax.lax.psum``); ``tree`` itself when ``axis_name`` is None."""
+    return tree if axis_name is None else jax.lax.psum(tree, axis_name)
+
+
+def axis_size(axis_name: str | None) -> int:
+    """The number of devices along ``axis_name`` (1 when None)."""
+    return 1 if axis_name is None else jax.lax.axis_size(axis_name)
+
+
 # ----------------------------------------------------------------------------- optimizers
 def make_optimizer(name: str, learning_rate: float, max_grad_norm: float | None = None,
                    **kfac_options) -> optax.GradientTransformationExtraArgs:
@@ -123,11 +150,14 @@ def init_normalizer(obs_size: int):
     return running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
 
 
-def update_normalizer(norm_state, obs: jax.Array, enabled: bool = True):
-    """Fold a batch of observations ``(..., obs_size)`` into the running statistics."""
+def update_normalizer(norm_state, obs: jax.Array, enabled: bool = True,
+                      axis_name: str | None = None):
+    """Fold a batch of observations ``(..., obs_size)`` into the running statistics; with
+    ``axis_name``, the batches of all devices along it together (brax's ``pmap_axis_name``)."""
     if not enabled:
         return norm_state
-    return running_statistics.update(norm_state, obs.reshape(-1, obs.shape[-1]))
+    return running_statistics.update(norm_state, obs.reshape(-1, obs.shape[-1]),
+                                     pmap_axis_name=axis_name)
 
 
 # ----------------------------------------------------------------------------- collection
@@ -184,19 +214,22 @@ def auto_reset_step(env, state, action: jax.Array, pool, stats: EpisodeStats):
     return state, stats, transition, ended
 
 
-def episode_metrics(ended: EndedEpisodes) -> dict[str, jax.Array]:
-    """Mean return, length, success and collision rate of the episodes that ended (any shape).
+def episode_metrics(ended: EndedEpisodes, axis_name: str | None = None) -> dict[str, jax.Array]:
+    """Mean return, length, success and collision rate of the episodes that ended (any shape),
+    over the episodes of all devices along ``axis_name`` if given.
 
     With no finished episode the rates are NaN-free zeros and ``episodes`` is 0.
     """
-    n = jnp.sum(ended.done)
+    n, ret, length, success, collision = psum(
+        (jnp.sum(ended.done), jnp.sum(ended.ret * ended.done), jnp.sum(ended.length * ended.done),
+         jnp.sum(ended.success), jnp.sum(ended.collision)), axis_name)
     denom = jnp.maximum(n, 1.0)
     return {
         "episodes": n,
-        "episode_return": jnp.sum(ended.ret * ended.done) / denom,
-        "episode_length": jnp.sum(ended.length * ended.done) / denom,
-        "success": jnp.sum(ended.success) / denom,
-        "collision": jnp.sum(ended.collision) / denom,
+        "episode_return": ret / denom,
+        "episode_length": length / denom,
+        "success": success / denom,
+        "collision": collision / denom,
     }
 
 

@@ -15,6 +15,12 @@
 * The collect/train loop, :func:`offpolicy_update`: ``updates_per_call`` x
   (:func:`collect_step`, :func:`train_step`) in one ``lax.scan``, generic over the trainer's
   ``explore`` and ``sgd_step`` hooks.
+
+Data-parallel (the trainer's ``axis_name`` set, :mod:`textile_mjx.parallel`), every device steps
+its own envs into its own buffer and samples its own share of every gradient step's batch; the
+trainers' ``sgd_step`` averages the gradients (and K-FAC factors) across the devices, the loop
+here the normaliser updates and the metrics. All devices fill their buffers at the same rate, so
+they leave the warm-up together.
 """
 
 from __future__ import annotations
@@ -163,10 +169,10 @@ def collect_step(trainer, state, pool, key: jax.Array):
     env_state, stats, tr, ended = common.auto_reset_step(env, state.env_state, action, pool,
                                                          state.stats)
     normalizer = common.update_normalizer(state.normalizer, tr.observation,
-                                          cfg.normalize_observations)
+                                          cfg.normalize_observations, trainer.axis_name)
+    env_steps = state.env_steps + cfg.num_envs * common.axis_size(trainer.axis_name)
     state = state._replace(normalizer=normalizer, buffer=replay_insert(state.buffer, tr),
-                           env_state=env_state, stats=stats,
-                           env_steps=state.env_steps + cfg.num_envs)
+                           env_state=env_state, stats=stats, env_steps=env_steps)
     return state, tr, ended
 
 
@@ -214,7 +220,8 @@ def offpolicy_update(trainer, state):
 
     The reset pool is drawn once per call. Metrics: learner metrics averaged over the
     iterations that trained, episode statistics over all episodes that ended during the call,
-    the mean step reward, and the running ``env_steps``, ``grad_steps`` and ``buffer_size``.
+    the mean step reward, and the running ``env_steps``, ``grad_steps`` and ``buffer_size``
+    (data-parallel: over all devices).
     """
     k_pool, key = jax.random.split(state.key)
     pool = common.reset_pool(trainer.env, k_pool, trainer.cfg.num_envs)
@@ -229,9 +236,10 @@ def offpolicy_update(trainer, state):
         one, state._replace(key=key), None, length=trainer.cfg.updates_per_call)
     denom = jnp.maximum(jnp.sum(trained), 1.0)
     metrics = {k: jnp.sum(v * trained) / denom for k, v in m.items()}
-    metrics.update(common.episode_metrics(ended))
-    metrics["step_reward"] = jnp.mean(reward)
+    axis = trainer.axis_name
+    metrics.update(common.episode_metrics(ended, axis))
+    metrics["step_reward"] = common.pmean(jnp.mean(reward), axis)
     metrics["env_steps"] = state.env_steps
     metrics["grad_steps"] = state.grad_steps
-    metrics["buffer_size"] = state.buffer.size
+    metrics["buffer_size"] = common.psum(state.buffer.size, axis)
     return state, metrics

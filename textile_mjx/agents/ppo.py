@@ -11,6 +11,11 @@ One :meth:`PPO.update` = ``updates_per_call`` x (collect ``unroll_length`` steps
 shuffled along the env axis so GAE sees whole sequences). Table 3's PPO row: learning rate
 3e-4, a 2048-transition rollout (``num_envs x unroll_length``), minibatches of 64, gamma 0.99.
 
+Data-parallel (``axis_name`` set, :mod:`textile_mjx.parallel`): each device collects from its
+own envs and takes every minibatch step on its share of the minibatch; the gradients, the K-FAC
+factors, the normaliser update and the metrics are averaged across the devices, and the
+advantages are normalised by the statistics of the whole minibatch (:func:`sharded_loss`).
+
 The step functions :func:`collect` and :func:`sgd_step` are module-level so tests call them.
 """
 
@@ -29,7 +34,7 @@ from brax.training.agents.ppo import networks as ppo_networks
 
 from textile_mjx.agents import common
 
-__all__ = ["PPO", "PPOConfig", "PPOState", "collect", "sgd_step"]
+__all__ = ["PPO", "PPOConfig", "PPOState", "collect", "sgd_step", "sharded_loss"]
 
 
 @dataclass(frozen=True)
@@ -88,9 +93,9 @@ class PPOState(NamedTuple):
 class PPO:
     """PPO trainer following :class:`textile_mjx.agents.common.Trainer`."""
 
-    def __init__(self, env, cfg: PPOConfig | None = None):
+    def __init__(self, env, cfg: PPOConfig | None = None, axis_name: str | None = None):
         cfg = cfg or PPOConfig()
-        self.env, self.cfg = env, cfg
+        self.env, self.cfg, self.axis_name = env, cfg, axis_name
         norm = running_statistics.normalize if cfg.normalize_observations else (
             lambda x, _: x)
         self.activation = jax.nn.swish  # brax's default, stated so K-FAC sees the same
@@ -161,7 +166,11 @@ def collect(trainer: PPO, state: PPOState, pool, key: jax.Array):
 
 
 def loss_fn(trainer: PPO, params, normalizer, data, key):
+    """brax's PPO loss on a minibatch ``[envs, time]`` (:func:`sharded_loss` when
+    data-parallel)."""
     cfg = trainer.cfg
+    if trainer.axis_name is not None:
+        return sharded_loss(trainer, params, normalizer, data, key)
     return ppo_losses.compute_ppo_loss(
         params, normalizer, data, key, trainer.networks, entropy_cost=cfg.entropy_cost,
         discounting=cfg.gamma, reward_scaling=cfg.reward_scaling, gae_lambda=cfg.gae_lambda,
@@ -173,14 +182,59 @@ def sgd_step(trainer: PPO, params, opt_state, normalizer, minibatch, key):
     """One optimizer step on one minibatch ``[envs, time]``; returns (params, opt_state, metrics).
 
     The optimizer receives params (and, for K-FAC, the curvature factors of this minibatch).
+    Data-parallel, ``minibatch`` is this device's share; gradients, factors and metrics are the
+    means over the devices, so every device takes the same step.
     """
     k_loss, k_fisher = jax.random.split(key)
     (loss, metrics), grads = jax.value_and_grad(loss_fn, argnums=1, has_aux=True)(
         trainer, params, normalizer, minibatch, k_loss)
     extra = kfac_factors(trainer, params, normalizer, minibatch, k_fisher)
+    grads, extra, metrics = common.pmean((grads, extra, {"loss": loss, **metrics}),
+                                         trainer.axis_name)
     updates, opt_state = trainer.optimizer.update(grads, opt_state, params, **extra)
     params = optax.apply_updates(params, updates)
-    return params, opt_state, {"loss": loss, **metrics}
+    return params, opt_state, metrics
+
+
+def sharded_loss(trainer: PPO, params, normalizer, data, key):
+    """The loss of brax's ``compute_ppo_loss`` on this device's share ``[envs, time]`` of a
+    minibatch, with the advantages normalised by the mean and standard deviation of the whole
+    minibatch, all devices' shares along ``trainer.axis_name`` together (brax's normalises by
+    the share's own), so that the mean over the devices of its gradient is the gradient of the
+    whole minibatch's loss. Built from brax's GAE and action distribution; returns
+    ``(loss, metrics)`` with the metrics :func:`_iteration` keeps.
+    """
+    cfg, net = trainer.cfg, trainer.networks
+    dist = net.parametric_action_distribution
+    data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data)  # [time, envs]
+    logits = net.policy_network.apply(normalizer, params.policy, data.observation)
+    values = net.value_network.apply(normalizer, params.value, data.observation)
+    bootstrap = net.value_network.apply(normalizer, params.value, data.next_observation[-1])
+    truncation = data.extras["state_extras"]["truncation"]
+    vs, advantages = ppo_losses.compute_gae(
+        truncation=truncation, termination=(1 - data.discount) * (1 - truncation),
+        rewards=data.reward * cfg.reward_scaling, values=values, bootstrap_value=bootstrap,
+        lambda_=cfg.gae_lambda, discount=cfg.gamma)
+    advantages = _normalized(advantages, trainer.axis_name)
+    policy_extras = data.extras["policy_extras"]
+    ratio = jnp.exp(dist.log_prob(logits, policy_extras["raw_action"])
+                    - policy_extras["log_prob"])
+    clipped = jnp.clip(ratio, 1 - cfg.clip_epsilon, 1 + cfg.clip_epsilon)
+    policy_loss = -jnp.mean(jnp.minimum(ratio * advantages, clipped * advantages))
+    v_loss = 0.5 * cfg.vf_coefficient * jnp.mean(jnp.square(vs - values))
+    entropy_loss = -cfg.entropy_cost * jnp.mean(dist.entropy(logits, key))
+    total = policy_loss + v_loss + entropy_loss
+    new, old = dist.create_dist(logits), dist.create_dist(policy_extras["distribution_params"])
+    return total, {"total_loss": total, "policy_loss": policy_loss, "v_loss": v_loss,
+                   "entropy_loss": entropy_loss, "kl_mean": jnp.mean(new.kl_divergence(old)),
+                   "policy_dist_mean_std": jnp.mean(new.scale)}
+
+
+def _normalized(advantages: jax.Array, axis_name: str | None) -> jax.Array:
+    """``(A - mean) / (std + 1e-8)``, the moments over all devices' (equal) shares of ``A``."""
+    mean = common.pmean(jnp.mean(advantages), axis_name)
+    var = common.pmean(jnp.mean(jnp.square(advantages - mean)), axis_name)
+    return (advantages - mean) / (jnp.sqrt(var) + 1e-8)
 
 
 def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
@@ -211,7 +265,7 @@ def _iteration(trainer: PPO, state: PPOState):
     pool = common.reset_pool(env, k_pool, cfg.num_envs)
     env_state, stats, data, ended = collect(trainer, state, pool, k_collect)
     normalizer = common.update_normalizer(state.normalizer, data.observation,
-                                          cfg.normalize_observations)
+                                          cfg.normalize_observations, trainer.axis_name)
 
     def epoch(carry, k):
         params, opt_state = carry
@@ -234,8 +288,9 @@ def _iteration(trainer: PPO, state: PPOState):
         epoch, (state.params, state.opt_state), jax.random.split(k_sgd, cfg.num_epochs))
     keep = ("loss", "policy_loss", "v_loss", "entropy_loss", "kl_mean", "policy_dist_mean_std")
     metrics = {k: jnp.mean(m[k]) for k in keep}
-    metrics.update(common.episode_metrics(ended))
-    metrics["step_reward"] = jnp.mean(data.reward)
-    env_steps = state.env_steps + cfg.num_envs * cfg.unroll_length
+    metrics.update(common.episode_metrics(ended, trainer.axis_name))
+    metrics["step_reward"] = common.pmean(jnp.mean(data.reward), trainer.axis_name)
+    env_steps = (state.env_steps
+                 + cfg.num_envs * cfg.unroll_length * common.axis_size(trainer.axis_name))
     metrics["env_steps"] = env_steps
     return PPOState(params, opt_state, normalizer, env_state, stats, key, env_steps), metrics

@@ -44,6 +44,10 @@ the policy's from the true Fisher of its tanh-normal head (:func:`actor_kfac_fac
 critics' from a unit-variance Gaussian regression on ``concat(normalised obs, action)``
 (:func:`q_kfac_factors`, as in ACKTR).
 
+Data-parallel (``axis_name`` set, :mod:`textile_mjx.parallel`), :func:`sgd_step` averages the
+gradients of the critics, the actor and the temperature, the K-FAC factors and the metrics across
+the devices, each of which computes them on its share of the batch.
+
 The step functions (:func:`sgd_step`, the losses, :func:`soft_target`, the K-FAC factors) are
 module-level so tests call them; the names of :mod:`.offpolicy` that tests and older code reach
 as ``sac.X`` (the buffer, :func:`td_target`, :func:`polyak`, the loop) are re-exported here.
@@ -176,9 +180,9 @@ class SACState(NamedTuple):
 class SAC:
     """SAC trainer following :class:`textile_mjx.agents.common.Trainer`."""
 
-    def __init__(self, env, cfg: SACConfig | None = None):
+    def __init__(self, env, cfg: SACConfig | None = None, axis_name: str | None = None):
         cfg = cfg or SACConfig()
-        self.env, self.cfg = env, cfg
+        self.env, self.cfg, self.axis_name = env, cfg, axis_name
         # the observation preprocessing and the hidden activation the networks are built with,
         # kept so that the K-FAC factors see exactly the networks' inputs (relu: brax's SAC
         # default, stated so that it cannot drift)
@@ -329,32 +333,37 @@ def sgd_step(trainer: SAC, params: SACParams, opt_state: SACOptState, normalizer
     temperature before the step), then the Polyak update of the target critics.
 
     ``step`` (the gradient-step count) is unused; TD3 needs it. Returns
-    ``(params, opt_state, metrics)``.
+    ``(params, opt_state, metrics)``. Data-parallel, ``batch`` is this device's share; the
+    gradients, factors and metrics are the means over the devices.
     """
     del step
-    cfg = trainer.cfg
+    cfg, axis = trainer.cfg, trainer.axis_name
     k_critic, k_actor, k_fc, k_fa = jax.random.split(key, 4)
     alpha = jnp.exp(params.log_alpha)
 
     (c_loss, q_mean), q_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         params.q, trainer, params.policy, params.target_q, alpha, normalizer, batch, k_critic)
     extra = critic_kfac_factors(trainer, params.q, normalizer, batch, k_fc)
+    q_grads, extra = common.pmean((q_grads, extra), axis)
     updates, q_opt = trainer.q_optimizer.update(q_grads, opt_state.q, params.q, **extra)
     q = optax.apply_updates(params.q, updates)
 
     (a_loss, log_prob), p_grads = jax.value_and_grad(actor_loss, has_aux=True)(
         params.policy, trainer, q, alpha, normalizer, batch, k_actor)
     extra = actor_kfac_factors(trainer, params.policy, normalizer, batch, k_fa)
+    p_grads, extra = common.pmean((p_grads, extra), axis)
     updates, p_opt = trainer.policy_optimizer.update(p_grads, opt_state.policy, params.policy,
                                                      **extra)
     policy = optax.apply_updates(params.policy, updates)
 
     t_loss, t_grad = jax.value_and_grad(alpha_loss)(params.log_alpha, log_prob,
                                                    trainer.target_entropy)
+    t_grad = common.pmean(t_grad, axis)
     updates, al_opt = trainer.alpha_optimizer.update(t_grad, opt_state.alpha, params.log_alpha)
     log_alpha = optax.apply_updates(params.log_alpha, updates)
 
     params = SACParams(policy, q, polyak(params.target_q, q, cfg.tau), log_alpha)
-    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
-               "alpha": alpha, "q_mean": q_mean, "entropy": -jnp.mean(log_prob)}
+    metrics = common.pmean({"critic_loss": c_loss, "actor_loss": a_loss, "alpha_loss": t_loss,
+                            "alpha": alpha, "q_mean": q_mean, "entropy": -jnp.mean(log_prob)},
+                           axis)
     return params, SACOptState(p_opt, q_opt, al_opt), metrics

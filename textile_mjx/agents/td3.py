@@ -24,6 +24,10 @@ and the collection/training loop are those of :mod:`.offpolicy`, shared with :mo
 regressions), the deterministic actor with the Gauss-Newton matrix of its action
 (:func:`actor_sample_loss`), each on its step's batch at the parameters before the step.
 
+Data-parallel (``axis_name`` set, :mod:`textile_mjx.parallel`), :func:`sgd_step` averages the
+gradients of the critics and the actor, the K-FAC factors and the metrics across the devices,
+each of which computes them on its share of the batch.
+
 The step functions (:func:`sgd_step`, the losses, :func:`target_action`, :func:`critic_target`,
 the K-FAC factors) are module-level so tests call them.
 """
@@ -139,9 +143,9 @@ class TD3:
 
     default_config = TD3Config
 
-    def __init__(self, env, cfg: TD3Config | None = None):
+    def __init__(self, env, cfg: TD3Config | None = None, axis_name: str | None = None):
         cfg = cfg or self.default_config()
-        self.env, self.cfg = env, cfg
+        self.env, self.cfg, self.axis_name = env, cfg, axis_name
         # kept so that the K-FAC factors see exactly the networks' inputs (relu: brax's
         # default for both networks, stated so that it cannot drift)
         self.preprocess = offpolicy.observation_preprocessor(cfg.normalize_observations)
@@ -301,13 +305,15 @@ def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer
     targets. On the other steps the actor, its optimizer state and the targets stay as they are.
 
     Returns ``(params, opt_state, metrics)``; ``actor_loss`` is at the pre-step actor on every
-    step, ``actor_updated`` is 1.0 where the actor moved.
+    step, ``actor_updated`` is 1.0 where the actor moved. Data-parallel, ``batch`` is this
+    device's share; the gradients, factors and metrics are the means over the devices.
     """
-    cfg = trainer.cfg
+    cfg, axis = trainer.cfg, trainer.axis_name
     k_target, k_fc, k_fa = jax.random.split(key, 3)
     (c_loss, q_mean), q_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         params.q, trainer, params.target_policy, params.target_q, normalizer, batch, k_target)
     extra = critic_kfac_factors(trainer, params.q, normalizer, batch, k_fc)
+    q_grads, extra = common.pmean((q_grads, extra), axis)
     updates, q_opt = trainer.q_optimizer.update(q_grads, opt_state.q, params.q, **extra)
     q = optax.apply_updates(params.q, updates)
 
@@ -315,6 +321,7 @@ def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer
         policy, p_opt, target_policy, target_q = operand
         a_loss, p_grads = jax.value_and_grad(actor_loss)(policy, trainer, q, normalizer, batch)
         extra = actor_kfac_factors(trainer, policy, normalizer, batch, k_fa)
+        p_grads, extra = common.pmean((p_grads, extra), axis)
         updates, p_opt = trainer.policy_optimizer.update(p_grads, p_opt, policy, **extra)
         policy = optax.apply_updates(policy, updates)
         return (policy, p_opt, offpolicy.polyak(target_policy, policy, cfg.tau),
@@ -327,6 +334,6 @@ def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer
     policy, p_opt, target_policy, target_q, a_loss = jax.lax.cond(
         update_actor, delayed, hold,
         (params.policy, opt_state.policy, params.target_policy, params.target_q))
-    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean,
-               "actor_updated": update_actor.astype(jnp.float32)}
+    metrics = common.pmean({"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean,
+                            "actor_updated": update_actor.astype(jnp.float32)}, axis)
     return TD3Params(policy, q, target_policy, target_q), TD3OptState(p_opt, q_opt), metrics
