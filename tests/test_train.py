@@ -179,3 +179,25 @@ def test_metric_rows_keep_every_metric_per_seed():
                    "eval/episode_return": 2.0, "eval/episode_return_per_seed": [1.0, 3.0]}
     one = _means({"success": np.array([1.0]), "episode_return": np.array([2.0])}, "")
     assert one == {"success": 1.0, "success_per_seed": [1.0], "episode_return": 2.0}
+
+
+def test_only_process_0_writes_the_run_files_of_a_multi_process_run(tmp_path, monkeypatch):
+    exp = experiments.load("sac")
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    with pytest.raises(ValueError, match="run_id"):  # the hosts must agree on the folder
+        train._run_dir(exp, tmp_path, resume=False, run_id=None)
+    row = {"update": 1, "env_steps": 32, "wall_s": 0.1, "reward": 1.0}
+    for index in (1, 0):  # process 1 may come first: it must not claim the folder
+        monkeypatch.setattr(jax, "process_index", lambda index=index: index)
+        run_dir = train._run_dir(exp, tmp_path, resume=False, run_id="shared")
+        metrics = train._Metrics(run_dir, keep_through=None)
+        metrics.write({**row, "process": index})
+        metrics.close()
+        written = sorted(p.name for p in run_dir.iterdir())
+        if index == 1:
+            assert written == []
+    assert "experiment.json" in written and "metrics.jsonl" in written
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["process"] for r in rows] == [0]
+    with pytest.raises(FileExistsError, match="holds a run"):  # never over an earlier run
+        train._run_dir(exp, tmp_path, resume=False, run_id="shared")

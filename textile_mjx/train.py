@@ -92,10 +92,24 @@ def _run_dir(exp: experiments.Experiment, runs_dir: Path, resume: bool,
             raise FileNotFoundError(f"nothing to resume under {exp_dir}"
                                     + (f" (run {run_id})" if run_id else ""))
         return run_dir
+    if run_id is None and jax.process_count() > 1:
+        raise ValueError("a run over several processes (jax.distributed) needs run_id=, the same "
+                         "on every host, so that they write into one run folder")
     run_dir = exp_dir / (run_id or _new_run_id(exp_dir))
-    run_dir.mkdir(parents=True, exist_ok=False)
-    (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    run_dir.mkdir(parents=True, exist_ok=True)  # other hosts may have made it already
+    if _primary():
+        if (run_dir / "experiment.json").exists():
+            raise FileExistsError(f"{run_dir} holds a run already (resume it, or pick a new "
+                                  "run id)")
+        (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
     return run_dir
+
+
+def _primary() -> bool:
+    """Whether this process writes the run's own files (``experiment.json``, metrics, events):
+    the only process on one host, process 0 of a multi-host run (``jax.distributed``). The
+    orbax checkpoints and the policy are written by all processes together, as orbax requires."""
+    return jax.process_index() == 0
 
 
 class _Metrics:
@@ -103,6 +117,9 @@ class _Metrics:
 
     def __init__(self, run_dir: Path, keep_through: int | None):
         self.path = run_dir / "metrics.jsonl"
+        self.fh = self.tb = None
+        if not _primary():  # another process writes them
+            return
         if keep_through is not None and self.path.exists():
             kept = []
             for line in self.path.read_text().splitlines():
@@ -122,6 +139,8 @@ class _Metrics:
             self.tb = None
 
     def write(self, row: dict):
+        if self.fh is None:
+            return
         self.fh.write(json.dumps(row) + "\n")
         if self.tb is not None:
             for key, value in row.items():
@@ -129,12 +148,16 @@ class _Metrics:
                     self.tb.add_scalar(key, value, row["env_steps"])
 
     def flush(self):
+        if self.fh is None:
+            return
         self.fh.flush()
         os.fsync(self.fh.fileno())
         if self.tb is not None:
             self.tb.flush()
 
     def close(self):
+        if self.fh is None:
+            return
         self.flush()
         self.fh.close()
         if self.tb is not None:
@@ -282,7 +305,8 @@ def save_policy(path: Path, exp: experiments.Experiment, params) -> Path:
 
     path = Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
-    (path / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    if _primary():
+        (path / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
     with ocp.StandardCheckpointer() as ckpt:
         ckpt.save(path / "params", params, force=True)
     return path
