@@ -216,32 +216,15 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     init, update, one_copy = _programs(exp, env, trainer, n_devices)
     if n_devices > 1:
         log(f"{exp.name}: data-parallel over {n_devices} {jax.default_backend()} devices")
-    targets = common.held_out_targets(env, max(cfg.eval_episodes, 1))
-
-    def eval_one(params, key):
-        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
-
-    evaluate = jax.jit(jax.vmap(eval_one))
-    eval_keys = jax.random.split(jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
+    evaluate = _evaluator(exp, env, trainer)
 
     state = init(keys)
     manager = _checkpointer(run_dir)
-    start = 0
-    if resume:
-        latest = manager.latest_step()
-        if latest is None:
-            raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
-        state = _restore(manager, latest, state)
-        start = latest
-        log(f"resuming {run_dir} from update {start}")
+    start = _resume_from(manager, run_dir, log) if resume else 0
+    if start:
+        state = _restore(manager, start, state)
     metrics_log = _Metrics(run_dir, keep_through=start if resume else None)
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_updates, initial=start, desc=exp.name, unit="upd",
-                   file=sys.stderr, dynamic_ncols=True)
+    bar = _progress_bar(exp.name, n_updates, start) if progress else None
     last_eval: dict = {}
     u = start
     while u < n_updates:
@@ -254,7 +237,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         if u % cfg.log_every == 0 or u == n_updates:
             row.update(_means(jax.device_get(one_copy(m)), ""))
         if cfg.eval_episodes and (u % cfg.eval_every == 0 or u == n_updates):
-            ev = jax.device_get(evaluate(one_copy(trainer.policy_params(state)), eval_keys))
+            ev = jax.device_get(evaluate(one_copy(trainer.policy_params(state))))
             last_eval = {k: np.asarray(v).tolist() for k, v in ev.items()}
             row.update(_means(ev, "eval/"))
         if row:
@@ -262,10 +245,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
                    "wall_s": round(time.time() - t0, 3), **row}
             metrics_log.write(row)
             if bar is not None:
-                bar.set_postfix(reward=f"{row.get('step_reward', float('nan')):.3f}",
-                                success=f"{row.get('success', float('nan')):.2f}",
-                                eval=f"{row.get('eval/success', float('nan')):.2f}"
-                                if "eval/success" in row else "-")
+                _show(bar, row)
         if bar is not None:
             bar.update(1)
         if u % cfg.checkpoint_every == 0 or u == n_updates:
@@ -279,6 +259,43 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
                        time.time() - t0, state)
     log(summary(exp, result))
     return result
+
+
+def _evaluator(exp: experiments.Experiment, env, trainer):
+    """``evaluate(params) -> metrics over seeds``: the deterministic policy of every seed on
+    the same held-out spool positions, compiled once."""
+    targets = common.held_out_targets(env, max(exp.run.eval_episodes, 1))
+    keys = jax.random.split(jax.random.PRNGKey(exp.run.seed + 1), exp.run.seeds)
+
+    def eval_one(params, key):
+        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
+
+    batched = jax.jit(jax.vmap(eval_one))
+    return lambda params: batched(params, keys)
+
+
+def _resume_from(manager, run_dir: Path, log) -> int:
+    """The update of the latest checkpoint to resume from; a named error if there is none."""
+    latest = manager.latest_step()
+    if latest is None:
+        raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'}")
+    log(f"resuming {run_dir} from update {latest}")
+    return latest
+
+
+def _progress_bar(name: str, total: int, start: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=start, desc=name, unit="upd", file=sys.stderr,
+                dynamic_ncols=True)
+
+
+def _show(bar, row: dict) -> None:
+    """Live reward, training success and the latest held-out success on the progress bar."""
+    nan = float("nan")
+    bar.set_postfix(reward=f"{row.get('step_reward', nan):.3f}",
+                    success=f"{row.get('success', nan):.2f}",
+                    eval=f"{row['eval/success']:.2f}" if "eval/success" in row else "-")
 
 
 def summary(exp: experiments.Experiment, result: RunResult) -> str:
