@@ -201,3 +201,10 @@ def test_only_process_0_writes_the_run_files_of_a_multi_process_run(tmp_path, mo
     assert [r["process"] for r in rows] == [0]
     with pytest.raises(FileExistsError, match="holds a run"):  # never over an earlier run
         train._run_dir(exp, tmp_path, resume=False, run_id="shared")
+
+
+def test_summary_shows_no_path_length_for_a_seed_without_success():
+    exp = experiments.load("sac")
+    ev = {"success": [0.5, 0.0], "collision": [0.1, 0.3], "path_length_success": [1.234, 0.0]}
+    text = train.summary(exp, train.RunResult(Path("runs/sac/x"), 3, 96, ev, 1.0))
+    assert "1.234, - (no success)" in text and "0.000" not in text

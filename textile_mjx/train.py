@@ -306,7 +306,8 @@ def summary(exp: experiments.Experiment, result: RunResult) -> str:
     if ev:
         succ = ", ".join(f"{s:.2f}" for s in ev["success"])
         coll = ", ".join(f"{s:.2f}" for s in ev["collision"])
-        path = ", ".join(f"{s:.3f}" for s in ev["path_length_success"])
+        path = ", ".join(f"{p:.3f}" if s > 0 else "- (no success)"
+                         for p, s in zip(ev["path_length_success"], ev["success"], strict=True))
         lines.append(f"  held-out success per seed: {succ} (mean {np.mean(ev['success']):.2f}); "
                      f"collision: {coll}")
         lines.append(f"  path length of successful episodes [m]: {path}")
