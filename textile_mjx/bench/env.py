@@ -70,9 +70,11 @@ def env_bench(quick: bool = False) -> Section:
             states, actions = _states(env, n), _actions(n)
             rows.append(_row(mode, "step", n, *time_compiled(jax.vmap(env.step), (states, actions),
                                                      reps)))
+            print(" | ".join(rows[-1]), flush=True)  # as it goes: a killed run keeps its rows
             if mode == "kinematic":
                 for part, (fn, args) in _parts(env, states, actions).items():
                     rows.append(_row(mode, part, n, *time_compiled(fn, args, repeats)))
+                    print(" | ".join(rows[-1]), flush=True)
     cfg = envs.default_config("reach_ea")
     notes = [
         f"reach_ea, float32, random actions; IK = {cfg.ik_steps} differential steps per env step; "
