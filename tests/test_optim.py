@@ -486,6 +486,19 @@ def test_per_child_gives_each_network_its_own_kl_ball(x64):
         assert abs(0.5 * d @ fhat @ d - delta) < 1e-8
     with pytest.raises(ValueError, match="top-level structure"):
         split.update(ppo_g, state, ppo_p, kfac_factors={"policy": factors})
+    # one transformation per child: the value network on a wider KL ball of its own
+    wide = optim.kfac(0.1, damping=1e-2, kl_clip=100 * delta)
+    both = optim.per_child(opt, wide)
+    upd2, _ = both.update(ppo_g, both.init(ppo_p), ppo_p, kfac_factors=ppo_f)
+    for a, b in zip(jax.tree.leaves(upd2.policy), jax.tree.leaves(upd.policy), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    alone, _ = run(wide, v_grads, v_params, v_factors)
+    for a, b in zip(jax.tree.leaves(upd2.value), jax.tree.leaves(alone), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+    d = flat_update(upd2.value, v_params)
+    assert np.linalg.norm(d) > 5 * np.linalg.norm(flat_update(upd.value, v_params))
+    with pytest.raises(ValueError, match="2 transformations for 3"):
+        both.init({"a": params, "b": params, "c": params})
 
 
 def test_kl_clip_bounds_quadratic_kl(x64):

@@ -58,6 +58,9 @@ class PPOConfig:
     value_hidden_sizes: tuple[int, ...] = (64, 64)
     optimizer: str = "adam"  # adam | kfac (textile_mjx.optim)
     kfac: dict = dataclasses.field(default_factory=dict)  # options of optim.kfac
+    # K-FAC options of the value network that differ from ``kfac`` (its KL is the Gaussian
+    # regression's 1/2 |dv|^2, in return units: a return scale of tens needs a wider clip)
+    value_kfac: dict = dataclasses.field(default_factory=dict)
     updates_per_call: int = 1
 
     def __post_init__(self):
@@ -109,7 +112,9 @@ class PPO:
         if cfg.optimizer == "kfac":  # policy and value each get their own trust region
             from textile_mjx import optim
 
-            self.optimizer = optim.per_child(self.optimizer)
+            value = common.make_optimizer("kfac", cfg.learning_rate,
+                                          **{**cfg.kfac, **cfg.value_kfac})
+            self.optimizer = optim.per_child(self.optimizer, value)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs * cfg.unroll_length
         self._inference = ppo_networks.make_inference_fn(self.networks)
 

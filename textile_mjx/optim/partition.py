@@ -39,15 +39,27 @@ def _children(tree: Any) -> tuple[list[Any], Any]:
     return kids, treedef
 
 
-def per_child(tx: optax.GradientTransformationExtraArgs) -> optax.GradientTransformationExtraArgs:
+def per_child(tx: optax.GradientTransformationExtraArgs,
+              *others: optax.GradientTransformationExtraArgs,
+              ) -> optax.GradientTransformationExtraArgs:
     """``tx`` applied separately (own state, own step-size control) to each top-level child.
 
-    The state is a tuple with one ``tx`` state per child, in the params' flattening order.
+    With ``others``, child ``i`` gets the ``i``-th of ``(tx, *others)`` instead (e.g. a wider
+    trust region for the critic); their number must match the children.  The state is a tuple
+    with one state per child, in the params' flattening order.
     """
+    txs = (tx, *others)
+
+    def pick(n: int) -> tuple:
+        if not others:
+            return (tx,) * n
+        if n != len(txs):
+            raise ValueError(f"per_child: {len(txs)} transformations for {n} top-level children")
+        return txs
 
     def init_fn(params):
         kids, _ = _children(params)
-        return tuple(tx.init(k) for k in kids)
+        return tuple(t.init(k) for t, k in zip(pick(len(kids)), kids, strict=True))
 
     def update_fn(updates, state, params=None, **extra_args):
         kids, treedef = _children(updates)
@@ -63,8 +75,9 @@ def per_child(tx: optax.GradientTransformationExtraArgs) -> optax.GradientTransf
                                  f"top-level structure {treedef}, got {value_def}")
             extra_kids[name] = value_kids
         new_updates, new_state = [], []
-        for i, (u, s, p) in enumerate(zip(kids, state, param_kids, strict=True)):
-            u, s = tx.update(u, s, p, **{name: v[i] for name, v in extra_kids.items()})
+        for i, (t, u, s, p) in enumerate(zip(pick(len(kids)), kids, state, param_kids,
+                                             strict=True)):
+            u, s = t.update(u, s, p, **{name: v[i] for name, v in extra_kids.items()})
             new_updates.append(u)
             new_state.append(s)
         return treedef.unflatten(new_updates), tuple(new_state)
