@@ -1,5 +1,9 @@
 """Command line: experiment validation before compiling, viewer and picture."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -56,3 +60,16 @@ def test_picture_shows_the_arm_where_it_is():
     assert home.std() > 10  # not a blank frame
     changed = np.abs(home.astype(int) - moved.astype(int)).sum(-1) > 30
     assert 0.005 < changed.mean() < 0.5  # the arm moved, the cell did not
+
+
+@pytest.mark.parametrize("preset", [None, "2"])
+def test_import_sets_openblas_threads_unless_set(preset):
+    """``import textile_mjx`` makes OpenBLAS (jaxlib's CPU LAPACK) single-threaded by default,
+    and leaves a value the user set alone."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = "import os, textile_mjx; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == (preset or "1")
