@@ -15,7 +15,7 @@ import os as _os
 __version__ = "0.1.0"
 
 # On the CPU, jaxlib's eigh and Cholesky call LAPACK from scipy's OpenBLAS, whose worker threads
-# busy-wait. On K-FAC's small factors (at most 257 x 257) one thread is faster, and much faster
+# busy-wait. On K-FAC's small factors (a few hundred rows) one thread is faster, and much faster
 # when other processes share the cores (BENCHMARKS.md, "OpenBLAS threads"). It must be set before
 # OpenBLAS loads (the first import of scipy); an OPENBLAS_NUM_THREADS already set wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

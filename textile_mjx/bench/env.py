@@ -63,18 +63,21 @@ def env_bench(quick: bool = False) -> Section:
     repeats = 2 if quick else 5
     physics_repeats = 2 if on_cpu else repeats  # a CPU physics call at 16384 takes about a minute
     rows = []
+
+    def add(row):  # printed as it goes: a run cut short keeps its rows
+        rows.append(row)
+        print(" | ".join(row), flush=True)
+
     for mode, sizes in (("kinematic", batches), ("physics", physics_batches)):
         env = envs.make("reach_ea", mode=mode)
         reps = repeats if mode == "kinematic" else physics_repeats
         for n in sizes:
             states, actions = _states(env, n), _actions(n)
-            rows.append(_row(mode, "step", n, *time_compiled(jax.vmap(env.step), (states, actions),
+            add(_row(mode, "step", n, *time_compiled(jax.vmap(env.step), (states, actions),
                                                      reps)))
-            print(" | ".join(rows[-1]), flush=True)  # as it goes: a killed run keeps its rows
             if mode == "kinematic":
                 for part, (fn, args) in _parts(env, states, actions).items():
-                    rows.append(_row(mode, part, n, *time_compiled(fn, args, repeats)))
-                    print(" | ".join(rows[-1]), flush=True)
+                    add(_row(mode, part, n, *time_compiled(fn, args, repeats)))
     cfg = envs.default_config("reach_ea")
     notes = [
         f"reach_ea, float32, random actions; IK = {cfg.ik_steps} differential steps per env step; "
