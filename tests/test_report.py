@@ -68,6 +68,28 @@ def test_band_is_the_pointwise_mean_ci():
         stats.band(np.zeros(3))
 
 
+def test_success_band_is_cut_to_the_unit_interval():
+    from matplotlib.figure import Figure
+
+    from textile_mjx.report import figures
+    from textile_mjx.report.runs import CurveSet
+
+    # three seeds at 0, 0, 1: mean 1/3, CI half-width 1.43, so the raw band leaves [0, 1]
+    cs = CurveSet(x=np.array([0.0, 1.0]), y=np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]),
+                  per_seed=True, runs=("r",))
+
+    def band_y(limits):
+        ax = Figure().subplots()
+        figures._plot_band(ax, cs, "C0", "x", smooth=False, limits=limits)
+        (poly,) = ax.collections
+        return poly.get_paths()[0].vertices[:, 1]
+
+    raw = band_y(None)
+    assert raw.min() < -1.0 and raw.max() > 1.5
+    cut = band_y((0.0, 1.0))
+    assert cut.min() == 0.0 and cut.max() == 1.0
+
+
 def test_smooth_and_steps_to_level():
     assert stats.smooth([1.0, 3.0, np.nan, 5.0], 2).tolist() == [1.0, 2.0, 3.0, 5.0]
     assert np.isnan(stats.smooth([np.nan, 1.0], 1)[0])

@@ -70,7 +70,13 @@ def _sources(groups: Groups, names) -> str:
     return text + "."
 
 
-def _plot_band(ax, cs: CurveSet, color: str, label: str, smooth: bool = True) -> int:
+#: Curves that are rates: their CI bands are cut to [0, 1], where a rate can lie.
+RATE_KEYS = ("success",)
+
+
+def _plot_band(ax, cs: CurveSet, color: str, label: str, smooth: bool = True,
+               limits: tuple[float, float] | None = None) -> int:
+    """Mean line and CI band of ``cs``; the band is cut to ``limits`` when given."""
     window = stats.default_window(cs.x.size) if smooth else 1
     ys = np.vstack([stats.smooth(row, window) for row in cs.y])
     mean, half, _ = stats.band(ys)
@@ -78,7 +84,10 @@ def _plot_band(ax, cs: CurveSet, color: str, label: str, smooth: bool = True) ->
     unit = "seed" if cs.per_seed else "run"
     ax.plot(cs.x, mean, color=color, lw=1.8, label=f"{label} (n={n} {unit}{'s' * (n != 1)})")
     if n >= 2:
-        ax.fill_between(cs.x, mean - half, mean + half, color=color, alpha=0.22, lw=0)
+        lo, hi = mean - half, mean + half
+        if limits is not None:
+            lo, hi = np.clip(lo, *limits), np.clip(hi, *limits)
+        ax.fill_between(cs.x, lo, hi, color=color, alpha=0.22, lw=0)
     return n
 
 
@@ -124,7 +133,8 @@ def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
                     empty.append(display(name))
                     continue
                 kinds.add("per-seed" if cs.per_seed else "per-run")
-                _plot_band(ax, cs, VARIANTS[prefix][1], display(name))
+                _plot_band(ax, cs, VARIANTS[prefix][1], display(name),
+                           limits=(0.0, 1.0) if key in RATE_KEYS else None)
                 drawn += 1
             msg = "\n".join(([f"no runs: {', '.join(absent)}"] if absent else [])
                             + ([f"no value logged yet: {', '.join(empty)}"] if empty else []))
@@ -164,7 +174,8 @@ def fig10_training_curves(groups: Groups, out: Path) -> FigureOut | None:
         "Training curves of the base and EA versions of each algorithm. Top: success rate of "
         "the training episodes ended in each logged update; bottom: their undiscounted return "
         "(the EA return includes -α·S, so its scale differs from the base return). Lines: mean "
-        f"of the curves after a trailing mean over 1/25 of the logged points; bands: {BAND}. "
+        f"of the curves after a trailing mean over 1/25 of the logged points; bands: {BAND}, "
+        "the success band cut to [0, 1]. "
         f"The success rate is logged per seed; {ret_note}; n in the legend counts the curves. "
         f"Runs: {_sources(groups, names)}")
     return FigureOut(path, caption)
