@@ -169,7 +169,7 @@ from textile_mjx.evaluate.replay import _obstacle_geoms as _obstacle_geoms
 from textile_mjx.evaluate.rollouts import Rollouts, rollout
 from textile_mjx.evaluate.rollouts import _to_rollouts as _to_rollouts
 from textile_mjx.evaluate.runner import _write_json as _write_json
-from textile_mjx.evaluate.runner import evaluate_run, summary
+from textile_mjx.evaluate.runner import evaluate_run, run_paths, summary
 from textile_mjx.evaluate.runner import joint_names as joint_names
 
 __all__ = [
@@ -190,6 +190,7 @@ __all__ = [
     "aggregate",
     "confidence_interval",
     "evaluate_run",
+    "run_paths",
     "native_clearance",
     "native_replay",
     "path_metrics",

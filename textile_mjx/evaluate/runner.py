@@ -37,8 +37,12 @@ def _check_episodes(episodes) -> int:
     return int(episodes)
 
 
-def _run_paths(run_dir) -> tuple[Path, Path]:
-    """(run directory, policy directory) of ``run_dir`` (the run or its ``policy/``)."""
+def run_paths(run_dir) -> tuple[Path, Path]:
+    """(run directory, policy directory) of ``run_dir`` (the run or its ``policy/``).
+
+    Raises:
+        RunNotFoundError: no such directory. PolicyNotFoundError: it holds no saved policy.
+    """
     path = Path(run_dir)
     if not path.is_dir():
         raise RunNotFoundError(f"run directory not found: {path}")
@@ -71,6 +75,45 @@ def _write_json(path: Path, obj: dict) -> None:
     os.replace(tmp, path)
 
 
+class _NativeCheck:
+    """What the native replay of one run needs, and the disagreements it has found so far."""
+
+    def __init__(self, env, resolution: float, tol: float):
+        self.cell, self.resolution, self.tol = env.cell, float(resolution), tol
+        self.data = mujoco.MjData(env.cell.model)
+        self.obstacle_geoms = _obstacle_geoms(env.clearance_model)
+        self.configs, self.disagreements = 0, []
+
+    def episode(self, ep: dict, ro, i: int, seed_index: int) -> dict:
+        native, found = _native_episode(self.cell, ep, ro, i, self.resolution, self.tol,
+                                        self.data, seed_index, self.obstacle_geoms)
+        self.configs += native["configs"]
+        self.disagreements.extend(found)
+        return native
+
+
+def _seed_episodes(env, ro, seed_index: int, check: _NativeCheck | None) -> list[dict]:
+    """The per-episode metrics of one seed's rollouts, with the path and the native verdict."""
+    eps = rollout_metrics(ro, MetricParams.from_env(env), env.clearance_model.obstacle_names)
+    for i, ep in enumerate(eps):
+        q, tcp = ro.path(i)
+        ep["native"] = None if check is None else check.episode(ep, ro, i, seed_index)
+        ep.update(episode=i, target=_json_value(ro.targets[i]),
+                  spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
+                  tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+    return eps
+
+
+def _native_summary(check: _NativeCheck | None, resolution: float, tol: float) -> dict:
+    """The ``native`` block of ``eval.json``."""
+    found = [] if check is None else check.disagreements
+    flagged = sorted({(d["seed_index"], d["episode"]) for d in found})
+    return {"checked": check is not None, "resolution": float(resolution),
+            "clearance_tol": tol, "configs": 0 if check is None else check.configs,
+            "count": len(flagged), "episodes": [list(f) for f in flagged],
+            "disagreements": found}
+
+
 def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool = True,
                  key: jax.Array | None = None, resolution: float = DEFAULT_RESOLUTION,
                  write: bool = True, log: Callable[[str], Any] | None = None) -> dict:
@@ -96,38 +139,23 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     from textile_mjx import train
 
     episodes = _check_episodes(episodes)
-    run_path, policy_path = _run_paths(run_dir)
+    run_path, policy_path = run_paths(run_dir)
     log = log or (lambda _msg: None)
     first = train.load_policy(policy_path, 0)
     exp, env = first.experiment, first.env
-    params = MetricParams.from_env(env)
     targets = common.held_out_targets(env, episodes)
     key = _default_key() if key is None else key
-    cell = env.cell
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
-    data = mujoco.MjData(cell.model)
-    obstacle_geoms = _obstacle_geoms(env.clearance_model)
-    seeds, disagreements, configs = [], [], 0
+    check = _NativeCheck(env, resolution, tol) if native_check else None
     run_seed = _loaded_rollout_fn(env, exp)
+    seeds = []
     for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
         ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
-        eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
-        for i, ep in enumerate(eps):
-            q, tcp = ro.path(i)
-            ep["native"] = None
-            if native_check:
-                ep["native"], found = _native_episode(cell, ep, ro, i, resolution, tol, data, s,
-                                                      obstacle_geoms)
-                configs += ep["native"]["configs"]
-                disagreements.extend(found)
-            ep.update(episode=i, target=_json_value(ro.targets[i]),
-                      spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
-                      tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+        eps = _seed_episodes(env, ro, s, check)
         metrics = seed_metrics(eps)
         seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
         log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
             + (f", native collision {metrics['native_collision']:.2f}" if native_check else ""))
-    flagged = sorted({(d["seed_index"], d["episode"]) for d in disagreements})
     result = {
         "schema": SCHEMA_VERSION, "experiment": exp.name, "algorithm": exp.algorithm,
         "env": exp.env, "run_dir": str(run_path),
@@ -135,14 +163,12 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         "episodes": episodes, "eval_seed": common.EVAL_SEED,
         "params": {"control_dt": float(env.cfg.control_dt),
                    "episode_length": int(env.cfg.episode_length),
-                   "max_joint_speed": np.asarray(cell.task.max_joint_speed).tolist(),
-                   "joint_names": joint_names(cell)},
+                   "max_joint_speed": np.asarray(env.cell.task.max_joint_speed).tolist(),
+                   "joint_names": joint_names(env.cell)},
         "units": dict(METRIC_UNITS),
         "seeds": seeds,
         "aggregate": aggregate([sd["metrics"] for sd in seeds]),
-        "native": {"checked": bool(native_check), "resolution": float(resolution),
-                   "clearance_tol": tol, "configs": configs, "count": len(flagged),
-                   "episodes": [list(f) for f in flagged], "disagreements": disagreements},
+        "native": _native_summary(check, resolution, tol),
     }
     if write:
         _write_json(run_path / EVAL_FILE, result)

@@ -99,16 +99,8 @@ def render_run(
     if fps is not None:
         _positive("fps", fps)
     _check_grid(k, 4, FILMSTRIP_PAD)
-    run_dir = Path(run) if run is not None else latest_run(runs_dir, exp)
-    if run_dir.name == "policy":
-        run_dir = run_dir.parent
-    policy_dir = run_dir / "policy"
-    if not run_dir.is_dir():
-        raise evaluate.RunNotFoundError(f"run directory not found: {run_dir}")
-    if not (policy_dir / "experiment.json").is_file():
-        raise evaluate.PolicyNotFoundError(
-            f"{run_dir} holds no saved policy (policy/experiment.json missing; a run saves it "
-            "when training ends)")
+    run_dir, policy_dir = evaluate.run_paths(run if run is not None
+                                             else latest_run(runs_dir, exp))
     n = _held_out_count(run_dir) if episodes is None else episodes
     _check_index("episodes", n, low=1)
     _check_index("seed_index", seed_index)
