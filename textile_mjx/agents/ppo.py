@@ -61,10 +61,22 @@ class PPOConfig:
     # K-FAC options of the value network that differ from ``kfac`` (its KL is the Gaussian
     # regression's 1/2 |dv|^2, in return units: a return scale of tens needs a wider clip)
     value_kfac: dict = dataclasses.field(default_factory=dict)
+    # the value network's optimizer and learning rate, when they differ from the policy's
+    # ("" / None: the same). Eq 27's natural gradient is the policy's: optimizer="kfac" with
+    # value_optimizer="adam" preconditions the policy only.
+    value_optimizer: str = ""
+    value_learning_rate: float | None = None
     updates_per_call: int = 1
 
     def __post_init__(self):
         common.check_config(self)
+        if self.value_optimizer not in ("", *common.OPTIMIZERS):
+            raise common.AgentConfigError(
+                f"value_optimizer {self.value_optimizer!r} is not one of {common.OPTIMIZERS} "
+                "(or '' for the policy's)")
+        if self.value_learning_rate is not None and not self.value_learning_rate > 0:
+            raise common.AgentConfigError(
+                f"value_learning_rate must be > 0, got {self.value_learning_rate!r}")
         rollout = self.num_envs * self.unroll_length
         if rollout % self.batch_size or self.num_envs % (rollout // self.batch_size):
             raise common.AgentConfigError(
@@ -93,6 +105,24 @@ class PPOState(NamedTuple):
     env_steps: jax.Array
 
 
+def _optimizer(cfg: PPOConfig) -> optax.GradientTransformationExtraArgs:
+    """One optimizer for (policy, value) params; with K-FAC anywhere, or a value optimizer or
+    learning rate of its own, the two networks get separate transformations (each K-FAC one
+    its own trust region, as ACKTR's separate value network)."""
+    value_name = cfg.value_optimizer or cfg.optimizer
+    value_lr = cfg.learning_rate if cfg.value_learning_rate is None else cfg.value_learning_rate
+    policy = common.make_optimizer(cfg.optimizer, cfg.learning_rate, cfg.max_grad_norm,
+                                   **cfg.kfac)
+    if value_name == cfg.optimizer == "adam" and value_lr == cfg.learning_rate:
+        return policy
+    from textile_mjx import optim
+
+    value = common.make_optimizer(value_name, value_lr, cfg.max_grad_norm,
+                                  **({**cfg.kfac, **cfg.value_kfac} if value_name == "kfac"
+                                     else {}))
+    return optim.per_child(policy, value)
+
+
 class PPO:
     """PPO trainer following :class:`textile_mjx.agents.common.Trainer`."""
 
@@ -107,16 +137,14 @@ class PPO:
             activation=self.activation,
             policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
             value_hidden_layer_sizes=cfg.value_hidden_sizes)
-        self.optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
-                                               cfg.max_grad_norm, **cfg.kfac)
-        if cfg.optimizer == "kfac":  # policy and value each get their own trust region
-            from textile_mjx import optim
-
-            value = common.make_optimizer("kfac", cfg.learning_rate,
-                                          **{**cfg.kfac, **cfg.value_kfac})
-            self.optimizer = optim.per_child(self.optimizer, value)
+        self.optimizer = _optimizer(cfg)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs * cfg.unroll_length
         self._inference = ppo_networks.make_inference_fn(self.networks)
+
+    @property
+    def uses_kfac(self) -> bool:
+        """Whether the policy or the value network is preconditioned by K-FAC."""
+        return "kfac" in (self.cfg.optimizer, self.cfg.value_optimizer)
 
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> PPOState:
@@ -248,7 +276,7 @@ def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
     Policy: the true Fisher of the tanh-normal head (targets sampled from the policy itself);
     value: a unit-variance Gaussian regression, as in ACKTR (Wu et al. 2017).
     """
-    if trainer.cfg.optimizer != "kfac":
+    if not trainer.uses_kfac:
         return {}
     from textile_mjx import optim
 
