@@ -43,6 +43,13 @@ def _read_mp4(path):
     return meta, np.stack([np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in frames])
 
 
+def test_glfw_without_a_display_is_refused_before_it_aborts(cell, monkeypatch):
+    for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(render.RenderError, match="MUJOCO_GL is unset.*no display"):
+        render.probe_gl(cell)
+
+
 def test_gl_backend_is_named(gl):
     assert gl.context in ("osmesa", "egl", "glfw")
     assert gl.renderer != "unknown" and gl.context in str(gl)

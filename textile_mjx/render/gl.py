@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 from typing import NamedTuple
 
 import mujoco
@@ -68,7 +69,21 @@ def _path_model(cell: Scene) -> mujoco.MjModel:
     return model
 
 
+def _check_display() -> None:
+    """Refuse GLFW without a display: MuJoCo's GLFW context aborts the process there (a C
+    abort no ``except`` can catch) instead of raising."""
+    if os.environ.get("MUJOCO_GL") or not sys.platform.startswith("linux"):
+        return
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RenderError(
+            "MUJOCO_GL is unset, so MuJoCo would open a GLFW window, and there is no display "
+            "(DISPLAY and WAYLAND_DISPLAY are unset). Offscreen: set MUJOCO_GL=osmesa on a CPU "
+            "machine (Debian/Ubuntu: apt-get install libosmesa6) or MUJOCO_GL=egl on a GPU "
+            "machine, before Python starts (`make render` sets it).")
+
+
 def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    _check_display()
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as err:  # the GL stack raises many types; report them all the same way
