@@ -31,11 +31,15 @@ report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPIS
 render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]
 	$(PY) -m textile_mjx render $(EXP) $(if $(RUN),--run $(RUN)) $(if $(EPISODE),--episode $(EPISODE)) $(if $(SEED),--seed $(SEED)) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(FPS),--fps $(FPS)) $(ARGS)
 
-test: setup  ## the default (fast) test suite
-	$(PY) -m pytest
+# test files run in JOBS worker processes (pytest-xdist), each file whole in one worker so that
+# its module-scoped compiled fixtures are built once
+JOBS ?= 2
+
+test: setup  ## the default (fast) test suite: make test [JOBS=2]
+	$(PY) -m pytest -n $(JOBS) --dist loadfile --durations=15
 
 test-slow: setup  ## every test, the slow ones included
-	$(PY) -m pytest -m ''
+	$(PY) -m pytest -m '' -n $(JOBS) --dist loadfile --durations=15
 
 lint: setup
 	$(VENV)/bin/ruff check .
