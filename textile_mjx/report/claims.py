@@ -306,10 +306,11 @@ def _ea_vs_base(algos: tuple[str, ...], specs: list[tuple]) -> list[Claim]:
     return out
 
 
-def _claims() -> list[Claim]:
+def _fig10_claims() -> list[Claim]:
+    """C1-C10: the training curves of the base and EA versions (Fig. 10)."""
     learn = steps_to_learn
     succ = _EvalMetric("success")
-    out = [
+    return [
         Claim("C1", "Fig. 10a", "PPO and EA-PPO both learn appropriate paths",
               f"held-out success rate, 95% CI lower end >= {LEARNED:g} for both",
               _at_least(("ppo", "ea_ppo"), succ, LEARNED)),
@@ -342,7 +343,11 @@ def _claims() -> list[Claim]:
               "env steps to 50% training success: EA-TD3 > TD3",
               _compare("ea_td3", "td3", learn, +1)),
     ]
-    algos = ("ppo", "sac", "ddpg", "td3")
+
+
+def _ea_path_claims() -> list[Claim]:
+    """C11-C17: the EA versions' stability over training and their paths (Figs. 11-12, text)."""
+    algos, out = ("ppo", "sac", "ddpg", "td3"), []
     for a in algos:
         ea = display(f"ea_{a}")
         out.append(Claim(f"C11-{a}", "Fig. 11", f"S decreases during training ({ea})",
@@ -368,6 +373,12 @@ def _claims() -> list[Claim]:
          "stability_success", -1),
         ("C17", "text", "the EA version uses less energy (joint mileage f2)", "f2_success", -1),
     ])
+    return out
+
+
+def _em_claims() -> list[Claim]:
+    """C18-C20: the EM versions' paths and joint angles against the base (Figs. 13-14)."""
+    out = []
     for a in ("sac", "ddpg"):
         em, base = f"em_{a}", a
         out.append(Claim(f"C18-{a}", "Fig. 13", f"{display(em)} keeps a greater distance "
@@ -383,6 +394,10 @@ def _claims() -> list[Claim]:
                          f"held-out q_jitter_success: {display(em)} < {display(base)}",
                          _compare(em, base, _EvalMetric("q_jitter_success"), -1)))
     return out
+
+
+def _claims() -> list[Claim]:
+    return _fig10_claims() + _ea_path_claims() + _em_claims()
 
 
 #: Every tested claim, in the order of Section 6.3.
