@@ -284,12 +284,14 @@ def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
     x = running_statistics.normalize(obs, normalizer) if trainer.cfg.normalize_observations \
         else obs
     k_pol, k_val = jax.random.split(key)
-    act = trainer.activation
-    return {"kfac_factors": ppo_losses.PPONetworkParams(
-        policy=optim.mlp_kfac_factors(params.policy, x, act, optim.tanh_normal_sample_loss(),
-                                      k_pol),
-        value=optim.mlp_kfac_factors(params.value, x, act,
-                                     optim.gaussian_regression_sample_loss(), k_val))}
+    act, cfg = trainer.activation, trainer.cfg
+    # a network trained by Adam gets no factors (its transformation ignores them)
+    policy = (optim.mlp_kfac_factors(params.policy, x, act, optim.tanh_normal_sample_loss(),
+                                     k_pol) if cfg.optimizer == "kfac" else {})
+    value = (optim.mlp_kfac_factors(params.value, x, act,
+                                    optim.gaussian_regression_sample_loss(), k_val)
+             if (cfg.value_optimizer or cfg.optimizer) == "kfac" else {})
+    return {"kfac_factors": ppo_losses.PPONetworkParams(policy=policy, value=value)}
 
 
 def _iteration(trainer: PPO, state: PPOState):

@@ -92,9 +92,10 @@ class _NativeCheck:
         return native
 
 
-def _seed_episodes(env, ro, seed_index: int, check: _NativeCheck | None) -> list[dict]:
+def _seed_episodes(env, params: MetricParams, ro, seed_index: int,
+                   check: _NativeCheck | None) -> list[dict]:
     """The per-episode metrics of one seed's rollouts, with the path and the native verdict."""
-    eps = rollout_metrics(ro, MetricParams.from_env(env), env.clearance_model.obstacle_names)
+    eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
     for i, ep in enumerate(eps):
         q, tcp = ro.path(i)
         ep["native"] = None if check is None else check.episode(ep, ro, i, seed_index)
@@ -148,10 +149,10 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
     check = _NativeCheck(env, resolution, tol) if native_check else None
     run_seed = _loaded_rollout_fn(env, exp)
-    seeds = []
+    params, seeds = MetricParams.from_env(env), []
     for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
         ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
-        eps = _seed_episodes(env, ro, s, check)
+        eps = _seed_episodes(env, params, ro, s, check)
         metrics = seed_metrics(eps)
         seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
         log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
