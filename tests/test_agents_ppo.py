@@ -77,3 +77,31 @@ def test_one_adam_for_both_unless_they_differ():
 def test_bad_value_optimizer_options_are_named(bad, match):
     with pytest.raises(AgentConfigError, match=match):
         ppo.PPOConfig(**TINY, **bad)
+
+
+def test_free_std_policy_keeps_a_state_independent_scale():
+    """policy_std='free': the scale is exp(log_std) for every observation, K-FAC gets factors
+    for the mean MLP only, and the free vector takes the plain (KL-scaled) gradient step."""
+    cfg = ppo.PPOConfig(**TINY, policy_std="free", init_std=0.5, optimizer="kfac",
+                        learning_rate=0.25, kfac={"kl_clip": 1e-3, "damping": 1e-2})
+    start, params, _, metrics = _first_step(cfg)
+    assert all(np.isfinite(v) for v in jax.device_get(metrics).values())
+    p0 = start.policy["params"]
+    np.testing.assert_allclose(p0["log_std"], np.log(0.5) * np.ones(2), rtol=1e-6)
+    trainer = ppo.PPO(PointEnv(), cfg)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, 3))
+    dist = trainer.networks.parametric_action_distribution.create_dist(
+        trainer.networks.policy_network.apply(common.init_normalizer(3), start.policy, obs))
+    np.testing.assert_allclose(dist.scale, 0.5 * np.ones((5, 2)), rtol=1e-6)
+    factors = ppo._policy_factors(cfg, start.policy, obs, trainer.activation,
+                                  jax.random.PRNGKey(1))
+    assert set(factors["params"]) == {"MLP_0"}
+    assert factors["params"]["MLP_0"]["hidden_1"]["G"].shape == (2, 2)
+    assert not np.allclose(params.policy["params"]["log_std"], p0["log_std"])
+
+
+@pytest.mark.parametrize("bad, match", [({"policy_std": "state_dependent"}, "policy_std"),
+                                        ({"init_std": 0.0}, "init_std")])
+def test_bad_policy_std_options_are_named(bad, match):
+    with pytest.raises(AgentConfigError, match=match):
+        ppo.PPOConfig(**TINY, **bad)

@@ -20,6 +20,7 @@ from brax.training.agents.sac import networks as sac_networks
 from flax import linen
 
 from textile_mjx import optim
+from textile_mjx.agents.networks import LogStdTanhDistribution
 
 # one object per sample loss and network, so that jitted functions are compiled once per shape
 TANH = optim.tanh_normal_sample_loss()
@@ -805,3 +806,55 @@ def test_with_extra_args_lets_other_optimizers_share_the_call_site():
     u, _ = tx.update(grads, tx.init(params), params, kfac_factors={})
     v, _ = bare.update(grads, bare.init(params), params)
     np.testing.assert_allclose(u["w"], v["w"])
+
+
+# ---------------------------------------------------------------------------------------------
+# the free-std policy (textile_mjx.agents.networks): K-FAC on the mean MLP, at the free scale
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _log_std_output_fisher(params_out, nodes):
+    """E_u[∇_loc log p ∇_loc log pᵀ] per example, by quadrature of the free-std policy's
+    ``log_prob`` (brax's tanh-normal with scale = exp(log_std)), over ``concat(loc, log_std)``."""
+    m = params_out.shape[-1] // 2
+    dist = LogStdTanhDistribution(event_size=m)
+    z1, w1 = np.polynomial.hermite_e.hermegauss(nodes)
+    w1 = w1 / np.sqrt(2 * np.pi)
+    grid = np.stack(np.meshgrid(*([z1] * m), indexing="ij"), -1).reshape(-1, m)
+    wts = np.prod(np.stack(np.meshgrid(*([w1] * m), indexing="ij"), -1).reshape(-1, m), -1)
+
+    def fisher_one(o):
+        def score(z):
+            u = jax.lax.stop_gradient(o[:m] + jnp.exp(o[m:]) * z)
+            return jax.grad(lambda oo: dist.log_prob(oo, u))(o)[:m]
+
+        s = jax.vmap(score)(jnp.asarray(grid))
+        return jnp.einsum("q,qi,qj->ij", jnp.asarray(wts), s, s)
+
+    return jax.vmap(fisher_one)(params_out)
+
+
+def test_free_std_mean_layer_step_is_natural_gradient(x64):
+    """A one-layer mean MLP with a free log std: the Fisher of the mean layer's weights is
+    E[āāᵀ] ⊗ diag(exp(-2 log_std)) exactly (the scale does not depend on the input), so the
+    K-FAC step with :func:`optim.fixed_scale_normal_sample_loss` is F⁻¹g; F from quadrature
+    over the policy distribution's ``log_prob``."""
+    k = jax.random.split(jax.random.PRNGKey(5), 3)
+    apply, params = single_layer(k[0], 3, 2)
+    log_std = jnp.asarray([-0.7, 0.3])
+    x = jax.random.normal(k[1], (30, 3))
+    fisher = dense_fisher_single_layer(params, x, lambda o: np.asarray(_log_std_output_fisher(
+        jnp.concatenate([o, jnp.broadcast_to(log_std, o.shape)], -1), 6)))
+    loss = optim.fixed_scale_normal_sample_loss(jnp.exp(log_std), exact=True)
+    factors = optim.mlp_kfac_factors(params, x, linen.swish, loss, k[2])
+    grads = random_like(k[2], params)
+    step = kfac_step(params, grads, factors, 1e-10, "exact")
+    assert rel(step, np.linalg.solve(fisher, flat_update(grads, params))) < 1e-4
+    # sampled targets: G converges to the exact diag(exp(-2 log_std))
+    sampled = jax.jit(jax.vmap(lambda key: optim.mlp_kfac_factors(
+        params, x, linen.swish, optim.fixed_scale_normal_sample_loss(
+            jnp.exp(log_std), num_samples=4), key)))
+    g_mc = sampled(jax.random.split(k[2], 500))["params"]["hidden_0"]["G"].mean(0)
+    assert rel(g_mc, factors["params"]["hidden_0"]["G"]) < 0.05
+    np.testing.assert_allclose(factors["params"]["hidden_0"]["G"],
+                               np.diag(np.exp(-2 * np.asarray(log_std))), rtol=1e-12)

@@ -32,7 +32,7 @@ from brax.training.acme import running_statistics
 from brax.training.agents.ppo import losses as ppo_losses
 from brax.training.agents.ppo import networks as ppo_networks
 
-from textile_mjx.agents import common
+from textile_mjx.agents import common, networks
 
 __all__ = ["PPO", "PPOConfig", "PPOState", "collect", "sgd_step", "sharded_loss"]
 
@@ -56,6 +56,10 @@ class PPOConfig:
     normalize_observations: bool = True
     policy_hidden_sizes: tuple[int, ...] = (64, 64)
     value_hidden_sizes: tuple[int, ...] = (64, 64)
+    # "state": brax's tanh-normal policy, one MLP outputs (loc, raw scale); "free": an MLP mean
+    # and a state-independent log std (agents.networks), initialised to init_std
+    policy_std: str = "state"
+    init_std: float = 0.7
     optimizer: str = "adam"  # adam | kfac (textile_mjx.optim)
     kfac: dict = dataclasses.field(default_factory=dict)  # options of optim.kfac
     # K-FAC options of the value network that differ from ``kfac`` (its KL is the Gaussian
@@ -77,6 +81,11 @@ class PPOConfig:
         if self.value_learning_rate is not None and not self.value_learning_rate > 0:
             raise common.AgentConfigError(
                 f"value_learning_rate must be > 0, got {self.value_learning_rate!r}")
+        if self.policy_std not in ("state", "free"):
+            raise common.AgentConfigError(
+                f"policy_std must be 'state' or 'free', got {self.policy_std!r}")
+        if not self.init_std > 0:
+            raise common.AgentConfigError(f"init_std must be > 0, got {self.init_std!r}")
         rollout = self.num_envs * self.unroll_length
         if rollout % self.batch_size or self.num_envs % (rollout // self.batch_size):
             raise common.AgentConfigError(
@@ -132,11 +141,15 @@ class PPO:
         norm = running_statistics.normalize if cfg.normalize_observations else (
             lambda x, _: x)
         self.activation = jax.nn.swish  # brax's default, stated so K-FAC sees the same
-        self.networks = ppo_networks.make_ppo_networks(
-            env.observation_size, env.action_size, preprocess_observations_fn=norm,
-            activation=self.activation,
-            policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
-            value_hidden_layer_sizes=cfg.value_hidden_sizes)
+        sizes = dict(preprocess_observations_fn=norm, activation=self.activation,
+                     policy_hidden_layer_sizes=cfg.policy_hidden_sizes,
+                     value_hidden_layer_sizes=cfg.value_hidden_sizes)
+        if cfg.policy_std == "free":
+            self.networks = networks.make_free_std_ppo_networks(
+                env.observation_size, env.action_size, init_std=cfg.init_std, **sizes)
+        else:
+            self.networks = ppo_networks.make_ppo_networks(
+                env.observation_size, env.action_size, **sizes)
         self.optimizer = _optimizer(cfg)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs * cfg.unroll_length
         self._inference = ppo_networks.make_inference_fn(self.networks)
@@ -286,12 +299,25 @@ def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
     k_pol, k_val = jax.random.split(key)
     act, cfg = trainer.activation, trainer.cfg
     # a network trained by Adam gets no factors (its transformation ignores them)
-    policy = (optim.mlp_kfac_factors(params.policy, x, act, optim.tanh_normal_sample_loss(),
-                                     k_pol) if cfg.optimizer == "kfac" else {})
+    policy = _policy_factors(cfg, params.policy, x, act, k_pol) if cfg.optimizer == "kfac" \
+        else {}
     value = (optim.mlp_kfac_factors(params.value, x, act,
                                     optim.gaussian_regression_sample_loss(), k_val)
              if (cfg.value_optimizer or cfg.optimizer) == "kfac" else {})
     return {"kfac_factors": ppo_losses.PPONetworkParams(policy=policy, value=value)}
+
+
+def _policy_factors(cfg: PPOConfig, policy_params, x, activation, key) -> dict:
+    """The policy's factors: the tanh-normal head's Fisher; with ``policy_std='free'`` only the
+    mean MLP's layers, at the current (state-independent) scale."""
+    from textile_mjx import optim
+
+    if cfg.policy_std == "state":
+        return optim.mlp_kfac_factors(policy_params, x, activation,
+                                      optim.tanh_normal_sample_loss(), key)
+    p = policy_params["params"]
+    loss = optim.fixed_scale_normal_sample_loss(jnp.exp(p["log_std"]))
+    return {"params": {"MLP_0": optim.mlp_kfac_factors(p["MLP_0"], x, activation, loss, key)}}
 
 
 def _iteration(trainer: PPO, state: PPOState):

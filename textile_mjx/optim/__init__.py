@@ -19,6 +19,7 @@ Public API:
     mlp_forward(mlp_params, x, activation, *, activate_final=False)   the MLP's output
     tanh_normal_sample_loss(min_std=0.001, var_scale=1.0, *, exact=False, num_samples=1)
     normal_sample_loss(...)                        Gaussian policy heads, concat(loc, raw_scale)
+    fixed_scale_normal_sample_loss(scale)          a mean-only head (free log-std policies)
     gaussian_regression_sample_loss(*, exact=False, num_samples=1)     unit-variance critics
     with_extra_args(tx)                            any optax optimiser, accepting kfac_factors=
     per_child(tx)                                  a separate copy of tx (own state, own trust
@@ -61,6 +62,7 @@ True
 """
 
 from textile_mjx.optim.curvature import (
+    fixed_scale_normal_sample_loss,
     gaussian_regression_sample_loss,
     mlp_forward,
     mlp_kfac_factors,
@@ -76,6 +78,7 @@ __all__ = [
     "kfac",
     "mlp_forward",
     "mlp_kfac_factors",
+    "fixed_scale_normal_sample_loss",
     "normal_sample_loss",
     "per_child",
     "scale_by_kfac",

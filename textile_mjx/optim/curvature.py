@@ -130,6 +130,33 @@ def normal_sample_loss(
     return tanh_normal_sample_loss(min_std, var_scale, exact=exact, num_samples=num_samples)
 
 
+def fixed_scale_normal_sample_loss(scale: Array, *, exact: bool = False,
+                                   num_samples: int = 1) -> SampleLoss:
+    """Sample loss for a network that outputs only the mean ``loc`` of a normal (or tanh-normal)
+    whose ``scale`` is held elsewhere (a state-independent log-std vector).
+
+    ``u ~ N(loc, scale²)`` under ``stop_gradient``; the output Fisher is ``diag(1/scale²)``.
+
+    Args:
+      scale: the standard deviation, broadcastable to the output (e.g. ``(action_size,)``);
+        treated as a constant.
+      exact: return the exact expectation instead of samples.
+      num_samples: draws per example when sampling.
+    """
+    scale = jax.lax.stop_gradient(jnp.asarray(scale))
+
+    def sample_loss(out: Array, key: Array) -> Array:
+        s = jnp.broadcast_to(scale, out.shape).astype(out.dtype)
+        if exact:
+            return _exact_pseudo_losses(out, 1.0 / s**2)
+        noise = jax.random.normal(key, (num_samples, *out.shape), out.dtype)
+        y = jax.lax.stop_gradient(out + s * noise)
+        losses = _gaussian_nll(y, out, s)
+        return losses[0] if num_samples == 1 else jnp.moveaxis(losses, 0, -1)
+
+    return sample_loss
+
+
 def gaussian_regression_sample_loss(
     *, exact: bool = False, num_samples: int = 1
 ) -> SampleLoss:
