@@ -49,7 +49,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import claims, evals, figures, page, runs, tables
+    from textile_mjx.report import claims, evals, figures, page, paths, runs, tables
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -63,8 +63,8 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig10_training_curves.png": figures.fig10_training_curves(groups, out),
         "fig11_stability.png": figures.fig11_stability(groups, out),
         "fig12_radar.png": figures.fig12_radar(groups, out),
-        "fig13_paths.png": figures.fig13_paths(groups, out),
-        "fig14_joint_angles.png": figures.fig14_joint_angles(groups, out),
+        "fig13_paths.png": paths.fig13_paths(groups, out),
+        "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
     }
     for file, fig in figs.items():  # a stale figure of an earlier build must not stay
         if fig is None and (out / file).exists():
