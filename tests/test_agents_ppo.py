@@ -80,8 +80,8 @@ def test_bad_value_optimizer_options_are_named(bad, match):
 
 
 def test_free_std_policy_keeps_a_state_independent_scale():
-    """policy_std='free': the scale is exp(log_std) for every observation, K-FAC gets factors
-    for the mean MLP only, and the free vector takes the plain (KL-scaled) gradient step."""
+    """policy_std='free': the scale is exp(log_std) for every observation; K-FAC gets the mean
+    MLP's factors and the log-std vector's exact diagonal Fisher (2 per dimension)."""
     cfg = ppo.PPOConfig(**TINY, policy_std="free", init_std=0.5, optimizer="kfac",
                         learning_rate=0.25, kfac={"kl_clip": 1e-3, "damping": 1e-2})
     start, params, _, metrics = _first_step(cfg)
@@ -95,7 +95,8 @@ def test_free_std_policy_keeps_a_state_independent_scale():
     np.testing.assert_allclose(dist.scale, 0.5 * np.ones((5, 2)), rtol=1e-6)
     factors = ppo._policy_factors(cfg, start.policy, obs, trainer.activation,
                                   jax.random.PRNGKey(1))
-    assert set(factors["params"]) == {"MLP_0"}
+    assert set(factors["params"]) == {"MLP_0", "log_std"}
+    np.testing.assert_array_equal(factors["params"]["log_std"]["diag"], [2.0, 2.0])
     assert factors["params"]["MLP_0"]["hidden_1"]["G"].shape == (2, 2)
     assert not np.allclose(params.policy["params"]["log_std"], p0["log_std"])
 

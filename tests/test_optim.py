@@ -858,3 +858,39 @@ def test_free_std_mean_layer_step_is_natural_gradient(x64):
     assert rel(g_mc, factors["params"]["hidden_0"]["G"]) < 0.05
     np.testing.assert_allclose(factors["params"]["hidden_0"]["G"],
                                np.diag(np.exp(-2 * np.asarray(log_std))), rtol=1e-12)
+
+
+def test_diagonal_factor_preconditions_a_free_vector_inside_the_kl_clip(x64):
+    """A parameter array with a ``{'diag': F}`` factor takes g / (F + λ), and its quadratic KL
+    counts with the dense layers' in the clip."""
+    params, factors, grads = _policy_setup()
+    params = {"params": {**params["params"], "log_std": jnp.zeros(2)}}
+    g_std = jnp.array([0.3, -2.0])
+    grads = {"params": {**grads["params"], "log_std": g_std}}
+    f_std = jnp.array([2.0, 0.5])
+    with_diag = {"params": {**factors["params"], "log_std": {"diag": f_std}}}
+    upd, _ = run(optim.kfac(0.1, damping=1e-2), grads, params, with_diag)
+    np.testing.assert_allclose(upd["params"]["log_std"], -0.1 * g_std / (f_std + 1e-2),
+                               rtol=1e-12)
+    ref, _ = run(optim.kfac(0.1, damping=1e-2), grads, params, factors)  # dense layers same
+    np.testing.assert_allclose(upd["params"]["hidden_0"]["kernel"],
+                               ref["params"]["hidden_0"]["kernel"], rtol=1e-12)
+    # on the KL ball: ½ dᵀ F̂ d = δ summed over the dense blocks and the diagonal
+    upd, _ = run(optim.kfac(0.1, damping=1e-2, kl_clip=1e-3), grads, params, with_diag)
+    dense = layer_paths(params)
+    fhat = np_block_diag([np_damped(get(factors, p)["A"], get(factors, p)["G"], 1e-2, "pi")
+                          for p in dense] + [np.diag(np.asarray(f_std) + 1e-2)])
+    d = np.concatenate([flat_update(upd, params), np.asarray(upd["params"]["log_std"])])
+    assert abs(0.5 * d @ fhat @ d - 1e-3) < 1e-8
+
+
+def test_bad_diagonal_factors_are_named(x64):
+    params, factors, grads = _policy_setup()
+    params = {"params": {**params["params"], "log_std": jnp.zeros(2)}}
+    grads = {"params": {**grads["params"], "log_std": jnp.ones(2)}}
+    opt = optim.kfac(0.1, damping=1e-2)
+    for bad, match in [({"log_sd": {"diag": jnp.ones(2)}}, "not a parameter array"),
+                       ({"log_std": {"diag": jnp.ones(3)}}, "shape"),
+                       ({"log_std": jnp.ones(2)}, "outside any")]:
+        with pytest.raises(ValueError, match=match):
+            run(opt, grads, params, {"params": {**factors["params"], **bad}})

@@ -11,10 +11,10 @@ loss, the inference function and the checkpoints work unchanged:
     params = {'params': {'MLP_0': {'hidden_0': ..., ...}, 'log_std': (action_size,)}}
     output = concat(loc, broadcast(log_std))          scale = exp(log_std)
 
-K-FAC (:func:`textile_mjx.optim.kfac`) preconditions the mean MLP's dense layers; the
-``log_std`` vector is not a dense layer and keeps the plain gradient. The Fisher of a
-Gaussian with respect to ``log_std`` is ``2 I`` whatever the state, so the plain gradient is the
-natural gradient up to that constant factor.
+K-FAC (:func:`textile_mjx.optim.kfac`) preconditions the mean MLP's dense layers at the
+current scale. The Fisher of a normal with respect to ``log_std`` is ``2 I`` whatever the state
+(and zero between ``log_std`` and the mean), so PPO passes it to K-FAC as the exact diagonal
+factor of the vector (``{'diag': 2}``): its step is natural too and counts in the KL clip.
 """
 
 from __future__ import annotations

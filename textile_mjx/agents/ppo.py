@@ -308,8 +308,9 @@ def kfac_factors(trainer: PPO, params, normalizer, minibatch, key) -> dict:
 
 
 def _policy_factors(cfg: PPOConfig, policy_params, x, activation, key) -> dict:
-    """The policy's factors: the tanh-normal head's Fisher; with ``policy_std='free'`` only the
-    mean MLP's layers, at the current (state-independent) scale."""
+    """The policy's factors: the tanh-normal head's Fisher; with ``policy_std='free'`` the mean
+    MLP's layers at the current (state-independent) scale, and the exact diagonal Fisher of
+    the log-std vector, so that the whole policy step is natural and inside the KL clip."""
     from textile_mjx import optim
 
     if cfg.policy_std == "state":
@@ -317,7 +318,9 @@ def _policy_factors(cfg: PPOConfig, policy_params, x, activation, key) -> dict:
                                       optim.tanh_normal_sample_loss(), key)
     p = policy_params["params"]
     loss = optim.fixed_scale_normal_sample_loss(jnp.exp(p["log_std"]))
-    return {"params": {"MLP_0": optim.mlp_kfac_factors(p["MLP_0"], x, activation, loss, key)}}
+    # a normal's Fisher in log std is 2 per dimension, and 0 between it and the mean
+    return {"params": {"MLP_0": optim.mlp_kfac_factors(p["MLP_0"], x, activation, loss, key),
+                       "log_std": {"diag": 2.0 * jnp.ones_like(p["log_std"])}}}
 
 
 def _iteration(trainer: PPO, state: PPOState):

@@ -44,19 +44,42 @@ def _is_factor(node: Any) -> bool:
     return isinstance(node, Mapping) and "A" in node and "G" in node
 
 
+def _is_diag(node: Any) -> bool:
+    return isinstance(node, Mapping) and set(node) == {"diag"}
+
+
 def _dense_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
     """``{path: {'kernel', 'bias'}}`` of every dense layer of a parameter pytree."""
     return _layers_with_paths(tree, _is_dense)
 
 
-def _factor_layers(tree: Any) -> dict[Path, Mapping[str, Array]]:
-    """``{path: {'A', 'G'}}`` of a factor pytree; array leaves outside such a layer are an
-    error (a factor pytree the traversal cannot read must not pass as "no factors")."""
-    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=_is_factor)
-    stray = [jax.tree_util.keystr(path) for path, node in flat if not _is_factor(node)]
+def _factor_layers(tree: Any) -> tuple[dict[Path, Mapping[str, Array]], dict[Path, Array]]:
+    """``({path: {'A', 'G'}}, {path: diag})`` of a factor pytree: the Kronecker factors of
+    dense layers and the diagonal Fisher of other parameter arrays; array leaves outside such
+    entries are an error (a factor pytree the traversal cannot read must not pass as "no
+    factors")."""
+    either = lambda n: _is_factor(n) or _is_diag(n)  # noqa: E731
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=either)
+    stray = [jax.tree_util.keystr(path) for path, node in flat if not either(node)]
     if stray:
-        raise ValueError(f"kfac_factors entries outside any {{'A', 'G'}} layer: {stray[:5]}")
-    return _layers_with_paths(tree, _is_factor)
+        raise ValueError("kfac_factors entries outside any {'A', 'G'} layer or {'diag'} "
+                         f"entry: {stray[:5]}")
+    diag = {p: d["diag"] for p, d in _layers_with_paths(tree, _is_diag).items()}
+    return _layers_with_paths(tree, _is_factor), diag
+
+
+def _leaves(tree: Any) -> dict[Path, Array]:
+    """``{path: array}`` of every leaf of a parameter pytree."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {tuple(_key_name(k) for k in path): x for path, x in flat}
+
+
+def _replace_leaves(tree: Any, new: Mapping[Path, Array]) -> Any:
+    """``tree`` with the leaves at the paths of ``new`` replaced."""
+    def swap(path, x):
+        return new.get(tuple(_key_name(k) for k in path), x)
+
+    return jax.tree_util.tree_map_with_path(swap, tree)
 
 
 def _nest(flat: Mapping[Path, Any]) -> dict:

@@ -30,9 +30,11 @@ What :func:`scale_by_kfac` does on each update, for every layer that has factors
    * ``damping_type='exact'``: ``A ⊗ G + λ I``, inverted exactly through the two
      eigendecompositions;
 
-4. the step ``A⁻¹ ∇W G⁻¹`` with the damped factors.  Parameters outside any dense layer with
-   factors (e.g. a free log-std vector, or a layer whose factors were not passed) keep the
-   plain gradient;
+4. the step ``A⁻¹ ∇W G⁻¹`` with the damped factors.  A parameter array outside the dense
+   layers (e.g. a free log-std vector) whose factors give its diagonal Fisher
+   ``{'diag': F}`` (same shape as the array, used as given: no moving average) takes the step
+   ``g / (F + λ)`` and counts in the KL estimate below.  Other parameters (or a layer whose
+   factors were not passed) keep the plain gradient;
 5. optional step-size control, given the learning rate ``α``, on the preconditioned step
    ``Δ = α η F̂⁻¹ g`` (``F̂`` the damped K-FAC matrix of the preconditioned layers):
 
@@ -51,7 +53,8 @@ mirroring the parameters at the layer level as returned by
 :func:`textile_mjx.optim.mlp_kfac_factors`.  Dense layers (``{'kernel', 'bias'}`` dicts) and
 factor layers (``{'A', 'G'}`` dicts) are found under any pytree container: dicts, but also
 registered nodes such as brax's ``PPONetworkParams`` (a flax ``struct.dataclass``), named
-tuples and lists.  Factor-pytree leaves outside an ``{'A', 'G'}`` layer are an error.
+tuples and lists.  Factor-pytree leaves outside an ``{'A', 'G'}`` layer or a ``{'diag'}``
+entry are an error.
 
 kfac-jax.  ``kfac_jax.OptaxPreconditioner`` (kfac-jax 0.0.8, the version on PyPI, with
 jax 0.10.2 / flax 0.12.8 / optax 0.2.9 in a separate environment) was tried first on a brax
@@ -96,8 +99,10 @@ from textile_mjx.optim._trees import (
     _dense_layers,
     _factor_layers,
     _flatten_nested,
+    _leaves,
     _nest,
     _replace,
+    _replace_leaves,
 )
 
 Array = jax.Array
@@ -217,6 +222,23 @@ def _preconditioned_steps(grads: dict, factors: dict, eigen: dict, active: list,
     return steps, quad
 
 
+def _diagonal_steps(updates: Any, diag: Mapping[Path, Array],
+                    damping: float) -> tuple[dict, Array]:
+    """``g / (F + λ)`` per parameter array with a diagonal Fisher ``F``, and ``gᵀ (F + λ)⁻¹ g``."""
+    leaves = _leaves(updates)
+    steps, quad = {}, jnp.zeros([])
+    for p, f in diag.items():
+        if p not in leaves:
+            raise ValueError(f"diagonal factor for {p}, which is not a parameter array")
+        g = leaves[p]
+        if jnp.shape(f) != g.shape:
+            raise ValueError(f"diagonal factor of {p}: shape {jnp.shape(f)}, expected {g.shape}")
+        step = g / (jnp.asarray(f, g.dtype) + damping)
+        steps[p] = step
+        quad = quad + jnp.sum(g * step)
+    return steps, quad
+
+
 def _step_scale(lr2: Array, quad: Array, updates: Any, kl_clip: float | None,
                 norm_constraint: float | None) -> Array:
     """``η`` of the KL clip and/or norm constraint, for learning rate² ``lr2``."""
@@ -287,7 +309,7 @@ def scale_by_kfac(
         del params, extra_args
         if kfac_factors is None:
             raise ValueError("scale_by_kfac needs the batch factors: update(..., kfac_factors=...)")
-        batch = _factor_layers(kfac_factors)
+        batch, diag = _factor_layers(kfac_factors)
         factors = _flatten_nested(state.factors, {"A", "G"}) if state.factors else {}
         eigen = _flatten_nested(state.eigen, {"sA", "QA", "sG", "QG"}) if state.eigen else {}
         unknown = set(batch) - set(factors)
@@ -315,7 +337,9 @@ def scale_by_kfac(
         fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
         steps, quad = _preconditioned_steps(grads, factors, new_active_eigen, active,
                                             damping, damping_type, fdtype)
-        new_updates = _replace(updates, steps)
+        diag_steps, diag_quad = _diagonal_steps(updates, diag, damping)
+        quad = quad + diag_quad.astype(quad.dtype)
+        new_updates = _replace_leaves(_replace(updates, steps), diag_steps)
 
         # 5. step-size control
         if kl_clip is not None or norm_constraint is not None:
