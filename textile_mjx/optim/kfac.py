@@ -255,6 +255,37 @@ def _step_scale(lr2: Array, quad: Array, updates: Any, kl_clip: float | None,
     return eta
 
 
+def _init_state(params) -> ScaleByKFACState:
+    """Zero factors and eigendecompositions for every dense layer of ``params``."""
+    factors, eigen = {}, {}
+    for path, layer in _dense_layers(params).items():
+        d_in, d_out = layer["kernel"].shape
+        d_in += "bias" in layer
+        dt = layer["kernel"].dtype
+        factors[path] = {"A": jnp.zeros((d_in, d_in), dt), "G": jnp.zeros((d_out, d_out), dt)}
+        eigen[path] = {
+            "sA": jnp.zeros((d_in,), dt), "QA": jnp.zeros((d_in, d_in), dt),
+            "sG": jnp.zeros((d_out,), dt), "QG": jnp.zeros((d_out, d_out), dt),
+        }
+    return ScaleByKFACState(jnp.zeros([], jnp.int32), _nest(factors), _nest(eigen))
+
+
+def _updated_curvature(factors: dict, eigen: dict, batch: dict, active: list, count: Array,
+                       ema_decay: float, period: int) -> tuple[dict, dict]:
+    """Steps 1 and 2: the moving average of the ``active`` layers' factors (the first update
+    takes the batch factors) and their eigendecompositions, recomputed every ``period``
+    updates."""
+    w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
+    new_factors = {**factors, **_moving_average(factors, batch, active, w)}
+    act_factors = {p: new_factors[p] for p in active}
+    if period == 1:
+        new_active = _eigen_of(act_factors)
+    else:
+        new_active = _refresh_eigen(count % period == 0, act_factors,
+                                    {p: eigen[p] for p in active})
+    return new_factors, {**eigen, **new_active}
+
+
 def scale_by_kfac(
     damping: float = 1e-3,
     ema_decay: float = 0.95,
@@ -293,17 +324,7 @@ def scale_by_kfac(
     period = int(inverse_update_period)
 
     def init_fn(params):
-        factors, eigen = {}, {}
-        for path, layer in _dense_layers(params).items():
-            d_in, d_out = layer["kernel"].shape
-            d_in += "bias" in layer
-            dt = layer["kernel"].dtype
-            factors[path] = {"A": jnp.zeros((d_in, d_in), dt), "G": jnp.zeros((d_out, d_out), dt)}
-            eigen[path] = {
-                "sA": jnp.zeros((d_in,), dt), "QA": jnp.zeros((d_in, d_in), dt),
-                "sG": jnp.zeros((d_out,), dt), "QG": jnp.zeros((d_out, d_out), dt),
-            }
-        return ScaleByKFACState(jnp.zeros([], jnp.int32), _nest(factors), _nest(eigen))
+        return _init_state(params)
 
     def update_fn(updates, state, params=None, *, kfac_factors=None, **extra_args):
         del params, extra_args
@@ -319,18 +340,10 @@ def scale_by_kfac(
         grads = _dense_layers(updates)
         count = state.count
 
-        # 1. moving average (the first update takes the batch factors)
-        w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
-        new_factors = {**factors, **_moving_average(factors, batch, active, w)}
-
-        # 2. eigendecompositions every `period` updates
-        act_factors = {p: new_factors[p] for p in active}
-        if period == 1:
-            new_active_eigen = _eigen_of(act_factors)
-        else:
-            new_active_eigen = _refresh_eigen(count % period == 0, act_factors,
-                                              {p: eigen[p] for p in active})
-        new_eigen = {**eigen, **new_active_eigen}
+        # 1./2. moving average of the factors, eigendecompositions every `period` updates
+        new_factors, new_eigen = _updated_curvature(factors, eigen, batch, active, count,
+                                                    ema_decay, period)
+        new_active_eigen = {p: new_eigen[p] for p in active}
 
         # 3./4. damped preconditioning, layer by layer
         leaves = jax.tree.leaves(updates)
