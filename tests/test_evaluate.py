@@ -343,6 +343,18 @@ def test_evaluate_run_writes_a_consistent_eval_json(result, run_dir, cell):
     np.testing.assert_allclose(result["params"]["max_joint_speed"], cell.task.max_joint_speed)
 
 
+def test_held_out_spools_and_starts_are_nested(run_dir):
+    """Episode i of a held-out set is the same spool (and start key) whatever the set's size,
+    so the evaluations during training are a prefix of a later, larger one."""
+    env = train.load_policy(run_dir).env
+    few, many = common.held_out_targets(env, 3), common.held_out_targets(env, 7)
+    np.testing.assert_array_equal(few, many[:3])
+    assert len({tuple(p) for p in np.asarray(many).tolist()}) == 7
+    assert env.cell.task.region_1.contains(np.asarray(many), tol=1e-6).all()  # float32
+    key = jax.random.PRNGKey(3)
+    np.testing.assert_array_equal(common.episode_keys(key, 2), common.episode_keys(key, 5)[:2])
+
+
 def test_rollout_of_a_loaded_policy_reproduces_eval_json_and_the_env_costs(result, run_dir):
     policy = train.load_policy(run_dir, seed_index=1)
     env = policy.env

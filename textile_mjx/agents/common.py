@@ -44,6 +44,7 @@ __all__ = [
     "check_config",
     "episode_metrics",
     "evaluate",
+    "episode_keys",
     "held_out_targets",
     "init_normalizer",
     "make_optimizer",
@@ -234,9 +235,18 @@ def episode_metrics(ended: EndedEpisodes, axis_name: str | None = None) -> dict[
 
 
 # ----------------------------------------------------------------------------- evaluation
+def episode_keys(key: jax.Array, n: int) -> jax.Array:
+    """``n`` keys, the i-th ``fold_in(key, i)``: the first ``k`` are the same for every
+    ``n >= k`` (``jax.random.split(key, n)`` changes them all with ``n``)."""
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(n))
+
+
 def held_out_targets(env, n: int, seed: int = EVAL_SEED) -> jax.Array:
-    """``n`` fixed B positions in Region 1 from their own seed (never a training draw)."""
-    return env.cell.task.region_1.uniform(jax.random.PRNGKey(seed), (n,))
+    """``n`` fixed B positions in Region 1 from their own seed (never a training draw).
+
+    Nested: the first ``k`` of ``n`` are the ``k`` positions, so an evaluation on fewer
+    episodes (during training) is a prefix of one on more (``textile_mjx eval``)."""
+    return jax.vmap(env.cell.task.region_1.uniform)(episode_keys(jax.random.PRNGKey(seed), n))
 
 
 def rollout_steps(env, policy: Callable, targets: jax.Array,
@@ -262,7 +272,8 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
     """
     n = targets.shape[0]
     k_reset, k_act = jax.random.split(key)
-    state = jax.vmap(env.reset_at)(jax.random.split(k_reset, n), targets)
+    # episode i gets the same start perturbation whatever n
+    state = jax.vmap(env.reset_at)(episode_keys(k_reset, n), targets)
     step_keys = ("reward", "success", "collision", "at_limit", "stability", "joint_speed",
                  "bad_action", "f1", "f2", "f3", "f4")
 
