@@ -106,3 +106,11 @@ def test_free_std_policy_keeps_a_state_independent_scale():
 def test_bad_policy_std_options_are_named(bad, match):
     with pytest.raises(AgentConfigError, match=match):
         ppo.PPOConfig(**TINY, **bad)
+
+
+def test_kfac_options_under_adam_are_not_dropped_silently():
+    with pytest.warns(UserWarning, match=r"K-FAC options \['kl_clip'\] are not used"):
+        ppo.PPO(PointEnv(), ppo.PPOConfig(**TINY, kfac={"kl_clip": 1e-3}))
+    with pytest.warns(UserWarning, match=r"\['damping'\]"):
+        ppo.PPO(PointEnv(), ppo.PPOConfig(**TINY, optimizer="kfac", value_optimizer="adam",
+                                          value_kfac={"damping": 0.1}))

@@ -24,6 +24,7 @@ limit as non-terminal.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any, NamedTuple, Protocol
 
@@ -129,11 +130,14 @@ def make_optimizer(name: str, learning_rate: float, max_grad_norm: float | None 
                    **kfac_options) -> optax.GradientTransformationExtraArgs:
     """An optax optimizer by name; its ``update(grads, state, params, **extra)`` takes params.
 
-    ``"adam"`` ignores extra args (``kfac_factors``); ``"kfac"`` is
+    ``"adam"`` ignores extra args (``kfac_factors``) and warns about K-FAC options; ``"kfac"`` is
     :func:`textile_mjx.optim.kfac` and uses them. ``max_grad_norm`` clips the global gradient
     norm first (Adam only: K-FAC bounds its step with its own KL/norm constraint).
     """
     if name == "adam":
+        if kfac_options:
+            warnings.warn(f"K-FAC options {sorted(kfac_options)} are not used: the optimizer "
+                          "is adam", UserWarning, stacklevel=2)
         tx = optax.adam(learning_rate)
         if max_grad_norm is not None:
             tx = optax.chain(optax.clip_by_global_norm(max_grad_norm), tx)

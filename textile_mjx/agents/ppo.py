@@ -128,7 +128,7 @@ def _optimizer(cfg: PPOConfig) -> optax.GradientTransformationExtraArgs:
 
     value = common.make_optimizer(value_name, value_lr, cfg.max_grad_norm,
                                   **({**cfg.kfac, **cfg.value_kfac} if value_name == "kfac"
-                                     else {}))
+                                     else cfg.value_kfac))  # Adam warns about value_kfac
     return optim.per_child(policy, value)
 
 
