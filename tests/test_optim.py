@@ -891,6 +891,8 @@ def test_bad_diagonal_factors_are_named(x64):
     opt = optim.kfac(0.1, damping=1e-2)
     for bad, match in [({"log_sd": {"diag": jnp.ones(2)}}, "not a parameter array"),
                        ({"log_std": {"diag": jnp.ones(3)}}, "shape"),
-                       ({"log_std": jnp.ones(2)}, "outside any")]:
+                       ({"log_std": jnp.ones(2)}, "outside any"),
+                       ({"hidden_0": {**factors["params"]["hidden_0"], "B": jnp.eye(5)}},
+                        "other than 'A' and 'G'")]:
         with pytest.raises(ValueError, match=match):
             run(opt, grads, params, {"params": {**factors["params"], **bad}})

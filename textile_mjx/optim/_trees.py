@@ -61,6 +61,10 @@ def _factor_layers(tree: Any) -> tuple[dict[Path, Mapping[str, Array]], dict[Pat
     either = lambda n: _is_factor(n) or _is_diag(n)  # noqa: E731
     flat, _ = jax.tree_util.tree_flatten_with_path(tree, is_leaf=either)
     stray = [jax.tree_util.keystr(path) for path, node in flat if not either(node)]
+    extra = [jax.tree_util.keystr(path) for path, node in flat
+             if _is_factor(node) and set(node) != {"A", "G"}]
+    if extra:
+        raise ValueError(f"kfac_factors layers with entries other than 'A' and 'G': {extra[:5]}")
     if stray:
         raise ValueError("kfac_factors entries outside any {'A', 'G'} layer or {'diag'} "
                          f"entry: {stray[:5]}")
