@@ -704,7 +704,7 @@ def test_vmap_with_unequal_step_counts_matches_per_member():
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU LAPACK lowering")
 def test_vmapped_update_makes_no_batched_lapack_eigh_call_on_cpu():
-    """jaxlib's batched CPU eigh can deadlock XLA's thread pool (see ``kfac._eigh``): vmapped
+    """jaxlib's batched CPU eigh can deadlock XLA's thread pool (see ``optim._eigen``): vmapped
     over seeds, the update must lower to unbatched eigendecomposition calls only."""
     opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2)
     x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))

@@ -57,6 +57,15 @@ def _gaussian_nll(y: Array, loc: Array, scale: Array) -> Array:
     return jnp.sum(0.5 * z**2 + jnp.log(scale) + 0.5 * jnp.log(2.0 * jnp.pi), axis=-1)
 
 
+def _sampled_nll(loc: Array, scale: Array, key: Array, num_samples: int) -> Array:
+    """Negative log densities of ``num_samples`` targets ``u ~ N(loc, scale²)`` drawn under
+    ``stop_gradient``: shape ``(N,)`` for one draw, else ``(N, K)``."""
+    noise = jax.random.normal(key, (num_samples, *loc.shape), loc.dtype)
+    y = jax.lax.stop_gradient(loc + scale * noise)
+    losses = _gaussian_nll(y, loc, scale)  # (K, N)
+    return losses[0] if num_samples == 1 else jnp.moveaxis(losses, 0, -1)
+
+
 def _exact_pseudo_losses(out: Array, fisher_diag: Array) -> Array:
     """``K = out.shape[-1]`` linear pseudo-losses whose output gradients are ``√K √F_kk e_k``.
 
@@ -105,11 +114,7 @@ def tanh_normal_sample_loss(
             dscale = jax.nn.sigmoid(raw) * var_scale
             fisher = jnp.concatenate([1.0 / scale**2, 2.0 * dscale**2 / scale**2], axis=-1)
             return _exact_pseudo_losses(out, fisher)
-        shape = (num_samples, *loc.shape)
-        noise = jax.random.normal(key, shape, loc.dtype)
-        y = jax.lax.stop_gradient(loc + scale * noise)
-        losses = _gaussian_nll(y, loc, scale)  # (K, N)
-        return losses[0] if num_samples == 1 else jnp.moveaxis(losses, 0, -1)
+        return _sampled_nll(loc, scale, key, num_samples)
 
     return sample_loss
 
@@ -149,10 +154,7 @@ def fixed_scale_normal_sample_loss(scale: Array, *, exact: bool = False,
         s = jnp.broadcast_to(scale, out.shape).astype(out.dtype)
         if exact:
             return _exact_pseudo_losses(out, 1.0 / s**2)
-        noise = jax.random.normal(key, (num_samples, *out.shape), out.dtype)
-        y = jax.lax.stop_gradient(out + s * noise)
-        losses = _gaussian_nll(y, out, s)
-        return losses[0] if num_samples == 1 else jnp.moveaxis(losses, 0, -1)
+        return _sampled_nll(out, s, key, num_samples)
 
     return sample_loss
 

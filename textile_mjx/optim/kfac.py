@@ -20,7 +20,7 @@ What :func:`scale_by_kfac` does on each update, for every layer that has factors
    decomposes on every update; a custom batching rule keeps the ``cond`` (decompose the batch
    when any member is due, then select per member), and on the CPU the batched
    eigendecomposition runs as a loop of unbatched LAPACK calls (jaxlib's batched CPU eigh can
-   deadlock XLA's thread pool; see ``_eigh``);
+   deadlock XLA's thread pool; see :mod:`textile_mjx.optim._eigen`);
 3. Tikhonov damping ``λ = damping``, one of
 
    * ``damping_type='pi'`` (default): factored Tikhonov damping with the π correction of
@@ -94,7 +94,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from textile_mjx.batching import broadcast_unbatched, unbatched_on_cpu
+from textile_mjx.optim._eigen import _eigen_of, _refresh_eigen
 from textile_mjx.optim._trees import (
     _dense_layers,
     _factor_layers,
@@ -127,51 +127,6 @@ class ScaleByKFACState(NamedTuple):
 
 # ---------------------------------------------------------------------------------------------
 # the transformation
-
-
-#: ``jnp.linalg.eigh`` whose batched form on the CPU is a loop of unbatched LAPACK calls:
-#: jaxlib 0.10's batched CPU eigh can deadlock XLA's thread pool, and a trainer vmapping K-FAC
-#: over seeds batches every eigendecomposition (see :mod:`textile_mjx.batching`).
-_eigh = unbatched_on_cpu(jnp.linalg.eigh)
-
-
-def _eig(mat: Array) -> tuple[Array, Array]:
-    s, q = _eigh(0.5 * (mat + mat.T))
-    return jnp.maximum(s, 0.0), q
-
-
-def _eigen_of(factors: Mapping[Path, Mapping[str, Array]]) -> dict:
-    """``{'sA', 'QA', 'sG', 'QG'}`` per layer from its factors ``{'A', 'G'}``."""
-    out = {}
-    for p, f in factors.items():
-        (s_a, q_a), (s_g, q_g) = _eig(f["A"]), _eig(f["G"])
-        out[p] = {"sA": s_a, "QA": q_a, "sG": s_g, "QG": q_g}
-    return out
-
-
-@jax.custom_batching.custom_vmap
-def _refresh_eigen(refresh: Array, factors: dict, stale: dict) -> dict:
-    """The eigendecompositions of ``factors`` if ``refresh`` else ``stale`` (a ``lax.cond``).
-
-    Under ``vmap`` a plain ``cond`` on a batched predicate becomes a select that computes the
-    decompositions on every update.  Trainers vmap their whole state over seeds, so the step
-    count is batched though equal in every member; this rule decomposes (the whole batch)
-    only when some member's ``refresh`` is true, then selects per member.
-    """
-    return jax.lax.cond(refresh, lambda: _eigen_of(factors), lambda: stale)
-
-
-@_refresh_eigen.def_vmap
-def _refresh_eigen_vmap(axis_size: int, in_batched, refresh, factors, stale):
-    refresh, factors, stale = broadcast_unbatched(axis_size, in_batched, refresh, factors, stale)
-
-    def fresh():
-        new = jax.vmap(_eigen_of)(factors)
-        pick = lambda a, b: jnp.where(refresh.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
-        return jax.tree.map(pick, new, stale)
-
-    out = jax.lax.cond(jnp.any(refresh), fresh, lambda: stale)
-    return out, jax.tree.map(lambda _: True, out)
 
 
 def _precondition(w: Array, e: Mapping[str, Array], damping: float, damping_type: str) -> Array:
@@ -286,6 +241,34 @@ def _updated_curvature(factors: dict, eigen: dict, batch: dict, active: list, co
     return new_factors, {**eigen, **new_active}
 
 
+def _check_options(damping_type: str, ema_decay: float, inverse_update_period: int,
+                   learning_rate, constrained: bool) -> None:
+    """Named errors for bad options of :func:`scale_by_kfac`."""
+    if damping_type not in ("pi", "exact"):
+        raise ValueError(f"damping_type must be 'pi' or 'exact', got {damping_type!r}")
+    if not 0.0 <= ema_decay < 1.0:
+        raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay}")
+    if int(inverse_update_period) < 1:
+        raise ValueError(f"inverse_update_period must be >= 1, got {inverse_update_period}")
+    if constrained and learning_rate is None:
+        raise ValueError("kl_clip and norm_constraint need the learning_rate")
+
+
+def _read_factors(kfac_factors: Any, state: ScaleByKFACState):
+    """``(batch, diag, factors, eigen, active)``: the batch's dense-layer factors and diagonal
+    entries, the state's running factors and eigendecompositions (by layer path), and the
+    layers that have both."""
+    if kfac_factors is None:
+        raise ValueError("scale_by_kfac needs the batch factors: update(..., kfac_factors=...)")
+    batch, diag = _factor_layers(kfac_factors)
+    factors = _flatten_nested(state.factors, {"A", "G"}) if state.factors else {}
+    eigen = _flatten_nested(state.eigen, {"sA", "QA", "sG", "QG"}) if state.eigen else {}
+    unknown = set(batch) - set(factors)
+    if unknown:
+        raise ValueError(f"factors for layers not in the params: {sorted(unknown)}")
+    return batch, diag, factors, eigen, [p for p in factors if p in batch]
+
+
 def scale_by_kfac(
     damping: float = 1e-3,
     ema_decay: float = 0.95,
@@ -313,14 +296,8 @@ def scale_by_kfac(
       batch factors of the dense layers (pytree mirroring the params at the layer level,
       ``{'A', 'G'}`` per layer).
     """
-    if damping_type not in ("pi", "exact"):
-        raise ValueError(f"damping_type must be 'pi' or 'exact', got {damping_type!r}")
-    if not 0.0 <= ema_decay < 1.0:
-        raise ValueError(f"ema_decay must be in [0, 1), got {ema_decay}")
-    if int(inverse_update_period) < 1:
-        raise ValueError(f"inverse_update_period must be >= 1, got {inverse_update_period}")
-    if (kl_clip is not None or norm_constraint is not None) and learning_rate is None:
-        raise ValueError("kl_clip and norm_constraint need the learning_rate")
+    _check_options(damping_type, ema_decay, inverse_update_period, learning_rate,
+                   kl_clip is not None or norm_constraint is not None)
     period = int(inverse_update_period)
 
     def init_fn(params):
@@ -328,16 +305,7 @@ def scale_by_kfac(
 
     def update_fn(updates, state, params=None, *, kfac_factors=None, **extra_args):
         del params, extra_args
-        if kfac_factors is None:
-            raise ValueError("scale_by_kfac needs the batch factors: update(..., kfac_factors=...)")
-        batch, diag = _factor_layers(kfac_factors)
-        factors = _flatten_nested(state.factors, {"A", "G"}) if state.factors else {}
-        eigen = _flatten_nested(state.eigen, {"sA", "QA", "sG", "QG"}) if state.eigen else {}
-        unknown = set(batch) - set(factors)
-        if unknown:
-            raise ValueError(f"factors for layers not in the params: {sorted(unknown)}")
-        active = [p for p in factors if p in batch]
-        grads = _dense_layers(updates)
+        batch, diag, factors, eigen, active = _read_factors(kfac_factors, state)
         count = state.count
 
         # 1./2. moving average of the factors, eigendecompositions every `period` updates
@@ -345,11 +313,11 @@ def scale_by_kfac(
                                                     ema_decay, period)
         new_active_eigen = {p: new_eigen[p] for p in active}
 
-        # 3./4. damped preconditioning, layer by layer
+        # 3./4. damped preconditioning, layer by layer, and of the diagonal entries
         leaves = jax.tree.leaves(updates)
         fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
-        steps, quad = _preconditioned_steps(grads, factors, new_active_eigen, active,
-                                            damping, damping_type, fdtype)
+        steps, quad = _preconditioned_steps(_dense_layers(updates), factors, new_active_eigen,
+                                            active, damping, damping_type, fdtype)
         diag_steps, diag_quad = _diagonal_steps(updates, diag, damping)
         quad = quad + diag_quad.astype(quad.dtype)
         new_updates = _replace_leaves(_replace(updates, steps), diag_steps)
