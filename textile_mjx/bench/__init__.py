@@ -100,10 +100,12 @@ def machine_lines() -> list[str]:
     import jax
 
     devs = ", ".join(sorted({f"{d.platform}:{d.device_kind}" for d in jax.devices()}))
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)  # the module run with -m
+    prog = spec.name.removesuffix(".__main__") if spec else "textile_mjx.bench"
     return [
         f"- machine: {_cpu_model()}, {os.cpu_count()} cores; devices: {devs}",
         f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"- command: `python -m textile_mjx.bench {' '.join(sys.argv[1:])}`".replace("  ", " "),
+        f"- command: `python -m {prog} {' '.join(sys.argv[1:])}`".replace("  ", " "),
         f"- python {platform.python_version()}, jax {jax.__version__}",
         "- load average at start (1/5/15 min): " + " / ".join(f"{x:.1f}" for x in os.getloadavg()),
     ]

@@ -50,27 +50,59 @@ def parse_runs(text: str) -> list[tuple[str, dict]]:
     return runs
 
 
+def _segments(rows: list[dict]) -> list[list[dict]]:
+    """The metrics rows split where ``wall_s`` restarts (a ``--resume`` starts its own clock)."""
+    parts: list[list[dict]] = []
+    for r in rows:
+        if not parts or r["wall_s"] < parts[-1][-1]["wall_s"]:
+            parts.append([])
+        parts[-1].append(r)
+    return parts
+
+
+def run_row(run_dir: Path | str, overrides: dict | None = None) -> list[str]:
+    """One table row from a finished run folder (``experiment.json`` + ``metrics.jsonl``).
+
+    A resumed run counts the wall time of each of its parts (each part's clock restarts, its
+    compile included); env steps/s leaves out each part's first logged update (compile). The
+    steps (wall s) to 90% count the wall time of the earlier parts in.
+    """
+    run_dir = Path(run_dir)
+    exp = json.loads((run_dir / "experiment.json").read_text())
+    seeds = exp["run"]["seeds"]
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    parts = _segments(rows)
+    wall = sum(part[-1]["wall_s"] for part in parts)
+    timed_steps = sum(part[-1]["env_steps"] - part[0]["env_steps"] for part in parts) * seeds
+    timed_s = sum(part[-1]["wall_s"] - part[0]["wall_s"] for part in parts)
+    rate = timed_steps / max(timed_s, 1e-9)
+    last = rows[-1]
+    reached = []
+    for i in range(seeds):
+        offset, hit = 0.0, None
+        for part in parts:
+            hit = next((r for r in part if r.get("eval/success_per_seed", [0] * seeds)[i] >= 0.9),
+                       None)
+            if hit:
+                break
+            offset += part[-1]["wall_s"]
+        reached.append(f"{hit['env_steps']:,} ({offset + hit['wall_s']:.0f} s)" if hit else "-")
+    succ = " ".join(f"{s:.2f}" for s in last.get("eval/success_per_seed", []))
+    coll = last.get("eval/collision_per_seed")
+    shown = ", ".join(f"{k}={v}" for k, v in (overrides or {}).items()) or "experiment defaults"
+    if len(parts) > 1:
+        shown += f" ({len(parts)} parts: resumed {len(parts) - 1}x)"
+    return [exp["name"], str(seeds), f"{last['env_steps']:,}", f"{wall:.0f}",
+            f"{parts[0][0]['wall_s']:.0f}", f"{rate:,.0f}", succ or "-",
+            f"{np.mean(coll):.2f}" if coll else "-", " ".join(reached), shown]
+
+
 def _row(name: str, overrides: dict, runs_dir: Path) -> list[str]:
     from textile_mjx import experiments, train
 
     exp = experiments.load(name, overrides)
     result = train.run(exp, runs_dir=runs_dir, progress=False, log=lambda *_: None)
-    rows = [json.loads(ln) for ln in (result.run_dir / "metrics.jsonl").read_text().splitlines()]
-    first, last = rows[0], rows[-1]
-    steps = (last["env_steps"] - first["env_steps"]) * exp.run.seeds
-    rate = steps / max(last["wall_s"] - first["wall_s"], 1e-9)
-    ev = result.final_eval
-    succ = " ".join(f"{s:.2f}" for s in ev.get("success", []))
-    reached = []
-    for i in range(exp.run.seeds):
-        hit = next((r for r in rows
-                    if "eval/success_per_seed" in r and r["eval/success_per_seed"][i] >= 0.9), None)
-        reached.append(f"{hit['env_steps']:,} ({hit['wall_s']:.0f} s)" if hit else "-")
-    shown = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "experiment defaults"
-    return [name, str(exp.run.seeds), f"{result.env_steps:,}", f"{result.wall_s:.0f}",
-            f"{first['wall_s']:.0f}", f"{rate:,.0f}", succ or "-",
-            f"{np.mean(ev['collision']):.2f}" if ev else "-",
-            " ".join(reached), shown]
+    return run_row(result.run_dir, overrides)
 
 
 @register("training")
@@ -88,10 +120,46 @@ def training_bench(quick: bool = False) -> Section:
         for name, overrides in runs:
             rows.append(_row(name, overrides, Path(keep or tmp)))
             print(" | ".join(rows[-1]), flush=True)
-    header = ["experiment", "seeds", "env steps/seed", "wall s", "first update s",
-              "env steps/s (all seeds)", "held-out success per seed", "collision",
-              "env steps (wall s) to 90% eval success per seed (-: not reached)", "overrides"]
-    notes = ["wall s includes compile (first update s: compile + one update); env steps/s "
-             "counts all seeds, measured after the first update; success: deterministic "
-             "policy, held-out spool positions (run.eval_episodes), at the end of training."]
-    return Section(f"Training ({jax.devices()[0].device_kind})", header, rows, notes)
+    return Section(f"Training ({jax.devices()[0].device_kind})", HEADER, rows, list(NOTES))
+
+
+HEADER = ["experiment", "seeds", "env steps/seed", "wall s", "first update s",
+          "env steps/s (all seeds)", "held-out success per seed", "collision",
+          "env steps (wall s) to 90% eval success per seed (-: not reached)", "overrides"]
+NOTES = ("wall s includes compile (first update s: compile + one update); env steps/s "
+         "counts all seeds, measured after the first update; success: deterministic "
+         "policy, held-out spool positions (run.eval_episodes), at the end of training.",)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m textile_mjx.bench.training RUN_DIR ... [--out F] [--note TEXT]``: the
+    training table of runs already trained (``textile_mjx train``), merged into ``--out`` under
+    this machine's device kind (run it where the runs trained)."""
+    import argparse
+
+    import jax
+
+    from textile_mjx import bench
+
+    parser = argparse.ArgumentParser(prog="python -m textile_mjx.bench.training",
+                                     description=main.__doc__)
+    parser.add_argument("runs", nargs="+", help="run folders (runs/<exp>/<run-id>)")
+    parser.add_argument("--out", default="BENCHMARKS.md", help="markdown file to update")
+    parser.add_argument("--note", action="append", default=[], help="a note under the table")
+    args = parser.parse_args(argv)
+    missing = [r for r in args.runs if not (Path(r) / "metrics.jsonl").is_file()]
+    if missing:
+        parser.error(f"not run folders (no metrics.jsonl): {missing}")
+    rows = [run_row(r) for r in args.runs]
+    section = Section(f"Training ({jax.devices()[0].device_kind})", HEADER, rows,
+                      [*NOTES, *args.note])
+    out = Path(args.out)
+    block = bench.render(section)
+    out.write_text(bench.merge(out.read_text() if out.exists() else "", "training",
+                               bench.device_kind(), block))
+    print(block)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,67 @@
+"""The training table read back from run folders (bench.training.run_row), resumed runs included."""
+
+import json
+
+import pytest
+
+from textile_mjx import bench
+from textile_mjx.bench import training
+
+
+def _run_folder(tmp_path, rows, seeds=2):
+    run = tmp_path / "em_sac" / "r"
+    run.mkdir(parents=True)
+    (run / "experiment.json").write_text(json.dumps({"name": "em_sac", "run": {"seeds": seeds}}))
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return run
+
+
+def test_run_row_of_a_resumed_run_adds_its_parts(tmp_path):
+    # part 1: 3 logged updates, clock 40 -> 60 s; part 2 (resumed): its clock restarts at 30 s
+    rows = [
+        {"update": 1, "env_steps": 1000, "wall_s": 40.0},
+        {"update": 2, "env_steps": 2000, "wall_s": 50.0,
+         "eval/success_per_seed": [0.95, 0.1], "eval/collision_per_seed": [0.0, 0.5]},
+        {"update": 3, "env_steps": 3000, "wall_s": 60.0},
+        {"update": 4, "env_steps": 4000, "wall_s": 30.0},
+        {"update": 5, "env_steps": 6000, "wall_s": 35.0,
+         "eval/success_per_seed": [1.0, 0.92], "eval/collision_per_seed": [0.0, 0.25]},
+    ]
+    row = training.run_row(_run_folder(tmp_path, rows))
+    name, seeds, steps, wall, first, rate, succ, coll, reached, shown = row
+    assert (name, seeds, steps) == ("em_sac", "2", "6,000")
+    assert wall == "95"  # 60 + 35
+    assert first == "40"
+    # timed: (3000 - 1000) + (6000 - 4000) env steps x 2 seeds over (60 - 40) + (35 - 30) s
+    assert rate == f"{8000 / 25:,.0f}"
+    assert succ == "1.00 0.92"
+    assert coll == "0.12"
+    # seed 0 reached 90% in part 1 at 50 s; seed 1 in part 2, after part 1's 60 s
+    assert reached == "2,000 (50 s) 6,000 (95 s)"
+    assert shown == "experiment defaults (2 parts: resumed 1x)"
+
+
+def test_run_row_without_evaluations(tmp_path):
+    rows = [{"update": 1, "env_steps": 10, "wall_s": 5.0},
+            {"update": 2, "env_steps": 20, "wall_s": 6.0}]
+    row = training.run_row(_run_folder(tmp_path, rows, seeds=1), {"agent.num_envs": 8})
+    assert row[6:] == ["-", "-", "-", "agent.num_envs=8"]
+
+
+def test_training_table_cli_names_a_folder_without_metrics(tmp_path):
+    with pytest.raises(SystemExit):
+        training.main([str(tmp_path), "--out", str(tmp_path / "B.md")])
+
+
+def test_training_table_cli_merges_its_block(tmp_path):
+    rows = [{"update": 1, "env_steps": 10, "wall_s": 5.0},
+            {"update": 2, "env_steps": 20, "wall_s": 6.0, "eval/success_per_seed": [1.0, 0.5],
+             "eval/collision_per_seed": [0.0, 0.0]}]
+    run = _run_folder(tmp_path, rows)
+    out = tmp_path / "B.md"
+    out.write_text("# Benchmarks\n")
+    training.main([str(run), "--out", str(out), "--note", "seven runs shared the card"])
+    text = out.read_text()
+    key = f"<!-- bench:training:{bench.device_kind()} -->"
+    assert text.startswith("# Benchmarks\n") and key in text
+    assert "| em_sac | 2 | 20 | 6 | 5 |" in text and "seven runs shared the card" in text
