@@ -134,6 +134,18 @@ def test_policy_is_saved_and_loads(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path)
 
+    # a policy saved on a GPU records cuda:0 as its arrays' device: it loads here all the same
+    sharding = result.run_dir / "policy" / "params" / "_sharding"
+    text = sharding.read_text()
+    assert '\\"device_str\\": \\"cpu:0\\"' in text
+    sharding.write_text(text.replace("cpu:0", "cuda:0"))
+    moved = load_policy(result.run_dir, seed_index=1)
+    assert _leaves_equal(moved.params, policy.params)
+    from textile_mjx.evaluate import runner
+
+    stacked = runner._seed_params(result.run_dir / "policy", moved.params, 2)
+    assert _leaves_equal(stacked[1], policy.params)
+
 
 def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
     """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once."""

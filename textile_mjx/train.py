@@ -330,6 +330,18 @@ def save_policy(path: Path, exp: experiments.Experiment, params) -> Path:
     return path
 
 
+def local_restore_target(tree: Any) -> Any:
+    """``jax.ShapeDtypeStruct`` s of ``tree``'s leaves, placed on this process's first device.
+
+    A checkpoint records the devices it was saved from (``cuda:0`` for a GPU run); restoring
+    with this target reads it onto the device here instead, so a policy trained on a GPU loads
+    on a CPU-only machine (orbax otherwise raises a topology mismatch).
+    """
+    sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=sharding), tree)
+
+
 class LoadedPolicy(NamedTuple):
     """A trained policy: ``act(obs) -> action`` (deterministic; batched obs fine)."""
 
@@ -371,8 +383,7 @@ def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
     trainer = agents.make_trainer(exp.algorithm, env, agent_cfg)
     like = jax.eval_shape(jax.vmap(trainer.init),
                           jax.random.split(jax.random.PRNGKey(0), run_cfg.seeds))
-    abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct,
-                                      trainer.policy_params(like))
+    abstract = local_restore_target(trainer.policy_params(like))
     with ocp.StandardCheckpointer() as ckpt:
         params = ckpt.restore(path / "params", abstract)
     if not 0 <= seed_index < run_cfg.seeds:

@@ -62,8 +62,10 @@ def _seed_params(policy_path: Path, like, seeds: int) -> list:
     """
     import orbax.checkpoint as ocp
 
-    abstract = jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(np.shape(x)), x.dtype), like)
+    from textile_mjx import train
+
+    abstract = train.local_restore_target(jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(np.shape(x)), x.dtype), like))
     with ocp.StandardCheckpointer() as ckpt:
         stacked = ckpt.restore(Path(policy_path).resolve() / "params", abstract)
     return [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(seeds)]
