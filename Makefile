@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report test test-slow lint bench view picture clean
+.PHONY: setup train eval report test test-slow lint bench wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -46,6 +46,20 @@ lint: setup
 
 bench: setup  ## benchmarks -> BENCHMARKS.md
 	$(PY) -m textile_mjx.bench
+
+# an offline GPU machine that has jax with CUDA but no package index: our other dependencies as
+# wheels for its Python (see BENCHMARKS.md, "On the GPU machine", for the commands run there)
+WHEEL_PY ?= 3.12
+WHEEL_DIR ?= .whl
+OFFLINE_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 flax==0.12.8 optax==0.2.9 \
+	orbax-checkpoint==0.12.13 mink==1.3.0 qpsolvers daqp gymnasium trimesh glfw pyopengl jaxopt \
+	ml_collections tensorboardX flask flask_cors
+
+wheels:  ## wheels for an offline machine with jax preinstalled -> .whl/: make wheels [WHEEL_PY=3.12]
+	$(PYTHON) -m pip download -q --no-deps --only-binary=:all: --python-version $(WHEEL_PY) \
+	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+	  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform manylinux1_x86_64 \
+	  -d $(WHEEL_DIR) $(OFFLINE_WHEELS)
 
 view: setup  ## MuJoCo viewer on the cell (needs a display)
 	$(PY) -m textile_mjx view
