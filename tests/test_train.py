@@ -141,10 +141,7 @@ def test_policy_is_saved_and_loads(tmp_path):
     sharding.write_text(text.replace("cpu:0", "cuda:0"))
     moved = load_policy(result.run_dir, seed_index=1)
     assert _leaves_equal(moved.params, policy.params)
-    from textile_mjx.evaluate import runner
-
-    stacked = runner._seed_params(result.run_dir / "policy", moved.params, 2)
-    assert _leaves_equal(stacked[1], policy.params)
+    assert _leaves_equal(jax.tree_util.tree_map(lambda x: x[1], moved.all_seeds), policy.params)
 
 
 def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):

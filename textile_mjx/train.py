@@ -330,18 +330,6 @@ def save_policy(path: Path, exp: experiments.Experiment, params) -> Path:
     return path
 
 
-def local_restore_target(tree: Any) -> Any:
-    """``jax.ShapeDtypeStruct`` s of ``tree``'s leaves, placed on this process's first device.
-
-    A checkpoint records the devices it was saved from (``cuda:0`` for a GPU run); restoring
-    with this target reads it onto the device here instead, so a policy trained on a GPU loads
-    on a CPU-only machine (orbax otherwise raises a topology mismatch).
-    """
-    sharding = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
-    return jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype, sharding=sharding), tree)
-
-
 class LoadedPolicy(NamedTuple):
     """A trained policy: ``act(obs) -> action`` (deterministic; batched obs fine)."""
 
@@ -349,6 +337,7 @@ class LoadedPolicy(NamedTuple):
     env: Any
     params: Any  # (normalizer, policy) params of the chosen seed
     act: Any
+    all_seeds: Any  # the params of every seed of the run, stacked on axis 0
 
     def __call__(self, obs):
         return self.act(obs)
@@ -383,12 +372,17 @@ def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
     trainer = agents.make_trainer(exp.algorithm, env, agent_cfg)
     like = jax.eval_shape(jax.vmap(trainer.init),
                           jax.random.split(jax.random.PRNGKey(0), run_cfg.seeds))
-    abstract = local_restore_target(trainer.policy_params(like))
+    # onto the device here, not the checkpoint's own (a GPU run records cuda:0), so that a
+    # policy trained on a GPU loads on a CPU-only machine
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    abstract = jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here),
+        trainer.policy_params(like))
     with ocp.StandardCheckpointer() as ckpt:
-        params = ckpt.restore(path / "params", abstract)
+        stacked = ckpt.restore(path / "params", abstract)
     if not 0 <= seed_index < run_cfg.seeds:
         raise IndexError(f"seed_index {seed_index} out of range: the run has {run_cfg.seeds}")
-    params = jax.tree_util.tree_map(lambda x: x[seed_index], params)
+    params = jax.tree_util.tree_map(lambda x: x[seed_index], stacked)
     policy = trainer.make_policy(params, deterministic=True)
     key = jax.random.PRNGKey(0)
 
@@ -399,5 +393,5 @@ def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
             return policy(obs, key)
         return jax.vmap(lambda o: policy(o, key))(obs)
 
-    return LoadedPolicy(exp, env, params, act)
+    return LoadedPolicy(exp, env, params, act, stacked)
 

@@ -54,23 +54,6 @@ def run_paths(run_dir) -> tuple[Path, Path]:
                               "a run saves it when training ends)")
 
 
-def _seed_params(policy_path: Path, like, seeds: int) -> list:
-    """The policy parameters of every seed of a saved policy, restored in one read.
-
-    ``like`` is one seed's parameters (from :func:`textile_mjx.train.load_policy`), which gives
-    the structure; the checkpoint holds them stacked over the seeds.
-    """
-    import orbax.checkpoint as ocp
-
-    from textile_mjx import train
-
-    abstract = train.local_restore_target(jax.tree_util.tree_map(
-        lambda x: jax.ShapeDtypeStruct((seeds,) + tuple(np.shape(x)), x.dtype), like))
-    with ocp.StandardCheckpointer() as ckpt:
-        stacked = ckpt.restore(Path(policy_path).resolve() / "params", abstract)
-    return [jax.tree_util.tree_map(lambda x, i=i: x[i], stacked) for i in range(seeds)]
-
-
 def _write_json(path: Path, obj: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, allow_nan=False) + "\n")
@@ -152,7 +135,8 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     check = _NativeCheck(env, resolution, tol) if native_check else None
     run_seed = _loaded_rollout_fn(env, exp)
     params, seeds = MetricParams.from_env(env), []
-    for s, seed_params in enumerate(_seed_params(policy_path, first.params, exp.run.seeds)):
+    for s in range(exp.run.seeds):
+        seed_params = jax.tree_util.tree_map(lambda x, s=s: x[s], first.all_seeds)
         ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
         eps = _seed_episodes(env, params, ro, s, check)
         metrics = seed_metrics(eps)
