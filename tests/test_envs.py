@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import envs
-from textile_mjx.envs import reach
+from textile_mjx.envs import gym_adapter, reach
 
 BATCH, ROLLOUT = 128, 800  # 128 x 800 = 102 400 random-policy steps per variant
 
@@ -70,6 +70,45 @@ def test_every_variant_jits_reset_and_step(name, obs_size):
     np.testing.assert_allclose(state.obs[:3], state.info["tcp"])
     state = env.jit_step(state, jnp.array([-1.0, 0.0, 0.0]))
     assert np.isfinite(float(state.reward)) and float(state.done) == 0.0
+
+
+def test_goal_direction_extension_appends_the_scaled_delta():
+    env = _env("reach_em", goal_direction_scale=0.02)
+    assert env.observation_size == 16
+    state = env.jit_step(env.jit_reset(jax.random.PRNGKey(0)), jnp.array([-1.0, 0.0, 0.0]))
+    obs, delta = np.asarray(state.obs), np.asarray(state.info["target"] - state.info["tcp"])
+    np.testing.assert_allclose(obs[9:12], delta, rtol=1e-6)  # Eq 9 is unchanged
+    np.testing.assert_allclose(obs[13:], delta / (np.linalg.norm(delta) + 0.02), rtol=1e-5)
+    # the feature resolves the last centimetres: 1 cm from B it is a third of the way to 1
+    g = reach.observation("em", jnp.zeros(3), jnp.zeros(6), jnp.array([0.0, 0.0, -0.01]), 0.0,
+                          0.02)
+    np.testing.assert_allclose(g[13:], [0.0, 0.0, -1 / 3], rtol=1e-6)
+    lo, hi = gym_adapter.observation_bounds(env)
+    assert lo.shape == hi.shape == (16,) and np.all(lo[13:] == -1) and np.all(hi[13:] == 1)
+
+
+def test_exploring_starts_start_above_b_in_training_resets_only():
+    env = _env("reach_em", explore_start_prob=0.5)
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    rel = np.asarray(states.info["tcp"] - states.info["target"])
+    above = np.linalg.norm(rel, axis=1) < 0.5  # the A starts are > 1 m from Region 1
+    assert 0.25 < above.mean() < 0.75
+    lo_h, hi_h = env.cfg.explore_start_height
+    assert np.all(rel[above, 2] >= lo_h - 1e-3) and np.all(rel[above, 2] <= hi_h + 1e-3)
+    assert np.all(np.abs(rel[above, :2]) <= env.cfg.explore_start_xy + 1e-3)
+    assert np.all(np.asarray(states.metrics["d_min"]) > 0)
+    assert np.all(np.rad2deg(np.asarray(states.metrics["tilt"])) < 0.5)
+    np.testing.assert_allclose(np.asarray(states.obs[:, 9:12]), -rel, atol=1e-6)
+    # the A starts are the plain env's, and the held-out reset (reset_at) always starts at A
+    plain = jax.jit(jax.vmap(_env("reach_em").reset))(keys)
+    np.testing.assert_array_equal(np.asarray(states.obs)[~above], np.asarray(plain.obs)[~above])
+    at = jax.jit(env.reset_at)(keys[0], states.info["target"][0])
+    assert float(jnp.linalg.norm(at.info["tcp"] - jnp.asarray(env.cell.task.A))) < 0.02
+    with pytest.raises(envs.InvalidConfigError, match="explore_start_prob"):
+        envs.make("reach", explore_start_prob=1.5)
+    with pytest.raises(envs.InvalidConfigError, match="explore_start_height"):
+        envs.make("reach", explore_start_height=(0.005, 0.3))
 
 
 def test_action_is_scaled_by_norm():

@@ -76,6 +76,18 @@ class ReachConfig:
 
     variant: str = "base"  # base | ea | em (observation and reward)
     mode: str = "kinematic"  # kinematic: qpos <- IK; physics: position servos + mjx.step
+    # observation extension "goal direction" (0 = off: the paper's Eq 7 / Eq 9 state exactly):
+    # s > 0 appends g = delta / (|delta| + s) (3,), the direction to B, of length 0 at B and
+    # -> 1 far from it, so the last centimetres are resolved on the scale s [m]
+    goal_direction_scale: float = 0.0
+    # training extension "exploring starts" (0 = off: every episode starts near A, as in the
+    # paper): with this probability ``reset(rng)`` starts the TCP at a random point above B
+    # instead (within +-explore_start_xy horizontally, explore_start_height above it), so that
+    # the final descent is learnt before the route to it; ``reset_at`` (the held-out evaluation)
+    # always starts near A
+    explore_start_prob: float = 0.0
+    explore_start_xy: float = 0.03  # [m]
+    explore_start_height: tuple[float, float] = (0.02, 0.30)  # [m] above B
     # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
     max_step: float = 0.03
     episode_length: int = 120  # time limit in steps (>= 2 x the 50-step minimum of |A - B|)
@@ -144,11 +156,22 @@ def _validate(cfg: ReachConfig) -> None:
     non_negative = ("start_noise", "reach_bonus", "collision_penalty", "limit_penalty",
                     "time_penalty", "distance_penalty", "vertical_weight", "log_progress",
                     "alpha", "cost_scale", "w_time", "w_energy", "w_safety", "w_smooth",
-                    "joint_limit_margin", "insertion_radius", "ik_posture_cost", "ik_lm_damping",
+                    "joint_limit_margin", "insertion_radius", "goal_direction_scale",
+                    "ik_posture_cost", "ik_lm_damping",
                     "d_safe")
     for name in non_negative:
         if not getattr(cfg, name) >= 0:
             raise InvalidConfigError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
+    if not 0.0 <= cfg.explore_start_prob <= 1.0:
+        raise InvalidConfigError(
+            f"explore_start_prob must be in [0, 1], got {cfg.explore_start_prob!r}")
+    if not cfg.explore_start_xy >= 0:
+        raise InvalidConfigError(f"explore_start_xy must be >= 0, got {cfg.explore_start_xy!r}")
+    lo_h, hi_h = cfg.explore_start_height
+    if not cfg.success_tolerance < lo_h <= hi_h:
+        raise InvalidConfigError(
+            "explore_start_height must be (low, high) with success_tolerance < low <= high, "
+            f"got {cfg.explore_start_height!r}")
     if len(cfg.safety_weights) != 4:
         raise InvalidConfigError("safety_weights must hold 4 weights (w1..w4 of Eq 16)")
 
@@ -175,4 +198,5 @@ def replace(cfg: ReachConfig, **changes) -> ReachConfig:
         raise UnknownConfigKeyError(
             f"unknown config key(s) {unknown}; valid keys: {', '.join(sorted(valid))}"
         )
+    changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
     return dataclasses.replace(cfg, **changes)

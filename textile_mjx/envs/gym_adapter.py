@@ -37,14 +37,18 @@ TCP_BOUND = 4.0
 
 
 def observation_bounds(env) -> tuple[np.ndarray, np.ndarray]:
-    """Finite (low, high) of the observation: TCP, [theta within the joint range], delta, Done."""
+    """Finite (low, high) of the observation: TCP, [theta within the joint range], delta, Done,
+    [goal direction, each entry in [-1, 1]]."""
     tcp, delta = np.full(3, TCP_BOUND), np.full(3, 2 * TCP_BOUND)
     parts_lo, parts_hi = [-tcp], [tcp]
-    if env.observation_size == 13:
+    if env.cfg.variant != "base":
         parts_lo.append(env.cell.task.joint_lower)
         parts_hi.append(env.cell.task.joint_upper)
     parts_lo += [-delta, [0.0]]
     parts_hi += [delta, [1.0]]
+    if env.cfg.goal_direction_scale > 0:
+        parts_lo.append(-np.ones(3))
+        parts_hi.append(np.ones(3))
     return (np.concatenate(parts_lo).astype(np.float32),
             np.concatenate(parts_hi).astype(np.float32))
 

@@ -67,12 +67,17 @@ def tool_tilt(tcp_rot: jax.Array) -> jax.Array:
     return jnp.arccos(jnp.clip(-tcp_rot[2, 2], -1.0, 1.0))
 
 
-def observation(variant: str, tcp, theta, delta, done) -> jax.Array:
-    """Base (Eq. 7): ``[TCP, delta, Done]`` (7,); EA/EM (Eq. 9): ``[TCP, theta, delta, Done]``."""
+def observation(variant: str, tcp, theta, delta, done, goal_scale: float = 0.0) -> jax.Array:
+    """Base (Eq. 7): ``[TCP, delta, Done]`` (7,); EA/EM (Eq. 9): ``[TCP, theta, delta, Done]``.
+
+    ``goal_scale`` > 0 appends the named extension "goal direction",
+    ``delta / (|delta| + goal_scale)`` (3,) (``ReachConfig.goal_direction_scale``).
+    """
     done = jnp.asarray(done, tcp.dtype)[None]
-    if variant == "base":
-        return jnp.concatenate([tcp, delta, done])
-    return jnp.concatenate([tcp, theta, delta, done])
+    parts = [tcp, delta, done] if variant == "base" else [tcp, theta, delta, done]
+    if goal_scale > 0:
+        parts.append(delta / (jnp.sqrt(jnp.sum(delta * delta)) + goal_scale))
+    return jnp.concatenate(parts)
 
 
 def mjx_data(env: ReachEnv, pipeline_state):
@@ -113,6 +118,8 @@ class ReachEnv(Env):
             lower=t.joint_lower, upper=t.joint_upper, vmax=t.max_joint_speed,
             amax=cfg.max_joint_acc_factor * t.max_joint_speed, sigma=cfg.safety_sigma,
             d_safe=cfg.d_safe, delta=cfg.d_delta, w=cfg.safety_weights)
+        # the IK seed of the exploring starts, solved once here (outside any trace)
+        self._q_above = self._solve_q_above_region() if cfg.explore_start_prob > 0 else None
         self._physics = None
         if cfg.mode == "physics":
             from textile_mjx.envs.physics import Physics
@@ -132,7 +139,8 @@ class ReachEnv(Env):
     # ------------------------------------------------------------------ Brax Env interface
     @property
     def observation_size(self) -> int:
-        return 7 if self.cfg.variant == "base" else 13
+        extra = 3 if self.cfg.goal_direction_scale > 0 else 0
+        return (7 if self.cfg.variant == "base" else 13) + extra
 
     @property
     def action_size(self) -> int:
@@ -143,8 +151,17 @@ class ReachEnv(Env):
         return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
+        """A training episode: B uniform in Region 1, the TCP near A (or, with probability
+        ``explore_start_prob``, above B: the "exploring starts" extension, see config)."""
         k_b, k_a = jax.random.split(rng)
-        return self.reset_at(k_a, self.cell.task.region_1.uniform(k_b))
+        b = self.cell.task.region_1.uniform(k_b)
+        state = self.reset_at(k_a, b)
+        if self.cfg.explore_start_prob == 0:
+            return state
+        k_use, k_start = jax.random.split(jax.random.fold_in(rng, 1))
+        near, ok = self._reset_above(k_start, b)
+        use = ok & jax.random.bernoulli(k_use, self.cfg.explore_start_prob)
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
 
     def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
         """Reset with B given (3,) [m] (held-out evaluation); ``rng`` perturbs the start at A."""
@@ -152,12 +169,45 @@ class ReachEnv(Env):
         b = jnp.asarray(b, jnp.float32)
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
-        k_a = rng
-        start = jnp.asarray(task.A) + jax.random.uniform(k_a, (3,), minval=-1.0, maxval=1.0) * (
+        start = jnp.asarray(task.A) + jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * (
             cfg.start_noise)
         home = jnp.asarray(self._home, jnp.float32)
         q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, home, self._target(start),
                                home, horizon=1.0, steps=cfg.reset_ik_steps).q
+        return self._start_state(q, b)
+
+    def _reset_above(self, rng: jax.Array, b: jax.Array) -> tuple[State, jax.Array]:
+        """A start at a random point above B, and whether its IK reached it collision-free."""
+        cfg = self.cfg
+        lo_h, hi_h = cfg.explore_start_height
+        r = cfg.explore_start_xy
+        offset = jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
+                                    maxval=jnp.array([r, r, hi_h]))
+        start = b + offset
+        seed = jnp.asarray(self._q_above, jnp.float32)
+        home = jnp.asarray(self._home, jnp.float32)
+        out = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
+                                 home, horizon=2.0, steps=2 * cfg.reset_ik_steps)
+        state = self._start_state(out.q, b)
+        return state, out.reached & (state.metrics["d_min"] > 0.01)
+
+    def _solve_q_above_region(self) -> np.ndarray:
+        """Joint angles with the tool vertical-down above Region 1's centre (the IK seed of
+        the exploring starts), solved once from home."""
+        region = self.cell.task.region_1
+        centre = (np.asarray(region.lo) + np.asarray(region.hi)) / 2
+        lo_h, hi_h = self.cfg.explore_start_height
+        above = jnp.asarray(centre + np.array([0.0, 0.0, (lo_h + hi_h) / 2]), jnp.float32)
+        home = jnp.asarray(self._home, jnp.float32)
+        out = jax.jit(lambda q: ik.solve_to_target(
+            self.arm.tcp_kinematics, self.ik_spec, q, self._target(above), q, horizon=4.0,
+            steps=80))(home)
+        if not bool(out.reached):
+            raise RuntimeError("the IK found no tool-down pose above Region 1 (exploring starts)")
+        return np.asarray(out.q)
+
+    def _start_state(self, q, b) -> State:
+        cfg, task = self.cfg, self.cell.task
         spool = b - jnp.asarray(task.spool_to_B, jnp.float32)
         frame = self._frame(q, spool, b)
         carry, _ = costs.step_costs(costs.empty_carry(3), frame.tcp, q, 1.0, cfg.control_dt,
@@ -167,7 +217,8 @@ class ReachEnv(Env):
                 "elapsed": jnp.zeros((), jnp.int32), "truncation": zero}
         metrics = self._metrics(frame, zero, zero, zero, jnp.zeros((), bool),
                                 costs.PathCosts(zero, zero, zero, zero), zero)
-        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, 0.0)
+        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, 0.0,
+                          cfg.goal_direction_scale)
         return State(self._pipeline_init(q, spool), obs, zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -240,7 +291,8 @@ class ReachEnv(Env):
                                 success.astype(jnp.float32))
         metrics.update(collision=collision.astype(jnp.float32),
                        at_limit=at_limit.astype(jnp.float32), distance=dist)
-        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, success)
+        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, success,
+                          cfg.goal_direction_scale)
         return state.replace(pipeline_state=pipeline, obs=obs, reward=r,
                              done=done.astype(jnp.float32), metrics=metrics, info=new_info)
 
