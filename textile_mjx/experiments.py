@@ -2,7 +2,7 @@
 
 An experiment names an algorithm (``ppo``, ``sac``, ``ddpg``, ``td3``), an environment
 (``reach``, ``reach_ea``, ``reach_em``), and overrides of three configs: ``[agent]`` (the
-algorithm's config dataclass, :mod:`textile_mjx.agents`), ``[env]`` (the env's
+algorithm's config dataclass, :mod:`textile_mjx.agents`), ``[env_config]`` (the env's
 ``default_config``, :mod:`textile_mjx.envs`) and ``[run]`` (:class:`RunConfig`: budget, seeds,
 devices, evaluation and checkpoint periods). :func:`load` validates all three before anything
 compiles, and accepts further ``section.key=value`` overrides (the command line's ``--set``).
