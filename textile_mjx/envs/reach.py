@@ -49,6 +49,10 @@ from textile_mjx.ik import solve as ik
 __all__ = ["ArmState", "ReachEnv", "mjx_data", "observation", "scale_action", "tool_tilt"]
 
 
+#: IK seeds of the exploring starts, per (scene, IK settings, heights): solved once per process
+_Q_ABOVE: dict = {}
+
+
 class ArmState(NamedTuple):
     """Kinematic-mode MuJoCo state: ``qpos`` (6,) [rad], ``mocap_pos`` (1, 3) spool origin [m]."""
 
@@ -119,7 +123,12 @@ class ReachEnv(Env):
             amax=cfg.max_joint_acc_factor * t.max_joint_speed, sigma=cfg.safety_sigma,
             d_safe=cfg.d_safe, delta=cfg.d_delta, w=cfg.safety_weights)
         # the IK seed of the exploring starts, solved once here (outside any trace)
-        self._q_above = self._solve_q_above_region() if cfg.explore_start_prob > 0 else None
+        self._q_above = None
+        if cfg.explore_start_prob > 0:
+            key = (id(cell), cfg.ik_posture_cost, cfg.ik_lm_damping, cfg.explore_start_height)
+            if key not in _Q_ABOVE or _Q_ABOVE[key][0] is not cell:  # (the entry keeps its cell)
+                _Q_ABOVE[key] = (cell, self._solve_q_above_region())
+            self._q_above = _Q_ABOVE[key][1]
         self._physics = None
         if cfg.mode == "physics":
             from textile_mjx.envs.physics import Physics
