@@ -268,6 +268,16 @@ def mlp_forward(mlp_params, x: Array, activation: Callable[[Array], Array], *,
     return out.reshape(*x.shape[:-1], out.shape[-1])
 
 
+def _sample_losses(sample_loss: SampleLoss, out: Array, key: Array, n: int) -> Array:
+    """``sample_loss(out, key)`` as ``(N, K)``; a named error for any other shape."""
+    losses = sample_loss(out, key)
+    if losses.ndim == 1:
+        losses = losses[:, None]
+    if losses.shape[0] != n or losses.ndim != 2:
+        raise ValueError(f"sample_loss must return (N,) or (N, K) losses; got {losses.shape}")
+    return losses
+
+
 def mlp_kfac_factors(
     mlp_params,
     x: Array,
@@ -315,21 +325,13 @@ def mlp_kfac_factors(
 
     def losses_fn(eps):
         out, inputs = _forward(mlp_params, x, activation, activate_final, eps)
-        losses = sample_loss(out, key)
-        if losses.ndim == 1:
-            losses = losses[:, None]
-        if losses.shape[0] != n or losses.ndim != 2:
-            raise ValueError(f"sample_loss must return (N,) or (N, K) losses; got {losses.shape}")
-        return losses, inputs
+        return _sample_losses(sample_loss, out, key, n), inputs
 
     losses, vjp_fn, inputs = jax.vjp(losses_fn, eps, has_aux=True)
     k = losses.shape[1]
     # one backward pass per draw: row n of the cotangent's column k selects dℓ_{n,k}/dz_n
     (grads,) = jax.vmap(vjp_fn)(jnp.eye(k, dtype=losses.dtype)[:, None, :].repeat(n, axis=1))
 
-    def gram(v):
-        return v.T @ v
-
-    a_fac = jax.tree.map(lambda a: gram(a) / n, inputs)
+    a_fac = jax.tree.map(lambda a: a.T @ a / n, inputs)
     g_fac = jax.tree.map(lambda g: jnp.einsum("kni,knj->ij", g, g) / (n * k), grads)
     return jax.tree.map(lambda a, g: {"A": a, "G": g}, a_fac, g_fac)

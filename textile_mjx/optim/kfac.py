@@ -300,43 +300,42 @@ def scale_by_kfac(
                    kl_clip is not None or norm_constraint is not None)
     period = int(inverse_update_period)
 
-    def init_fn(params):
-        return _init_state(params)
-
     def update_fn(updates, state, params=None, *, kfac_factors=None, **extra_args):
         del params, extra_args
         batch, diag, factors, eigen, active = _read_factors(kfac_factors, state)
-        count = state.count
 
         # 1./2. moving average of the factors, eigendecompositions every `period` updates
-        new_factors, new_eigen = _updated_curvature(factors, eigen, batch, active, count,
-                                                    ema_decay, period)
-        new_active_eigen = {p: new_eigen[p] for p in active}
+        new_factors, new_eigen = _updated_curvature(factors, eigen, batch, active,
+                                                    state.count, ema_decay, period)
 
         # 3./4. damped preconditioning, layer by layer, and of the diagonal entries
         leaves = jax.tree.leaves(updates)
         fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
-        steps, quad = _preconditioned_steps(_dense_layers(updates), factors, new_active_eigen,
-                                            active, damping, damping_type, fdtype)
+        steps, quad = _preconditioned_steps(_dense_layers(updates), factors,
+                                            {p: new_eigen[p] for p in active}, active, damping,
+                                            damping_type, fdtype)
         diag_steps, diag_quad = _diagonal_steps(updates, diag, damping)
         quad = quad + diag_quad.astype(quad.dtype)
         new_updates = _replace_leaves(_replace(updates, steps), diag_steps)
 
         # 5. step-size control
         if kl_clip is not None or norm_constraint is not None:
-            lr = learning_rate(count) if callable(learning_rate) else learning_rate
-            eta = _step_scale(jnp.asarray(lr, fdtype) ** 2, quad, new_updates, kl_clip,
-                              norm_constraint)
-            new_updates = jax.tree.map(lambda x: (eta * x).astype(x.dtype), new_updates)
+            new_updates = _constrained(new_updates, quad, state.count, learning_rate,
+                                       kl_clip, norm_constraint, fdtype)
 
-        new_state = ScaleByKFACState(
-            optax.safe_int32_increment(count),
+        return new_updates, ScaleByKFACState(
+            optax.safe_int32_increment(state.count),
             _nest(new_factors) if new_factors else state.factors,
-            _nest(new_eigen) if new_eigen else state.eigen,
-        )
-        return new_updates, new_state
+            _nest(new_eigen) if new_eigen else state.eigen)
 
-    return optax.GradientTransformationExtraArgs(init_fn, update_fn)
+    return optax.GradientTransformationExtraArgs(_init_state, update_fn)
+
+
+def _constrained(updates, quad, count, learning_rate, kl_clip, norm_constraint, fdtype):
+    """``updates`` scaled by the KL / norm constraint's factor at this step's learning rate."""
+    lr = learning_rate(count) if callable(learning_rate) else learning_rate
+    eta = _step_scale(jnp.asarray(lr, fdtype) ** 2, quad, updates, kl_clip, norm_constraint)
+    return jax.tree.map(lambda x: (eta * x).astype(x.dtype), updates)
 
 
 def kfac(
