@@ -27,6 +27,7 @@ LEARNER_KEYS = {"sac": ("critic_loss", "actor_loss", "alpha", "alpha_loss", "q_m
                 "ddpg": ("critic_loss", "actor_loss", "q_mean"),
                 "td3": ("critic_loss", "actor_loss", "q_mean")}
 COMMON_KEYS = ("success", "collision", "episode_return", "episode_length", "episodes",
+               "success_from_a", "episode_return_from_a", "episodes_from_a",
                "step_reward", "env_steps")
 
 
@@ -180,6 +181,46 @@ def test_ring_buffer_vmaps():
 
 
 # ----------------------------------------------------------------------------- Bellman targets
+def test_episode_metrics_by_hand_and_apart_for_episodes_from_a():
+    ended = common.EndedEpisodes(
+        done=jnp.array([1.0, 1.0, 0.0, 1.0]), ret=jnp.array([2.0, 4.0, 9.0, 6.0]),
+        length=jnp.array([3.0, 5.0, 7.0, 9.0]), success=jnp.array([1.0, 0.0, 0.0, 1.0]),
+        collision=jnp.array([0.0, 1.0, 0.0, 0.0]), from_a=jnp.array([1.0, 0.0, 0.0, 1.0]))
+    m = {k: float(v) for k, v in common.episode_metrics(ended).items()}
+    assert m["episodes"] == 3 and m["episode_return"] == 4.0
+    np.testing.assert_allclose([m["episode_length"], m["success"], m["collision"]],
+                               [17 / 3, 2 / 3, 1 / 3], rtol=1e-6)
+    assert m["episodes_from_a"] == 2 and m["episode_return_from_a"] == 4.0
+    assert (m["episode_length_from_a"], m["success_from_a"], m["collision_from_a"]) == (6, 1, 0)
+    none = common.episode_metrics(ended._replace(done=jnp.zeros(4), from_a=jnp.zeros(4)))
+    assert all(np.isfinite(float(v)) for v in none.values()) and float(none["episodes"]) == 0
+
+
+def test_auto_reset_step_counts_exploring_starts_apart():
+    """An env whose state flags ``info["explore_start"]``: its ended episodes are not from A."""
+
+    class Flagged(PointEnv):
+        def reset(self, rng):
+            s = super().reset(rng)
+            return s.replace(info={**s.info, "explore_start": (s.info["pos"][0] > 0) * 1.0})
+
+        def step(self, state, action):
+            s = super().step(state, action)
+            return s.replace(info={**s.info, "explore_start": state.info["explore_start"]})
+
+    env = Flagged(episode_length=1)
+    state = common.reset_pool(env, jax.random.PRNGKey(0), 64)
+    stats = common.EpisodeStats(jnp.zeros(64), jnp.zeros(64))
+    _, _, _, ended = common.auto_reset_step(env, state, jnp.zeros((64, 2)), state, stats)
+    np.testing.assert_array_equal(ended.done, np.ones(64))
+    np.testing.assert_array_equal(ended.from_a, np.asarray(state.info["pos"][:, 0] <= 0) * 1.0)
+    # an env without the flag: every episode is from A
+    plain_env = PointEnv(episode_length=1)
+    pool = common.reset_pool(plain_env, jax.random.PRNGKey(0), 64)
+    _, _, _, plain = common.auto_reset_step(plain_env, pool, jnp.zeros((64, 2)), pool, stats)
+    np.testing.assert_array_equal(plain.from_a, plain.done)
+
+
 def test_bootstrap_mask_and_td_target_by_hand(point_env):
     # rows: running, terminal (collision/success), time-limit truncation
     b = _batch(point_env, 3, jax.random.PRNGKey(0), discount=[1.0, 0.0, 0.0],

@@ -94,6 +94,8 @@ def test_exploring_starts_start_above_b_in_training_resets_only():
     rel = np.asarray(states.info["tcp"] - states.info["target"])
     above = np.linalg.norm(rel, axis=1) < 0.5  # the A starts are > 1 m from Region 1
     assert 0.25 < above.mean() < 0.75
+    # the state says which start it is (training logs the episodes from A apart)
+    np.testing.assert_array_equal(np.asarray(states.info["explore_start"]), above.astype(float))
     lo_h, hi_h = env.cfg.explore_start_height
     assert np.all(rel[above, 2] >= lo_h - 1e-3) and np.all(rel[above, 2] <= hi_h + 1e-3)
     assert np.all(np.abs(rel[above, :2]) <= env.cfg.explore_start_xy + 1e-3)
@@ -105,6 +107,7 @@ def test_exploring_starts_start_above_b_in_training_resets_only():
     np.testing.assert_array_equal(np.asarray(states.obs)[~above], np.asarray(plain.obs)[~above])
     at = jax.jit(env.reset_at)(keys[0], states.info["target"][0])
     assert float(jnp.linalg.norm(at.info["tcp"] - jnp.asarray(env.cell.task.A))) < 0.02
+    assert float(at.info["explore_start"]) == 0.0
     with pytest.raises(envs.InvalidConfigError, match="explore_start_prob"):
         envs.make("reach", explore_start_prob=1.5)
     with pytest.raises(envs.InvalidConfigError, match="explore_start_height"):

@@ -209,6 +209,13 @@ def test_convergence_claims_read_the_per_seed_training_curves():
     # one point per update: steps to 50% = (k + 1) * 100 with the trailing window of 1
     assert claims.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
                                                                                    600]
+    # a run with exploring starts logs its episodes from A apart: those are what count
+    rows = _success_rows([learns_at(3), learns_at(4), learns_at(5)])
+    for r in rows:
+        r.update(success_from_a=r["success"], success_from_a_per_seed=r["success_per_seed"],
+                 episodes_from_a=2.0, success=1.0, success_per_seed=[1.0] * 3)
+    explored = ExperimentRuns("sac", [_run("sac", rows=rows)], [])
+    assert claims.steps_to_learn(explored).v.tolist() == [400, 500, 600]
     never = _run("ea_sac", rows=_success_rows([[0.0] * 30] * 3))
     got = claims.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
     assert got.v.tolist() == [3000] * 3 and "3 censored" in got.note

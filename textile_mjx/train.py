@@ -294,7 +294,7 @@ def _show(bar, row: dict) -> None:
     """Live reward, training success and the latest held-out success on the progress bar."""
     nan = float("nan")
     bar.set_postfix(reward=f"{row.get('step_reward', nan):.3f}",
-                    success=f"{row.get('success', nan):.2f}",
+                    success=f"{row.get('success_from_a', row.get('success', nan)):.2f}",
                     eval=f"{row['eval/success']:.2f}" if "eval/success" in row else "-")
 
 

@@ -185,6 +185,7 @@ class EndedEpisodes(NamedTuple):
     length: jax.Array  # its length in steps
     success: jax.Array  # 1 where it ended at B
     collision: jax.Array  # 1 where it ended in a collision
+    from_a: jax.Array  # 1 where it ended and had started near A (not an exploring start)
 
 
 def reset_pool(env, key: jax.Array, num_envs: int):
@@ -203,8 +204,9 @@ def auto_reset_step(env, state, action: jax.Array, pool, stats: EpisodeStats):
     done = nxt.done
     ret = stats.ret + nxt.reward
     length = stats.length + 1.0
+    explored = nxt.info.get("explore_start", jnp.zeros_like(done))
     ended = EndedEpisodes(done, ret, length, nxt.metrics["success"] * done,
-                          nxt.metrics["collision"] * done)
+                          nxt.metrics["collision"] * done, done * (1.0 - explored))
     transition = types.Transition(
         observation=state.obs, action=action, reward=nxt.reward, discount=1.0 - done,
         next_observation=nxt.obs,
@@ -221,21 +223,26 @@ def auto_reset_step(env, state, action: jax.Array, pool, stats: EpisodeStats):
 
 def episode_metrics(ended: EndedEpisodes, axis_name: str | None = None) -> dict[str, jax.Array]:
     """Mean return, length, success and collision rate of the episodes that ended (any shape),
-    over the episodes of all devices along ``axis_name`` if given.
+    over the episodes of all devices along ``axis_name`` if given; the same with the suffix
+    ``_from_a`` over those that started near A (all of them unless the env has exploring
+    starts, whose episodes begin next to B and so end sooner and succeed more often).
 
     With no finished episode the rates are NaN-free zeros and ``episodes`` is 0.
     """
-    n, ret, length, success, collision = psum(
-        (jnp.sum(ended.done), jnp.sum(ended.ret * ended.done), jnp.sum(ended.length * ended.done),
-         jnp.sum(ended.success), jnp.sum(ended.collision)), axis_name)
-    denom = jnp.maximum(n, 1.0)
-    return {
-        "episodes": n,
-        "episode_return": ret / denom,
-        "episode_length": length / denom,
-        "success": success / denom,
-        "collision": collision / denom,
-    }
+    out = {}
+    for suffix, mask in (("", ended.done), ("_from_a", ended.from_a)):
+        n, ret, length, success, collision = psum(
+            (jnp.sum(mask), jnp.sum(ended.ret * mask), jnp.sum(ended.length * mask),
+             jnp.sum(ended.success * mask), jnp.sum(ended.collision * mask)), axis_name)
+        denom = jnp.maximum(n, 1.0)
+        out.update({
+            f"episodes{suffix}": n,
+            f"episode_return{suffix}": ret / denom,
+            f"episode_length{suffix}": length / denom,
+            f"success{suffix}": success / denom,
+            f"collision{suffix}": collision / denom,
+        })
+    return out
 
 
 # ----------------------------------------------------------------------------- evaluation

@@ -170,6 +170,7 @@ class ReachEnv(Env):
         k_use, k_start = jax.random.split(jax.random.fold_in(rng, 1))
         near, ok = self._reset_above(k_start, b)
         use = ok & jax.random.bernoulli(k_use, self.cfg.explore_start_prob)
+        near.info["explore_start"] = jnp.ones((), jnp.float32)
         return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
 
     def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
@@ -223,7 +224,8 @@ class ReachEnv(Env):
                                     frame.d_cost, self.safety)
         zero = jnp.zeros((), jnp.float32)
         info = {"target": b, "spool_pos": spool, "tcp": frame.tcp, "qpos": q, "carry": carry,
-                "elapsed": jnp.zeros((), jnp.int32), "truncation": zero}
+                "elapsed": jnp.zeros((), jnp.int32), "truncation": zero,
+                "explore_start": zero}  # 1: an exploring start above B (training resets only)
         metrics = self._metrics(frame, zero, zero, zero, jnp.zeros((), bool),
                                 costs.PathCosts(zero, zero, zero, zero), zero)
         obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, 0.0,

@@ -72,7 +72,7 @@ def _sources(groups: Groups, names) -> str:
 
 
 #: Curves that are rates: their CI bands are cut to [0, 1], where a rate can lie.
-RATE_KEYS = ("success",)
+RATE_KEYS = ("success", "success_from_a")
 
 
 def _plot_band(ax, cs: CurveSet, color: str, label: str, smooth: bool = True,
@@ -116,8 +116,18 @@ def _steps_axis(ax, drawn: bool = True) -> None:
         ax.set_yticks([])
 
 
+def _first_curves(er, key):
+    """``er.curves`` of ``key``, or of the first alternative logged if ``key`` is a tuple."""
+    for k in (key,) if isinstance(key, str) else key:
+        cs = er.curves(k)
+        if cs is not None:
+            return k, cs
+    return None, None
+
+
 def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
-    """Draw ``keys`` (one per row of axes) for each algorithm (columns); notes what's missing."""
+    """Draw ``keys`` (one per row of axes; a tuple: the first one a run logs) for each
+    algorithm (columns); notes what's missing."""
     kinds = set()
     for col, algo in enumerate(ALGOS):
         for row, key in enumerate(keys):
@@ -126,7 +136,7 @@ def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
             for prefix in variants:
                 name = prefix + algo
                 er = groups.get(name)
-                cs = er.curves(key) if er is not None and er.used else None
+                used, cs = _first_curves(er, key) if er is not None and er.used else (None, None)
                 if cs is None:
                     absent.append(display(name))
                     continue
@@ -135,7 +145,7 @@ def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
                     continue
                 kinds.add("per-seed" if cs.per_seed else "per-run")
                 _plot_band(ax, cs, VARIANTS[prefix][1], display(name),
-                           limits=(0.0, 1.0) if key in RATE_KEYS else None)
+                           limits=(0.0, 1.0) if used in RATE_KEYS else None)
                 drawn += 1
             msg = "\n".join(([f"no runs: {', '.join(absent)}"] if absent else [])
                             + ([f"no value logged yet: {', '.join(empty)}"] if empty else []))
@@ -156,7 +166,8 @@ def fig10_training_curves(groups: Groups, out: Path) -> FigureOut | None:
         return None
     fig = Figure(figsize=(17, 7.6), layout="constrained")
     axes = fig.subplots(2, 4, squeeze=False)
-    _curve_panels(groups, axes, ("success", "episode_return"), ("", "ea_"))
+    _curve_panels(groups, axes, (("success_from_a", "success"),
+                                 ("episode_return_from_a", "episode_return")), ("", "ea_"))
     for col, algo in enumerate(ALGOS):
         axes[0][col].set_title(f"({'abcd'[col]}) {display(algo)} vs {display('ea_' + algo)}")
         axes[0][col].set_ylim(-0.03, 1.03)
@@ -164,17 +175,23 @@ def fig10_training_curves(groups: Groups, out: Path) -> FigureOut | None:
     axes[1][0].set_ylabel("training episode return")
     fig.suptitle("Training comparison of the base and EA versions (cf. paper Fig. 10)")
     path = _save(fig, out / "fig10_training_curves.png")
-    per_seed = {n: groups[n].curves("episode_return") for n in names
-                if n in groups and groups[n].used}
+    per_seed = {n: _first_curves(groups[n], ("episode_return_from_a", "episode_return"))[1]
+                for n in names if n in groups and groups[n].used}
+    from_a = [display(n) for n in names if n in groups and groups[n].used
+              and groups[n].curves("success_from_a") is not None]
     ret_note = ("the return is logged per seed, so its band spans seeds too"
                 if per_seed and all(c is not None and c.per_seed for c in per_seed.values())
                 else "the runner logs the return as the mean over a run's seeds, so each "
                      "return curve is one run and its band (shown only with several runs of an "
                      "experiment) spans runs, not seeds")
+    which = (f" (for {', '.join(from_a)}: only the episodes that started near A, as the "
+             "paper's do; the exploring starts next to B, a training-only extension, left out)"
+             if from_a else "")
     caption = (
         "Training curves of the base and EA versions of each algorithm. Top: success rate of "
-        "the training episodes ended in each logged update; bottom: their undiscounted return "
-        "(the EA return includes -α·S, so its scale differs from the base return). Lines: mean "
+        f"the training episodes ended in each logged update{which}; bottom: their undiscounted "
+        "return (the EA return includes -α·S, so its scale differs from the base return). "
+        "Lines: mean "
         f"of the curves after a trailing mean over 1/25 of the logged points; bands: {BAND}, "
         "the success band cut to [0, 1]. "
         f"The success rate is logged per seed; {ret_note}; n in the legend counts the curves. "

@@ -82,9 +82,16 @@ class Values(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- quantities
+def training_success(er: ExperimentRuns):
+    """Training success curves: of the episodes that started near A where logged (so the
+    exploring starts next to B do not count), else of all episodes."""
+    cs = er.curves("success_from_a")
+    return cs if cs is not None else er.curves("success")
+
+
 def steps_to_learn(er: ExperimentRuns) -> Values:
     """Env steps per seed until the trailing-mean training success reaches :data:`LEARNED`."""
-    cs = er.curves("success")
+    cs = training_success(er)
     if cs is None:
         return Values(np.zeros(0))
     window = stats.default_window(cs.x.size)
@@ -114,7 +121,7 @@ def s_change(er: ExperimentRuns) -> Values:
 
 def band_width(er: ExperimentRuns) -> tuple[float, int]:
     """Mean over training of the across-seed std of the training success (and the seeds)."""
-    cs = er.curves("success")
+    cs = training_success(er)
     if cs is None or cs.y.shape[0] < 2:
         return math.nan, 0 if cs is None else cs.y.shape[0]
     window = stats.default_window(cs.x.size)

@@ -36,6 +36,7 @@ __all__ = [
 
 #: Training metrics that describe the episodes ended during an update.
 EPISODE_KEYS = ("episode_return", "episode_length", "success", "collision")
+EPISODE_KEYS += tuple(k + "_from_a" for k in EPISODE_KEYS)  # episodes that started near A
 
 
 class ReportError(Exception):
@@ -100,14 +101,15 @@ class Run:
         else:
             y = np.array([[r[key] for r in use]], dtype=np.float64).reshape(1, len(use))
         if key in EPISODE_KEYS:
-            ep = self._episodes(use, y.shape[0])
+            ep = self._episodes(use, y.shape[0], "_from_a" if key.endswith("_from_a") else "")
             y = np.where(ep > 0, y, np.nan)
         return x, y, per_seed
 
-    def _episodes(self, rows: list[dict], n: int) -> np.ndarray:
-        if rows and all("episodes_per_seed" in r for r in rows) and n > 1:
-            return np.array([r["episodes_per_seed"] for r in rows], dtype=np.float64).T
-        ep = np.array([r.get("episodes", 1.0) for r in rows], dtype=np.float64)
+    def _episodes(self, rows: list[dict], n: int, suffix: str = "") -> np.ndarray:
+        count = "episodes" + suffix
+        if rows and all(f"{count}_per_seed" in r for r in rows) and n > 1:
+            return np.array([r[f"{count}_per_seed"] for r in rows], dtype=np.float64).T
+        ep = np.array([r.get(count, 1.0) for r in rows], dtype=np.float64)
         return np.broadcast_to(ep, (n, len(rows)))
 
 
