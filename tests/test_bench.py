@@ -48,6 +48,20 @@ def test_run_row_without_evaluations(tmp_path):
     assert row[6:] == ["-", "-", "-", "agent.num_envs=8"]
 
 
+def test_run_row_names_what_the_run_changed_from_its_experiment_file(tmp_path):
+    from textile_mjx import experiments
+
+    exp = experiments.load("em_sac", {"agent.optimizer": "adam", "agent.learning_rate": 3e-4,
+                                      "env.goal_direction_scale": 0.0, "run.seeds": 3})
+    run = _run_folder(tmp_path, [{"update": 1, "env_steps": 10, "wall_s": 5.0}], seeds=3)
+    (run / "experiment.json").write_text(json.dumps(exp.to_dict()))
+    assert training.run_row(run)[-1] == ("agent.learning_rate=0.0003, agent.optimizer=adam, "
+                                         "env.goal_direction_scale=0.0")
+    same = experiments.load("em_sac", {"run.seeds": 3}).to_dict()
+    (run / "experiment.json").write_text(json.dumps(same))
+    assert training.run_row(run)[-1] == "experiment defaults"
+
+
 def test_training_table_cli_names_a_folder_without_metrics(tmp_path):
     with pytest.raises(SystemExit):
         training.main([str(tmp_path), "--out", str(tmp_path / "B.md")])

@@ -60,8 +60,27 @@ def _segments(rows: list[dict]) -> list[list[dict]]:
     return parts
 
 
+def overrides_of(exp: dict) -> dict:
+    """What a run's ``experiment.json`` changed from its experiment file, as
+    ``{"section.key": value}`` (``run.seeds`` left out: the table has a column for it); empty
+    for a run that saved no configs or whose experiment file is unknown here."""
+    from textile_mjx import experiments
+
+    if "agent" not in exp or exp.get("name") not in experiments.EXPERIMENTS:
+        return {}
+    base = json.loads(json.dumps(experiments.load(exp["name"]).to_dict()))  # tuples -> lists
+    out = {}
+    for section, saved in (("agent", "agent"), ("env", "env_overrides"), ("run", "run")):
+        old, new = base.get(saved, {}), exp.get(saved, {})
+        for key in sorted(set(old) | set(new)):
+            if (section, key) != ("run", "seeds") and old.get(key) != new.get(key):
+                out[f"{section}.{key}"] = new.get(key)
+    return out
+
+
 def run_row(run_dir: Path | str, overrides: dict | None = None) -> list[str]:
-    """One table row from a finished run folder (``experiment.json`` + ``metrics.jsonl``).
+    """One table row from a finished run folder (``experiment.json`` + ``metrics.jsonl``);
+    ``overrides`` default to what the saved configs change from the experiment file.
 
     A resumed run counts the wall time of each of its parts (each part's clock restarts, its
     compile included); env steps/s leaves out each part's first logged update (compile). The
@@ -89,7 +108,9 @@ def run_row(run_dir: Path | str, overrides: dict | None = None) -> list[str]:
         reached.append(f"{hit['env_steps']:,} ({offset + hit['wall_s']:.0f} s)" if hit else "-")
     succ = " ".join(f"{s:.2f}" for s in last.get("eval/success_per_seed", []))
     coll = last.get("eval/collision_per_seed")
-    shown = ", ".join(f"{k}={v}" for k, v in (overrides or {}).items()) or "experiment defaults"
+    if overrides is None:
+        overrides = overrides_of(exp)
+    shown = ", ".join(f"{k}={v}" for k, v in overrides.items()) or "experiment defaults"
     if len(parts) > 1:
         shown += f" ({len(parts)} parts: resumed {len(parts) - 1}x)"
     return [exp["name"], str(seeds), f"{last['env_steps']:,}", f"{wall:.0f}",
