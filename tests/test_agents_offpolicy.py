@@ -120,6 +120,7 @@ def test_defaults_follow_table_3():
 @pytest.mark.parametrize("name, changes", [
     ("sac", {"tau": 0.0}), ("sac", {"min_replay_size": 100, "replay_size": 50}),
     ("sac", {"replay_size": 2, "num_envs": 4}), ("sac", {"init_alpha": 0.0}),
+    ("sac", {"alpha_learning_rate": 0.0}),
     ("sac", {"grad_updates_per_step": 0}), ("sac", {"target_entropy": float("nan")}),
     ("sac", {"optimizer": "sgd"}), ("td3", {"policy_delay": 0}), ("td3", {"n_critics": 0}),
     ("td3", {"target_noise": -0.1}), ("ddpg", {"action_noise": -1.0}),
@@ -336,6 +337,18 @@ def test_sac_step_moves_alpha(point_env, target_entropy, direction):
     for i in range(3):
         params, opt, _ = step(params, opt, norm, b, jax.random.PRNGKey(i), i)
     assert direction * float(params.log_alpha) > 0.01
+
+
+def test_sac_temperature_has_its_own_learning_rate(point_env):
+    """Adam moves log alpha by about its learning rate per step while the gradient keeps its
+    sign: 3 steps at alpha_learning_rate 1e-3 (the networks' 1e-2 left alone) ~ 3e-3."""
+    s, params, opt = _sac_setup(point_env, target_entropy=50.0, learning_rate=1e-2,
+                                alpha_learning_rate=1e-3)
+    b = _batch(point_env, 16, jax.random.PRNGKey(5))
+    step = jax.jit(functools.partial(sac.sgd_step, s))
+    for i in range(3):
+        params, opt, _ = step(params, opt, _init_norm(point_env), b, jax.random.PRNGKey(i), i)
+    np.testing.assert_allclose(float(params.log_alpha), 3e-3, rtol=0.05)
 
 
 def _td3_setup(env, name="td3", **changes):

@@ -120,7 +120,8 @@ class SACConfig:
 
     num_envs: int = 16  # parallel envs, one step each per iteration
     batch_size: int = 256  # transitions per gradient step (Table 3)
-    learning_rate: float = 3e-4  # actor, critics and temperature (Table 3)
+    learning_rate: float = 3e-4  # actor and critics (Table 3); the temperature's too if
+    alpha_learning_rate: float | None = None  # (Adam on log alpha) is None
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate of the target critics (Table 3)
     grad_updates_per_step: int = 16  # gradient steps per iteration (UTD = this / num_envs)
@@ -138,6 +139,9 @@ class SACConfig:
 
     def __post_init__(self):
         check_offpolicy_config(self)
+        if self.alpha_learning_rate is not None and not self.alpha_learning_rate > 0:
+            raise common.AgentConfigError(
+                f"alpha_learning_rate must be > 0 or None, got {self.alpha_learning_rate!r}")
         if not self.init_alpha > 0:
             raise common.AgentConfigError(f"init_alpha must be > 0, got {self.init_alpha!r}")
         if self.target_entropy is not None and not np.isfinite(self.target_entropy):
@@ -195,7 +199,8 @@ class SAC:
                                                       cfg.max_grad_norm, **cfg.kfac)
         self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
                                                  cfg.max_grad_norm, **cfg.kfac)
-        self.alpha_optimizer = optax.adam(cfg.learning_rate)
+        self.alpha_optimizer = optax.adam(cfg.learning_rate if cfg.alpha_learning_rate is None
+                                          else cfg.alpha_learning_rate)
         self.target_entropy = float(-env.action_size if cfg.target_entropy is None
                                     else cfg.target_entropy)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs
