@@ -229,11 +229,11 @@ def episode_metrics(ended: EndedEpisodes, axis_name: str | None = None) -> dict[
 
     With no finished episode the rates are NaN-free zeros and ``episodes`` is 0.
     """
+    sums = psum({suffix: tuple(jnp.sum(v * mask) for v in (1.0, ended.ret, ended.length,
+                                                             ended.success, ended.collision))
+                 for suffix, mask in (("", ended.done), ("_from_a", ended.from_a))}, axis_name)
     out = {}
-    for suffix, mask in (("", ended.done), ("_from_a", ended.from_a)):
-        n, ret, length, success, collision = psum(
-            (jnp.sum(mask), jnp.sum(ended.ret * mask), jnp.sum(ended.length * mask),
-             jnp.sum(ended.success * mask), jnp.sum(ended.collision * mask)), axis_name)
+    for suffix, (n, ret, length, success, collision) in sums.items():
         denom = jnp.maximum(n, 1.0)
         out.update({
             f"episodes{suffix}": n,

@@ -120,8 +120,8 @@ class SACConfig:
 
     num_envs: int = 16  # parallel envs, one step each per iteration
     batch_size: int = 256  # transitions per gradient step (Table 3)
-    learning_rate: float = 3e-4  # actor and critics (Table 3); the temperature's too if
-    alpha_learning_rate: float | None = None  # (Adam on log alpha) is None
+    learning_rate: float = 3e-4  # actor and critics (Table 3)
+    alpha_learning_rate: float | None = None  # the temperature's Adam; None: learning_rate
     gamma: float = 0.99
     tau: float = 0.005  # Polyak rate of the target critics (Table 3)
     grad_updates_per_step: int = 16  # gradient steps per iteration (UTD = this / num_envs)

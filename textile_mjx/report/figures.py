@@ -116,15 +116,6 @@ def _steps_axis(ax, drawn: bool = True) -> None:
         ax.set_yticks([])
 
 
-def _first_curves(er, key):
-    """``er.curves`` of ``key``, or of the first alternative logged if ``key`` is a tuple."""
-    for k in (key,) if isinstance(key, str) else key:
-        cs = er.curves(k)
-        if cs is not None:
-            return k, cs
-    return None, None
-
-
 def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
     """Draw ``keys`` (one per row of axes; a tuple: the first one a run logs) for each
     algorithm (columns); notes what's missing."""
@@ -136,7 +127,9 @@ def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
             for prefix in variants:
                 name = prefix + algo
                 er = groups.get(name)
-                used, cs = _first_curves(er, key) if er is not None and er.used else (None, None)
+                alternatives = (key,) if isinstance(key, str) else key
+                used, cs = (er.first_curves(*alternatives) if er is not None and er.used
+                            else (None, None))
                 if cs is None:
                     absent.append(display(name))
                     continue
@@ -175,7 +168,7 @@ def fig10_training_curves(groups: Groups, out: Path) -> FigureOut | None:
     axes[1][0].set_ylabel("training episode return")
     fig.suptitle("Training comparison of the base and EA versions (cf. paper Fig. 10)")
     path = _save(fig, out / "fig10_training_curves.png")
-    per_seed = {n: _first_curves(groups[n], ("episode_return_from_a", "episode_return"))[1]
+    per_seed = {n: groups[n].first_curves("episode_return_from_a", "episode_return")[1]
                 for n in names if n in groups and groups[n].used}
     from_a = [display(n) for n in names if n in groups and groups[n].used
               and groups[n].curves("success_from_a") is not None]

@@ -82,16 +82,14 @@ class Values(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- quantities
-def training_success(er: ExperimentRuns):
-    """Training success curves: of the episodes that started near A where logged (so the
-    exploring starts next to B do not count), else of all episodes."""
-    cs = er.curves("success_from_a")
-    return cs if cs is not None else er.curves("success")
+#: Training success: of the episodes that started near A where logged (the exploring starts
+#: next to B left out), else of all episodes.
+TRAINING_SUCCESS = ("success_from_a", "success")
 
 
 def steps_to_learn(er: ExperimentRuns) -> Values:
     """Env steps per seed until the trailing-mean training success reaches :data:`LEARNED`."""
-    cs = training_success(er)
+    _, cs = er.first_curves(*TRAINING_SUCCESS)
     if cs is None:
         return Values(np.zeros(0))
     window = stats.default_window(cs.x.size)
@@ -121,7 +119,7 @@ def s_change(er: ExperimentRuns) -> Values:
 
 def band_width(er: ExperimentRuns) -> tuple[float, int]:
     """Mean over training of the across-seed std of the training success (and the seeds)."""
-    cs = training_success(er)
+    _, cs = er.first_curves(*TRAINING_SUCCESS)
     if cs is None or cs.y.shape[0] < 2:
         return math.nan, 0 if cs is None else cs.y.shape[0]
     window = stats.default_window(cs.x.size)

@@ -165,6 +165,16 @@ class ExperimentRuns:
         return CurveSet(grid, np.vstack(ys), all(p[2] for p in parts),
                         tuple(p[3] for p in parts))
 
+    def first_curves(self, *keys: str) -> tuple[str | None, CurveSet | None]:
+        """The first of ``keys`` that was logged, and its :meth:`curves`; (None, None) if none
+        was (e.g. ``("success_from_a", "success")``: runs without exploring starts lack the
+        first)."""
+        for key in keys:
+            cs = self.curves(key)
+            if cs is not None:
+                return key, cs
+        return None, None
+
 
 def _interp(grid: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     ok = np.isfinite(y)
