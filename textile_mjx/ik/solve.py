@@ -225,9 +225,11 @@ def solve_to_target(
         v, sol, feasible = solve_ik_qp(kin, spec, qc, target, posture_target, dt)
         qn = integrate(qc, v, dt, spec)
         ok = jnp.all(jnp.isfinite(qn))
-        live = true if active_steps is None else i < active_steps  # a frozen step flags nothing
-        return (jnp.where(live & ok, qn, qc), finite & (ok | ~live),
-                conv & (sol.converged | ~live), feas & (feasible | ~live)), None
+        if active_steps is not None:
+            live = i < active_steps
+            return (jnp.where(live & ok, qn, qc), finite & (ok | ~live),
+                    conv & (sol.converged | ~live), feas & (feasible | ~live)), None
+        return (jnp.where(ok, qn, qc), finite & ok, conv & sol.converged, feas & feasible), None
 
     true = jnp.ones((), bool)
     (qf, finite, conv, feas), _ = jax.lax.scan(step, (q, true, true, true), jnp.arange(steps))
