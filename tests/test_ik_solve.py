@@ -216,26 +216,6 @@ def test_batch_1_and_4096_agree(cell, kin, spec):
         np.testing.assert_allclose(one.position_error[0], big.position_error[i], rtol=1e-6)
 
 
-def test_active_steps_stop_the_motion_exactly_where_a_shorter_solve_ends(cell, kin, spec):
-    """Problems of 3 and 8 steps of one dt, batched in one solve of 8 steps."""
-    rng = np.random.default_rng(10)
-    q = rng.uniform(cell.task.joint_lower, cell.task.joint_upper, (2, 6)).astype(np.float32)
-    t = _region_targets(cell, 2, jax.random.PRNGKey(4))
-
-    def solve_n(steps, active=None):
-        return jax.jit(jax.vmap(lambda q, quat, pos, a: solve.solve_to_target(
-            kin, spec, q, lie.Pose(quat, pos), q, horizon=0.05 * steps, steps=steps,
-            active_steps=a), in_axes=(0, 0, 0, None if active is None else 0)))
-
-    both = solve_n(8, True)(jnp.asarray(q), t.quat, t.pos, jnp.array([3, 8]))
-    short = solve_n(3)(jnp.asarray(q), t.quat, t.pos, None)
-    full = solve_n(8)(jnp.asarray(q), t.quat, t.pos, None)
-    np.testing.assert_allclose(both.q[0], short.q[0], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(both.q[1], full.q[1], rtol=0, atol=1e-6)
-    assert not np.allclose(short.q[0], full.q[0], atol=1e-3)  # the 5 frozen steps did move
-    np.testing.assert_allclose(both.position_error[0], short.position_error[0], rtol=1e-5)
-
-
 def test_bad_parameters_raise(cell):
     with pytest.raises(tasks.InvalidTaskError):
         tasks.frame_task(position_cost=-1.0)

@@ -164,54 +164,42 @@ class ReachEnv(Env):
         ``explore_start_prob``, above B: the "exploring starts" extension, see config)."""
         k_b, k_a = jax.random.split(rng)
         b = self.cell.task.region_1.uniform(k_b)
+        state = self.reset_at(k_a, b)
         if self.cfg.explore_start_prob == 0:
-            return self.reset_at(k_a, b)
+            return state
         k_use, k_start = jax.random.split(jax.random.fold_in(rng, 1))
-        # The start at A and the start above B are solved as one batch of two IK problems of
-        # the same dt (the one above B runs twice as many steps from the seed above Region 1),
-        # so the reset compiles one IK solve and one start state, not two of each.
-        n = self.cfg.reset_ik_steps
-        starts = jnp.stack([self._start_near_a(k_a), self._start_above(k_start, b)])
-        seeds = jnp.stack([jnp.asarray(self._home, jnp.float32),
-                           jnp.asarray(self._q_above, jnp.float32)])
-        out = jax.vmap(lambda p, q0, steps: self._reset_ik(p, q0, 2 * n, steps))(
-            starts, seeds, jnp.array([n, 2 * n]))
-        both = jax.vmap(self._start_state, in_axes=(0, None))(out.q, b)
-        ok = out.reached[1] & (both.metrics["d_min"][1] > 0.01)
+        near, ok = self._reset_above(k_start, b)
         use = ok & jax.random.bernoulli(k_use, self.cfg.explore_start_prob)
-        state = jax.tree_util.tree_map(lambda x: jnp.where(use, x[1], x[0]), both)
-        state.info["explore_start"] = use.astype(jnp.float32)
-        return state
+        near.info["explore_start"] = jnp.ones((), jnp.float32)
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
 
     def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
         """Reset with B given (3,) [m] (held-out evaluation); ``rng`` perturbs the start at A."""
+        cfg, task = self.cfg, self.cell.task
         b = jnp.asarray(b, jnp.float32)
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
-        n = self.cfg.reset_ik_steps
-        q = self._reset_ik(self._start_near_a(rng), jnp.asarray(self._home, jnp.float32), n).q
+        start = jnp.asarray(task.A) + jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * (
+            cfg.start_noise)
+        home = jnp.asarray(self._home, jnp.float32)
+        q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, home, self._target(start),
+                               home, horizon=1.0, steps=cfg.reset_ik_steps).q
         return self._start_state(q, b)
 
-    def _start_near_a(self, rng: jax.Array) -> jax.Array:
-        """The episode's start (3,) [m]: A perturbed by up to ``start_noise`` per axis."""
-        noise = jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * self.cfg.start_noise
-        return jnp.asarray(self.cell.task.A) + noise
-
-    def _start_above(self, rng: jax.Array, b: jax.Array) -> jax.Array:
-        """An exploring start (3,) [m]: a random point above B (``explore_start_*``)."""
-        lo_h, hi_h = self.cfg.explore_start_height
-        r = self.cfg.explore_start_xy
-        return b + jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
-                                      maxval=jnp.array([r, r, hi_h]))
-
-    def _reset_ik(self, start, seed, steps: int, active_steps=None) -> ik.ReachResult:
-        """IK from ``seed`` to the tool-down pose at ``start``, ``reset_ik_steps`` steps per
-        second of horizon (``active_steps``: see :func:`ik.solve_to_target`)."""
+    def _reset_above(self, rng: jax.Array, b: jax.Array) -> tuple[State, jax.Array]:
+        """A start at a random point above B, and whether its IK reached it collision-free."""
+        cfg = self.cfg
+        lo_h, hi_h = cfg.explore_start_height
+        r = cfg.explore_start_xy
+        offset = jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
+                                    maxval=jnp.array([r, r, hi_h]))
+        start = b + offset
+        seed = jnp.asarray(self._q_above, jnp.float32)
         home = jnp.asarray(self._home, jnp.float32)
-        return ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed,
-                                  self._target(start), home,
-                                  horizon=steps / self.cfg.reset_ik_steps, steps=steps,
-                                  active_steps=active_steps)
+        out = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
+                                 home, horizon=2.0, steps=2 * cfg.reset_ik_steps)
+        state = self._start_state(out.q, b)
+        return state, out.reached & (state.metrics["d_min"] > 0.01)
 
     def _solve_q_above_region(self) -> np.ndarray:
         """Joint angles with the tool vertical-down above Region 1's centre (the IK seed of

@@ -207,32 +207,23 @@ def solve_to_target(
     steps: int = 10,
     pos_tol: float = 1e-3,
     rot_tol: float = float(np.deg2rad(0.5)),
-    active_steps=None,
 ) -> ReachResult:
     """Run ``steps`` IK steps of ``dt = horizon / steps`` [s] from ``q`` towards ``target``.
 
     The joint motion over the horizon respects ``max_velocity * horizon`` and the joint range.
     An unreachable target gives the best effort found and ``reached == False``, never NaN.
-    ``active_steps`` (an int array, traced; None: ``steps``) stops the motion after that many
-    steps, so that problems of different lengths (but the same ``dt``) share one compiled
-    solve under vmap: the first ``active_steps`` steps are exactly those of a solve with
-    ``steps=active_steps, horizon=active_steps * dt``.
     """
     dt = horizon / steps
 
-    def step(carry, i):
+    def step(carry, _):
         qc, finite, conv, feas = carry
         v, sol, feasible = solve_ik_qp(kin, spec, qc, target, posture_target, dt)
         qn = integrate(qc, v, dt, spec)
         ok = jnp.all(jnp.isfinite(qn))
-        if active_steps is not None:
-            live = i < active_steps
-            return (jnp.where(live & ok, qn, qc), finite & (ok | ~live),
-                    conv & (sol.converged | ~live), feas & (feasible | ~live)), None
         return (jnp.where(ok, qn, qc), finite & ok, conv & sol.converged, feas & feasible), None
 
     true = jnp.ones((), bool)
-    (qf, finite, conv, feas), _ = jax.lax.scan(step, (q, true, true, true), jnp.arange(steps))
+    (qf, finite, conv, feas), _ = jax.lax.scan(step, (q, true, true, true), None, length=steps)
     pe, oe = pose_errors(kin(qf)[0], target)
     return ReachResult(qf, pe, oe, (pe <= pos_tol) & (oe <= rot_tol) & finite, finite, conv, feas)
 
