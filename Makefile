@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report test test-slow lint bench wheels view picture clean
+.PHONY: setup train eval report baselines test test-slow lint bench wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -26,6 +26,9 @@ eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-i
 
 report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPISODES=100] [NO_EVAL=1]
 	$(PY) -m textile_mjx report --runs-dir $(or $(RUNS),runs) --out $(or $(OUT),report) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_EVAL),--no-eval)
+
+baselines: setup  ## straight-line IK, trajectory optimisation, RRT-Connect on the held-out spools -> runs/baselines.json: make baselines [EPISODES=100] [RUNS=runs] [POLICIES="runs/em_sac/<id> ..."] [ARGS=...]
+	$(PY) -m textile_mjx baselines --out $(or $(RUNS),runs)/baselines.json $(if $(EPISODES),--episodes $(EPISODES)) $(if $(POLICIES),--policies $(POLICIES)) $(ARGS)
 
 .PHONY: render
 render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]

@@ -273,6 +273,21 @@ def test_no_nan_in_value_or_gradient_at_degenerate_inputs(cm):
         assert np.all(np.isfinite(val)) and all(np.all(np.isfinite(g)) for g in grads)
 
 
+def test_gradient_finite_for_a_segment_along_a_box_axis():
+    # link1's capsule above the pedestal: the segment runs along the box's z axis, 4e-18 m off
+    # it in float32 (the arm's base joint at 0). The slab lines' crossings then have
+    # denominators ~1e-20 whose squares flush to zero; the (unselected) interior branch must
+    # not turn the gradient into NaN. Outside the box the distance is that of the lower end.
+    a = jnp.array([3.883902e-18, 3.909660e-18, 0.61], jnp.float32)
+    b = jnp.array([-3.883902e-18, -3.909660e-18, 0.52], jnp.float32)
+    half = jnp.array([0.3, 0.3, 0.25], jnp.float32)
+    val, (ga, gb) = jax.jit(jax.value_and_grad(sdf.segment_box_distance, argnums=(0, 1)))(
+        a, b, half)
+    np.testing.assert_allclose(float(val), 0.27, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(ga), 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(gb), [0.0, 0.0, 1.0], atol=1e-6)
+
+
 def fd_check(fn, xs, *args, h=1e-6, rtol=1e-5, atol=1e-7):
     """jax.grad of the scalar fn(x, *args) vs central differences, for each row of xs (n, k)."""
     xs = jnp.asarray(xs)

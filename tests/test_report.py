@@ -397,6 +397,32 @@ def _synthetic_eval(name: str, rng, seeds: int = 3, episodes: int = 3, longer: f
             "aggregate": {}, "native": {"checked": False, "disagreements": []}}
 
 
+def _synthetic_baselines(rng, episodes: int = 4) -> dict:
+    """A ``baselines.json`` in :mod:`textile_mjx.baselines.compare`'s schema."""
+    from textile_mjx import scene
+
+    task = scene.load_scene().task
+    planners = {}
+    for name, wins in (("straight_line", 0), ("rrt_connect", 3)):
+        eps = []
+        for e in range(episodes):
+            t = np.linspace(0.0, 1.0, 10)[:, None]
+            tcp = (1 - t) * task.A + t * task.B + rng.normal(0, 0.005, (10, 3))
+            eps.append({"episode": e, "success": e < wins, "collision": e >= wins and not wins,
+                        "steps": 9, "target": task.B.tolist(),
+                        "spool_pos": (task.B - task.spool_to_B).tolist(), "tcp": tcp.tolist()})
+        m = {"success": wins / episodes, "collision": 0.0 if wins else 1.0,
+             "native_collision": 0.0, "path_length_success": 1.2 if wins else None}
+        planners[name] = {"metrics": m, "episodes": eps, "seconds_per_query": 0.0125,
+                          "compile_seconds": 0.0, "settings": {},
+                          "native": {"checked": True, "count": 0}}
+    return {"schema": 1, "env": "reach_em", "episodes": episodes, "eval_seed": 0,
+            "created": "2026-12-17T00:00:00+00:00", "planners": planners,
+            "machine": {"processor": "x86_64", "devices": ["cpu"], "jax": "0"},
+            "policies": {"em_sac": {"run_dir": "r1", "seconds_per_query": 0.003,
+                                    "compile_seconds": 1.0}}}
+
+
 def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp_path):
     rng = np.random.default_rng(1)
     for name in ("sac", "ea_sac", "em_sac", "ddpg", "em_ddpg"):
@@ -413,11 +439,23 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
             _synthetic_eval(name, rng, longer=0.3 if name.startswith("em") else 0.0)))
     out = tmp_path / "report"
     assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(out)]) == 0
+    assert not (out / "baselines.md").exists()
+    assert "*No baselines.json in the runs directory" in (out / "index.md").read_text()
+    (tmp_path / "runs" / "baselines.json").write_text(json.dumps(_synthetic_baselines(rng)))
+    assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(out)]) == 0
     for f in ("fig10_training_curves.png", "fig11_stability.png", "fig12_radar.png",
               "fig13_paths.png", "fig14_joint_angles.png", "metrics.md", "metrics.csv",
-              "claims.md", "index.md"):
+              "claims.md", "index.md", "baselines.md", "fig15_baseline_paths.png"):
         assert (out / f).stat().st_size > 0, f
+    base = (out / "baselines.md").read_text()
+    # 3 of 4 successes: Wilson 95% interval [0.30, 0.95]; 12.5 ms per query
+    assert "| RRT-Connect (OMPL) | 0.75 [0.30, 0.95] | 0 |" in base and "| 12.5 |" in base
+    assert "| straight-line IK | 0 [0.00, 0.49] | 1 |" in base
+    row = next(line for line in base.splitlines() if line.startswith("| EM-SAC (policy)"))
+    assert "0.667 ± 0 (n=3)" in row and row.endswith("| 3 |")  # 3 ms per query, from "policies"
     page = (out / "index.md").read_text()
+    assert "![Figure 15 (beyond the paper): baselines against EM-SAC](fig15_baseline_paths.png)" \
+        in page
     assert "![Figure 13: final paths among the obstacles](fig13_paths.png)" in page
     assert "| PPO | **missing** (no runs) |" in page
     assert "| EM-SAC | evaluated | r1 | 3 | 4,000 | 3 |" in page

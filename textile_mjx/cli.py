@@ -1,4 +1,4 @@
-"""Command line: ``python -m textile_mjx {train,eval,report,picture,view} ...``.
+"""Command line: ``python -m textile_mjx {train,eval,report,baselines,render,picture,view} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
 :mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--devices`` (an
@@ -14,6 +14,12 @@ runs under ``--runs-dir`` into ``--out``, evaluating runs that have no ``eval.js
 and writes ``RUN_DIR/eval.json``: ``--episodes`` (default 100), ``--no-native`` skips the
 native-MuJoCo replay, ``--export DIR`` writes joint trajectories (CSV + JSON) of the successful
 episodes, or of ``--seed`` / ``--episode``, at ``--speed-fraction`` of Table 2's joint speeds.
+
+``baselines`` plans the held-out episodes with straight-line IK, a via-point route, trajectory
+optimisation on F(X) and RRT-Connect (:func:`textile_mjx.baselines.compare.compare`) and writes
+``--out`` (default ``runs/baselines.json``, which ``report`` then includes): ``--episodes``,
+``--planners`` (comma-separated), ``--iterations`` (trajectory optimisation), ``--rrt-time-limit``,
+``--no-native``, and ``--policies RUN_DIR ...`` to time trained policies the same way.
 
 ``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
 episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
@@ -100,6 +106,32 @@ def _eval(args: argparse.Namespace) -> int:
     except evaluate.EvaluationError as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
+    return 0
+
+
+def _baselines(args: argparse.Namespace) -> int:
+    from textile_mjx import evaluate
+    from textile_mjx.baselines import compare, trajopt
+    from textile_mjx.baselines.straight import BaselineInputError
+
+    try:
+        planners = tuple(p.strip() for p in args.planners.split(",") if p.strip())
+        cfg = trajopt.TrajOptConfig()
+        if args.iterations is not None:
+            cfg = cfg._replace(iterations=args.iterations)
+        cfg.check()
+        if args.rrt_time_limit is not None and not args.rrt_time_limit > 0:
+            raise BaselineInputError(f"--rrt-time-limit must be > 0 s, got {args.rrt_time_limit}")
+        result = compare.compare(args.env, args.episodes, planners,
+                                 native_check=not args.no_native, trajopt_cfg=cfg,
+                                 rrt_time_limit=args.rrt_time_limit, log=print)
+        if args.policies:
+            result["policies"] = compare.time_policies(args.policies, args.episodes)
+        compare.write(result, args.out)
+    except (BaselineInputError, evaluate.EvaluationError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -202,6 +234,22 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--speed-fraction", type=float, default=None,
                     help="export at this fraction of Table 2's joint speeds (default 1)")
     ev.set_defaults(func=_eval)
+    bl = sub.add_parser("baselines", help="straight-line IK, trajectory optimisation and "
+                        "RRT-Connect on the held-out spools")
+    bl.add_argument("--episodes", type=int, default=100, help="held-out episodes")
+    bl.add_argument("--planners", default="straight_line,via_point,trajopt,rrt_connect",
+                    help="comma-separated: straight_line, via_point, trajopt, rrt_connect")
+    bl.add_argument("--env", default="reach_em", help="env whose IK, rules and weights are used")
+    bl.add_argument("--iterations", type=int, default=None,
+                    help="trajectory optimisation iterations (default 150)")
+    bl.add_argument("--rrt-time-limit", type=float, default=1.0,
+                    help="RRT-Connect budget per query [s]")
+    bl.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
+    bl.add_argument("--policies", nargs="*", default=[], metavar="RUN_DIR",
+                    help="trained runs whose policies are timed the same way")
+    bl.add_argument("--out", default="runs/baselines.json", help="the JSON file to write")
+    bl.set_defaults(func=_baselines)
+
     ren = sub.add_parser("render", help="MP4 and PNG filmstrip of a trained policy's path")
     ren.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
     ren.add_argument("--run", default=None,

@@ -40,6 +40,7 @@ __all__ = ["segment_annulus_distance", "segment_box_distance"]
 _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
 _LINE_I, _LINE_J = _LINE_I.astype(np.int32), _LINE_J.astype(np.int32)
+_PARALLEL = 1e-9  # [m] |alpha_j - alpha_i| below which two slab lines count as parallel
 
 
 def _safe_norm(v: jax.Array) -> jax.Array:
@@ -90,7 +91,12 @@ def _interior_t(c, d, half):
     def crossing(i, j):
         den = jnp.take_along_axis(alpha, j, -1) - jnp.take_along_axis(alpha, i, -1)
         num = jnp.take_along_axis(beta, i, -1) - jnp.take_along_axis(beta, j, -1)
-        return jnp.where(den == 0, 0.0, num / jnp.where(den == 0, 1.0, den))
+        # (nearly) parallel lines: no crossing inside the segment that the ends do not cover.
+        # The threshold keeps d(num/den)/d(den) = -num/den^2 finite in float32: a segment along
+        # a box axis has den ~ 1e-20, den^2 flushes to 0 and the unselected branch's infinite
+        # partial times its zero cotangent would make the whole gradient NaN.
+        par = jnp.abs(den) <= _PARALLEL
+        return jnp.where(par, 0.0, num / jnp.where(par, 1.0, den))
 
     sg = jax.lax.stop_gradient
     line_i = jnp.broadcast_to(_LINE_I, alpha.shape[:-1] + _LINE_I.shape)

@@ -40,6 +40,7 @@ __all__ = [
     "AgentConfigError",
     "EpisodeStats",
     "Trainer",
+    "actions_steps",
     "auto_reset_step",
     "axis_size",
     "check_config",
@@ -282,6 +283,35 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
         (n, 3) [m].
     """
     n = targets.shape[0]
+
+    def act(obs, t, k):
+        return jax.vmap(policy)(obs, jax.random.split(k, n))
+
+    return _episodes(env, act, targets, key)
+
+
+def actions_steps(env, actions: jax.Array, targets: jax.Array,
+                  key: jax.Array) -> dict[str, jax.Array]:
+    """:func:`rollout_steps` with an open-loop plan instead of a policy: ``actions`` ``(n, H,
+    3)``, step t of episode i takes ``actions[i, t]`` (a zero action after ``H`` steps), each
+    episode to its end or the time limit. ``key`` perturbs the starts exactly as in
+    :func:`rollout_steps`, so the same key gives the same start states for both."""
+    n = targets.shape[0]
+    if actions.ndim != 3 or actions.shape[0] != n or actions.shape[2] != 3:
+        raise ValueError(f"actions must have shape ({n}, H, 3), got {actions.shape}")
+    horizon = actions.shape[1]
+
+    def act(obs, t, k):
+        a = jax.lax.dynamic_index_in_dim(actions, jnp.minimum(t, horizon - 1), axis=1,
+                                         keepdims=False)
+        return jnp.where(t < horizon, a, 0.0)
+
+    return _episodes(env, act, targets, key)
+
+
+def _episodes(env, act: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
+    """The scan of :func:`rollout_steps`; ``act(obs (n, obs), t, key) -> (n, 3)`` actions."""
+    n = targets.shape[0]
     k_reset, k_act = jax.random.split(key)
     # episode i gets the same start perturbation whatever n
     state = jax.vmap(env.reset_at)(episode_keys(k_reset, n), targets)
@@ -292,9 +322,10 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
         return {"q": s.info["qpos"], "tcp": s.info["tcp"], "d_min": s.metrics["d_min"],
                 "tilt": s.metrics["tilt"]}
 
-    def body(carry, k):
+    def body(carry, xs):
         state, alive = carry
-        action = jax.vmap(policy)(state.obs, jax.random.split(k, n))
+        k, t = xs
+        action = act(state.obs, t, k)
         nxt = jax.vmap(env.step)(state, action)
         out = {name: alive * nxt.metrics[name] for name in step_keys if name != "reward"}
         out["reward"] = alive * nxt.reward
@@ -307,7 +338,8 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
         return (state, alive * (1.0 - nxt.done)), out
 
     steps = env.cfg.episode_length
-    (_, _), per_step = jax.lax.scan(body, (state, jnp.ones(n)), jax.random.split(k_act, steps))
+    (_, _), per_step = jax.lax.scan(
+        body, (state, jnp.ones(n)), (jax.random.split(k_act, steps), jnp.arange(steps)))
     out = {name: jnp.swapaxes(v, 0, 1) for name, v in per_step.items()}  # (n, T, ...)
     for name, first in config(state).items():
         out[name] = jnp.concatenate([first[:, None], out[name]], axis=1)

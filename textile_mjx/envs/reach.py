@@ -41,6 +41,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from textile_mjx import clearance, costs, scene
+from textile_mjx.costs._util import safe_norm
 from textile_mjx.envs import reward
 from textile_mjx.envs.config import ReachConfig, default_config
 from textile_mjx.envs.kinematics import ArmKinematics
@@ -62,13 +63,15 @@ class ArmState(NamedTuple):
 
 def scale_action(action: jax.Array, max_step: float) -> jax.Array:
     """TCP translation (3,) [m] of action ``a`` (3,): ``max_step * a / max(1, |a|)``."""
-    norm = jnp.sqrt(jnp.sum(action * action))
-    return max_step * action / jnp.maximum(1.0, norm)
+    return max_step * action / jnp.maximum(1.0, safe_norm(action))  # gradient 0, not NaN, at 0
 
 
 def tool_tilt(tcp_rot: jax.Array) -> jax.Array:
-    """Angle [rad] between the tool axis (TCP z, from ``tcp_rot`` (3, 3)) and world -z."""
-    return jnp.arccos(jnp.clip(-tcp_rot[2, 2], -1.0, 1.0))
+    """Angle [rad] between the tool axis (TCP z, from ``tcp_rot`` (3, 3)) and world -z.
+
+    As ``atan2`` of the axis' horizontal and downward parts: finite gradient at tilt 0, where
+    ``arccos(-z_z)`` has an infinite one (and gradients through a step would be NaN)."""
+    return jnp.arctan2(safe_norm(tcp_rot[:2, 2]), -tcp_rot[2, 2])
 
 
 def observation(variant: str, tcp, theta, delta, done, goal_scale: float = 0.0) -> jax.Array:
@@ -80,7 +83,7 @@ def observation(variant: str, tcp, theta, delta, done, goal_scale: float = 0.0) 
     done = jnp.asarray(done, tcp.dtype)[None]
     parts = [tcp, delta, done] if variant == "base" else [tcp, theta, delta, done]
     if goal_scale > 0:
-        parts.append(delta / (jnp.sqrt(jnp.sum(delta * delta)) + goal_scale))
+        parts.append(delta / (safe_norm(delta) + goal_scale))
     return jnp.concatenate(parts)
 
 
@@ -267,7 +270,7 @@ class ReachEnv(Env):
         cfg = self.cfg
         margin = cfg.joint_limit_margin
         at_limit = jnp.any((q <= self._lower + margin) | (q >= self._upper - margin))
-        dist = jnp.linalg.norm(frame.tcp - b)
+        dist = safe_norm(frame.tcp - b)
         tilt_ok = frame.tilt <= np.deg2rad(cfg.success_angle_deg)
         success = (dist <= cfg.success_tolerance) & tilt_ok
         return dist, success, frame.clear.d_min < 0.0, at_limit
@@ -282,7 +285,7 @@ class ReachEnv(Env):
         # above) has path length 0 and speed 0: give it speed 1 so that f1 adds 0 / 1 = 0
         # instead of 0 / 0 = NaN in the reward.
         step_time = jnp.max(jnp.abs(q - q_prev) / jnp.asarray(self.cell.task.max_joint_speed))
-        step_len = jnp.linalg.norm(frame.tcp - info["tcp"])
+        step_len = safe_norm(frame.tcp - info["tcp"])
         moved = step_len > 0
         speed = jnp.where(moved, jnp.where(moved, step_len, 1.0) / jnp.maximum(step_time, 1e-6),
                           1.0)

@@ -27,7 +27,8 @@ __all__ = ["base_reward", "em_penalty", "progress_distance", "total_reward"]
 def progress_distance(cfg: ReachConfig, tcp, b) -> jax.Array:
     """``D = sqrt(|tcp_xy - b_xy|^2 + (vertical_weight (tcp_z - b_z))^2)`` [m] (see config)."""
     d = tcp - b
-    return jnp.sqrt(jnp.sum(d[..., :2] ** 2, -1) + (cfg.vertical_weight * d[..., 2]) ** 2)
+    sq = jnp.sum(d[..., :2] ** 2, -1) + (cfg.vertical_weight * d[..., 2]) ** 2
+    return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)  # gradient 0 at B
 
 
 def base_reward(cfg: ReachConfig, dist_prev, dist, success, collision, at_limit) -> jax.Array:

@@ -166,7 +166,7 @@ from textile_mjx.evaluate.metrics import (
 from textile_mjx.evaluate.replay import NativeReplay, native_clearance, native_replay
 from textile_mjx.evaluate.replay import _native_episode as _native_episode
 from textile_mjx.evaluate.replay import _obstacle_geoms as _obstacle_geoms
-from textile_mjx.evaluate.rollouts import Rollouts, rollout
+from textile_mjx.evaluate.rollouts import Rollouts, rollout, rollout_actions
 from textile_mjx.evaluate.rollouts import _to_rollouts as _to_rollouts
 from textile_mjx.evaluate.runner import _write_json as _write_json
 from textile_mjx.evaluate.runner import evaluate_run, run_paths, summary
@@ -195,6 +195,7 @@ __all__ = [
     "native_replay",
     "path_metrics",
     "rollout",
+    "rollout_actions",
     "rollout_metrics",
     "seed_metrics",
     "summary",

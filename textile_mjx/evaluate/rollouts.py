@@ -159,3 +159,31 @@ def rollout(env, policy: Callable, targets, key: jax.Array | None = None) -> Rol
     return _to_rollouts(raw, targets)
 
 
+
+
+def rollout_actions(env, actions, targets, key: jax.Array | None = None) -> Rollouts:
+    """Execute open-loop plans in the env: :func:`rollout` with ``actions`` ``(N, H, 3)`` in
+    place of a policy (step t of episode i takes ``actions[i, t]``, a zero action after ``H``;
+    :func:`textile_mjx.agents.common.actions_steps`). The same ``key`` gives the same start
+    states as :func:`rollout`, so a plan and a policy are scored on identical episodes."""
+    targets = _check_targets(targets)
+    actions = jnp.asarray(actions, jnp.float32)
+    if actions.ndim != 3 or actions.shape[0] != targets.shape[0] or actions.shape[2] != 3:
+        raise EvaluationInputError(
+            f"actions must have shape ({targets.shape[0]}, H, 3), got {actions.shape}")
+    key = _default_key() if key is None else key
+    raw = _actions_fn(env)(actions, targets, key)
+    return _to_rollouts(raw, targets)
+
+
+def _actions_fn(env) -> Callable:
+    per_env = _LOADED_FNS.setdefault(env, {})
+    if "actions" not in per_env:
+        def run(actions, targets, key):
+            raw = common.actions_steps(env, actions, targets, key)
+            raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"],
+                                                                     raw["spool_pos"])
+            return raw
+
+        per_env["actions"] = jax.jit(run)
+    return per_env["actions"]

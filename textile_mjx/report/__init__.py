@@ -9,11 +9,14 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
     fig14_joint_angles.png     joint angles along those paths (Fig. 14)
     metrics.md, metrics.csv    held-out metrics, mean +- 95% CI across seeds
     claims.md                  each claim of Section 6.3: reproduced or not, with the numbers
+    baselines.md               straight-line IK, trajectory optimisation and RRT-Connect beside
+                               the policies, and fig15_baseline_paths.png (when the runs
+                               directory holds baselines.json: python -m textile_mjx baselines)
 
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
 :mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
-:mod:`.page`.
+:mod:`.baselines`, :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import claims, evals, figures, page, paths, runs, tables
+    from textile_mjx.report import baselines, claims, evals, figures, page, paths, runs, tables
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -66,6 +69,9 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig13_paths.png": paths.fig13_paths(groups, out),
         "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
     }
+    bl = baselines.load(runs_dir / baselines.FILE)
+    figs["fig15_baseline_paths.png"] = (None if bl is None else
+                                        baselines.fig15_baseline_paths(bl, groups, out))
     for file, fig in figs.items():  # a stale figure of an earlier build must not stay
         if fig is None and (out / file).exists():
             (out / file).unlink()
@@ -78,9 +84,13 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     verdicts = claims.evaluate_claims(groups)
     claims_md = claims.claims_markdown(verdicts)
     (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
+    baselines_md = None if bl is None else baselines.comparison_markdown(bl, groups)
+    if baselines_md is not None:
+        (out / "baselines.md").write_text("# Baselines\n\n" + baselines_md)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
-                                                     claims_md, evaluated_now))
+                                                     claims_md, evaluated_now, baselines_md))
     files = [out / "index.md", out / "metrics.md", out / "metrics.csv", out / "claims.md"]
+    files += [out / "baselines.md"] if baselines_md is not None else []
     files += [f.path for f in figs.values() if f is not None]
     log(f"wrote {out / 'index.md'} ({len(files)} files)")
     return Report(out, tuple(files), verdicts, evaluated_now)

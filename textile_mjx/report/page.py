@@ -1,5 +1,5 @@
 """The report page ``index.md``: coverage of the twelve experiments, the figures with their
-captions, the metrics table and the claims table."""
+captions, the metrics table, the claims table and the baselines' comparison."""
 
 from __future__ import annotations
 
@@ -25,6 +25,8 @@ FIGURES = (
      "evaluated runs of EM-SAC, SAC, DDPG or EM-DDPG with TCP paths"),
     ("fig14_joint_angles.png", "Figure 14: joint angles along the final paths",
      "evaluated runs of EM-SAC, SAC, DDPG or EM-DDPG with joint paths"),
+    ("fig15_baseline_paths.png", "Figure 15 (beyond the paper): baselines against EM-SAC",
+     "baselines.json in the runs directory (python -m textile_mjx baselines)"),
 )
 
 
@@ -52,7 +54,7 @@ def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str])
 
 def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments: list[str],
                   figures: dict[str, FigureOut | None], metrics_md: str, claims_md: str,
-                  evaluated_now: list[str]) -> str:
+                  evaluated_now: list[str], baselines_md: str | None = None) -> str:
     """The whole ``index.md``."""
     n_runs = sum(len(er.used) for er in groups.values())
     parts = [
@@ -79,4 +81,7 @@ def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments
     parts += ["## Metrics (held-out evaluation)", "", tables.METRICS_NOTE,
               "The full table: [metrics.md](metrics.md).", "", metrics_md,
               "## The paper's claims (Section 6.3)", "", claims_md]
+    parts += ["## Baselines: straight-line IK, trajectory optimisation, RRT-Connect", ""]
+    parts += [baselines_md if baselines_md else
+              "*No baselines.json in the runs directory (python -m textile_mjx baselines).*", ""]
     return "\n".join(parts)

@@ -1,0 +1,174 @@
+"""The baselines in the report: one comparison table and one paths figure.
+
+Input: ``baselines.json`` of :func:`textile_mjx.baselines.compare.compare` (``python -m
+textile_mjx baselines --out RUNS_DIR/baselines.json``), scored on the first ``episodes`` spool
+positions of the same held-out set as the policies. The table puts each planner (one row, the
+means over its episodes, with the Wilson 95% interval of its success rate) beside each
+evaluated experiment (mean +- 95% CI across seeds, as in ``metrics.md``); metrics over the
+successful episodes only carry the ``_success`` suffix. The figure draws the TCP path of one
+held-out episode (the first) for every planner and for EM-SAC's best seed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from textile_mjx.report import evals, stats
+from textile_mjx.report.figures import FigureOut, _save
+from textile_mjx.report.runs import RunFormatError
+from textile_mjx.report.tables import display
+
+__all__ = ["COLUMNS", "FILE", "PLANNER_NAMES", "comparison_markdown", "fig15_baseline_paths",
+           "load"]
+
+FILE = "baselines.json"
+PLANNER_NAMES = {"straight_line": "straight-line IK", "via_point": "via-point route",
+                 "trajopt": "trajectory optimisation on F(X)", "rrt_connect": "RRT-Connect (OMPL)"}
+#: (metric, header, digits); per planner / experiment
+COLUMNS = (
+    ("success", "success", 3),
+    ("collision", "collision", 3),
+    ("native_collision", "native collision", 3),
+    ("min_clearance_obstacles_success", "min clearance to obstacles [m]", 3),
+    ("path_length_success", "TCP path length [m]", 3),
+    ("f1_success", "motion time f1 [s]", 3),
+    ("f2_success", "energy f2 [rad]", 3),
+    ("f4_success", "smoothness f4 [m²]", 3),
+)
+EXPERIMENTS = ("em_sac", "em_ppo", "ea_sac", "sac", "em_ddpg", "ddpg")
+
+
+def load(path: Path) -> dict | None:
+    """``baselines.json`` at ``path``, or None if there is none."""
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        data["planners"]  # noqa: B018  (the one key every use needs)
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise RunFormatError(f"{path} is not a baselines file: {err}") from err
+    return data
+
+
+def _wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k / n."""
+    if n == 0:
+        return math.nan, math.nan
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return mid - half, mid + half
+
+
+def _fmt(value, digits: int) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def comparison_markdown(data: dict, groups: dict) -> str:
+    """The comparison table (planners, then the evaluated experiments) with its notes."""
+    head = ["method", *(h for _, h, _ in COLUMNS), "time per query [ms]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    n = int(data["episodes"])
+    for name, rec in data["planners"].items():
+        m = rec["metrics"]
+        k = round(m["success"] * n)
+        lo, hi = _wilson(k, n)
+        cells = [f"{m['success']:.3g} [{lo:.2f}, {hi:.2f}]"]
+        cells += [_fmt(m.get(key), d) for key, _, d in COLUMNS[1:]]
+        cells.append(f"{1e3 * rec['seconds_per_query']:.3g}")
+        lines.append(f"| {PLANNER_NAMES.get(name, name)} | " + " | ".join(cells) + " |")
+    timing = data.get("policies", {})
+    for name in EXPERIMENTS:
+        er = groups.get(name)
+        if er is None or not er.evaluated:
+            continue
+        cells = [stats.mean_ci(evals.values(er, key)).fmt(d) for key, _, d in COLUMNS]
+        t = timing.get(name)
+        cells.append("-" if t is None else f"{1e3 * t['seconds_per_query']:.3g}")
+        lines.append(f"| {display(name)} (policy) | " + " | ".join(cells) + " |")
+    machine = data.get("machine", {})
+    notes = [
+        "",
+        f"Planners: the first {n} held-out spool positions, one episode each (success with its "
+        "Wilson 95% interval); policies: their own held-out evaluation (mean ± 95% CI across "
+        "seeds, n = seeds). Every path, planned or learnt, is scored by the same metrics and "
+        "replayed in native MuJoCo; columns after the collision rates are means over the "
+        "successful episodes. Time per query: wall time from the query to the joint path, "
+        "compile excluded; batched methods divide the batch's time by its size (policies: one "
+        f"deterministic rollout of a seed's policy). Measured on {machine.get('processor', '?')} "
+        f"({', '.join(machine.get('devices', []))}), jax {machine.get('jax', '?')}, "
+        f"{data.get('created', '?')}.",
+    ]
+    for name, rec in data["planners"].items():
+        nat = rec.get("native", {})
+        if nat.get("checked") and nat.get("count"):
+            notes.append(f"- {PLANNER_NAMES.get(name, name)}: {nat['count']} episode(s) where the "
+                         "native replay disagrees with the JAX verdict or clearance.")
+    return "\n".join(lines + notes) + "\n"
+
+
+def fig15_baseline_paths(data: dict, groups: dict, out: Path, cell=None,
+                         episode: int = 0) -> FigureOut | None:
+    """TCP paths of held-out episode ``episode`` for every planner and EM-SAC's best seed."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from textile_mjx import scene
+    from textile_mjx.report.paths import _box_faces, _draw_spool, scene_boxes
+
+    paths = {}
+    for name, rec in data["planners"].items():
+        eps = rec.get("episodes", [])
+        if len(eps) > episode and evals.tcp_path(eps[episode]) is not None:
+            paths[PLANNER_NAMES.get(name, name)] = eps[episode]
+    best = evals._best_seed(groups["em_sac"]) if groups.get("em_sac") is not None else None
+    if best is not None and len(best[1]["episodes"]) > episode:
+        paths[f"EM-SAC (policy, seed {best[1]['seed_index']})"] = best[1]["episodes"][episode]
+    if not paths:
+        return None
+    cell = cell if cell is not None else scene.load_scene()
+    boxes = scene_boxes(cell)
+    first = next(iter(paths.values()))
+    target, spool = evals.target_of(first), evals.spool_of(first)
+    pts = np.vstack([evals.tcp_path(ep) for ep in paths.values()])
+    box_pts = np.vstack([np.vstack(_box_faces(b)) for b in boxes])
+    lo, hi = np.minimum(pts.min(0), box_pts.min(0)), np.maximum(pts.max(0), box_pts.max(0))
+    lo[2] = max(lo[2], float(cell.task.B[2]) - 0.45)
+    fig = Figure(figsize=(11, 8.5), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    for b in boxes:
+        ax.add_collection3d(Poly3DCollection(_box_faces(b, lo, hi), facecolor=b.color, alpha=0.2,
+                                             edgecolor="0.3", lw=0.3))
+    if spool is not None:
+        _draw_spool(ax, spool)
+    colors = ("tab:red", "tab:orange", "tab:blue", "tab:green", "k")
+    for (label, ep), color in zip(paths.items(), colors, strict=False):
+        tcp = evals.tcp_path(ep)
+        outcome = "success" if ep.get("success") else (
+            "collision" if ep.get("collision") else "no success")
+        ax.plot(*tcp.T, color=color, lw=2, label=f"{label}: {outcome}, {len(tcp) - 1} steps")
+        ax.scatter(*tcp[-1], color=color, s=25)
+    if target is not None:
+        ax.scatter(*target, color="k", marker="x", s=60, label="B (target)")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
+    ax.view_init(elev=28, azim=-130)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(fontsize=8, loc="upper left")
+    fig.suptitle(f"Baselines and EM-SAC on held-out episode {episode}")
+    path = _save(fig, out / "fig15_baseline_paths.png")
+    caption = (f"TCP paths of held-out episode {episode} (the same start and B for every method) "
+               "among the cell's boxes; a dot marks where each path ends. The straight line "
+               "stops where it first touches an obstacle.")
+    return FigureOut(path, caption)
