@@ -140,8 +140,8 @@ def _plan_via_point(env, targets, key, via_height: float = 0.15, horizon: int | 
     from textile_mjx.evaluate.rollouts import _actions_fn, _to_rollouts
 
     horizon = horizon or env.cfg.episode_length
+    tcp0 = np.asarray(_start_states(env, targets, key).info["tcp"])  # the query, not planning
     t0 = time.perf_counter()
-    tcp0 = np.asarray(_start_states(env, targets, key).info["tcp"])
     plans = via_point_plans(tcp0, np.asarray(targets), (via_height,), horizon,
                             env.cfg.max_step)[:, 0].astype(np.float32)
     build = time.perf_counter() - t0
