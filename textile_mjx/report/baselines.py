@@ -121,7 +121,7 @@ def fig15_baseline_paths(data: dict, groups: dict, out: Path, cell=None,
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     from textile_mjx import scene
-    from textile_mjx.report.paths import _box_faces, _draw_spool, scene_boxes
+    from textile_mjx.report.paths import _box_faces, _draw_spool, frame_axes, scene_boxes
 
     paths = {}
     for name, rec in data["planners"].items():
@@ -157,14 +157,7 @@ def fig15_baseline_paths(data: dict, groups: dict, out: Path, cell=None,
         ax.scatter(*tcp[-1], color=color, s=25)
     if target is not None:
         ax.scatter(*target, color="k", marker="x", s=60, label="B (target)")
-    ax.set_xlim(lo[0], hi[0])
-    ax.set_ylim(lo[1], hi[1])
-    ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(hi - lo)
-    ax.view_init(elev=28, azim=-130)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    frame_axes(ax, lo, hi)
     ax.legend(fontsize=8, loc="upper left")
     fig.suptitle(f"Baselines and EM-SAC on held-out episode {episode}")
     path = _save(fig, out / "fig15_baseline_paths.png")

@@ -16,7 +16,8 @@ from textile_mjx.report import evals
 from textile_mjx.report.figures import VARIANTS, FigureOut, Groups, _note, _save, source_line
 from textile_mjx.report.tables import display
 
-__all__ = ["PATH_EXPERIMENTS", "Box", "fig13_paths", "fig14_joint_angles", "scene_boxes"]
+__all__ = ["PATH_EXPERIMENTS", "Box", "fig13_paths", "fig14_joint_angles", "frame_axes",
+           "scene_boxes"]
 
 #: Figures 13 and 14 compare these, in the paper's order.
 PATH_EXPERIMENTS = ("em_sac", "sac", "ddpg", "em_ddpg")
@@ -70,6 +71,18 @@ def _draw_spool(ax, bottom: np.ndarray, radius: float = 0.11, height: float = 0.
                     bottom[2] + Z, color="gold", alpha=0.35, lw=0)
 
 
+def frame_axes(ax, lo: np.ndarray, hi: np.ndarray) -> None:
+    """The 3-D path figures' axes: the box ``lo``..``hi`` [m] to scale, one viewpoint."""
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
+    ax.view_init(elev=28, azim=-130)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+
+
 def fig13_paths(groups: Groups, out: Path, cell=None) -> FigureOut | None:
     """Figure 13: 3-D TCP paths of EM-SAC, SAC, DDPG and EM-DDPG among the obstacles."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -116,14 +129,7 @@ def fig13_paths(groups: Groups, out: Path, cell=None) -> FigureOut | None:
             ax.text2D(0.02, 0.02, f"seed {p.seed_index}, episode {p.episode_index}: "
                       f"{outcome}, {len(tcp) - 1} steps", transform=ax.transAxes, fontsize=8)
             ax.legend(fontsize=7, loc="upper left")
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_zlim(lo[2], hi[2])
-        ax.set_box_aspect(hi - lo)
-        ax.view_init(elev=28, azim=-130)
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_zlabel("z [m]")
+        frame_axes(ax, lo, hi)
     fig.suptitle("Final paths among the obstacles (cf. paper Fig. 13)")
     path = _save(fig, out / "fig13_paths.png")
     caption = _path_caption(groups, picks, "TCP path of one held-out episode per algorithm "
