@@ -159,9 +159,11 @@ def fig15_baseline_paths(data: dict, groups: dict, out: Path, cell=None,
         ax.scatter(*target, color="k", marker="x", s=60, label="B (target)")
     frame_axes(ax, lo, hi)
     ax.legend(fontsize=8, loc="upper left")
-    fig.suptitle(f"Baselines and EM-SAC on held-out episode {episode}")
+    with_policy = any(label.startswith("EM-SAC") for label in paths)
+    fig.suptitle(f"Baselines{' and EM-SAC' if with_policy else ''} on held-out episode {episode}")
     path = _save(fig, out / "fig15_baseline_paths.png")
     caption = (f"TCP paths of held-out episode {episode} (the same start and B for every method) "
-               "among the cell's boxes; a dot marks where each path ends. The straight line "
-               "stops where it first touches an obstacle.")
+               "among the cell's boxes; a dot marks where each path ends. A path that collides "
+               "stops where the arm (any link or the gripper, not only the TCP) first touches "
+               "an obstacle.")
     return FigureOut(path, caption)
