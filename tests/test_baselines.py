@@ -30,7 +30,7 @@ def straight_ro(env, targets):
 @pytest.fixture(scope="module")
 def via_ro(env, targets):
     key = jax.random.PRNGKey(common.EVAL_SEED + 1)
-    tcp0 = straight.start_tcps(env, targets, key)
+    tcp0 = np.asarray(straight.start_states(env, targets, key).info["tcp"])
     plans = straight.via_point_plans(tcp0, np.asarray(targets), (0.15,), env.cfg.episode_length,
                                      env.cfg.max_step)[:, 0]
     return evaluate.rollout_actions(env, plans, targets)

@@ -30,6 +30,7 @@ IK plus the planning. ``compile_seconds`` is reported separately.
 from __future__ import annotations
 
 import datetime
+import platform
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -40,7 +41,12 @@ import numpy as np
 
 from textile_mjx import clearance, costs
 from textile_mjx.agents import common
-from textile_mjx.baselines.straight import BaselineInputError, straight_line_policy, via_point_plans
+from textile_mjx.baselines.straight import (
+    BaselineInputError,
+    start_states,
+    straight_line_policy,
+    via_point_plans,
+)
 from textile_mjx.baselines.trajopt import TrajOptConfig
 
 __all__ = ["PLANNERS", "SCHEMA_VERSION", "compare", "joint_path_rollouts", "time_policies",
@@ -130,17 +136,11 @@ def _plan_straight(env, targets, key, **_):
     return _to_rollouts(raw, targets), run, comp, {}
 
 
-def _start_states(env, targets, key):
-    k_reset, _ = jax.random.split(key)
-    return jax.jit(jax.vmap(env.reset_at))(common.episode_keys(k_reset, len(targets)), targets)
-
-
-def _plan_via_point(env, targets, key, via_height: float = 0.15, horizon: int | None = None,
-                    **_):
+def _plan_via_point(env, targets, key, via_height: float = 0.15, **_):
     from textile_mjx.evaluate.rollouts import _actions_fn, _to_rollouts
 
-    horizon = horizon or env.cfg.episode_length
-    tcp0 = np.asarray(_start_states(env, targets, key).info["tcp"])  # the query, not planning
+    horizon = env.cfg.episode_length
+    tcp0 = np.asarray(start_states(env, targets, key).info["tcp"])  # the query, not planning
     t0 = time.perf_counter()
     plans = via_point_plans(tcp0, np.asarray(targets), (via_height,), horizon,
                             env.cfg.max_step)[:, 0].astype(np.float32)
@@ -170,7 +170,7 @@ def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, **_):
 
     cell = env.cell
     data = mujoco.MjData(cell.model)
-    q0 = np.asarray(_start_states(env, targets, key).info["qpos"], float)
+    q0 = np.asarray(start_states(env, targets, key).info["qpos"], float)
     paths, solved, seconds, status = [], [], [], []
     for i, (q_start, b) in enumerate(zip(q0, np.asarray(targets, float), strict=True)):
         spool = rrt.spool_position(cell, b)
@@ -190,6 +190,19 @@ def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, **_):
     ro = joint_path_rollouts(env, paths, targets, solved)
     return ro, float(np.sum(seconds)), 0.0, {"time_limit": rrt_time_limit, "status": status,
                                              "seconds": seconds}
+
+
+def _score(env, ro, native_check: bool) -> dict:
+    """The evaluator's per-episode metrics, their means and native replay of ``ro``."""
+    from textile_mjx.evaluate.base import DEFAULT_RESOLUTION
+    from textile_mjx.evaluate.metrics import MetricParams, seed_metrics
+    from textile_mjx.evaluate.runner import _native_summary, _NativeCheck, _seed_episodes
+
+    tol = float(env.clearance_model.spool_ring_error) + 1e-4
+    check = _NativeCheck(env, DEFAULT_RESOLUTION, tol) if native_check else None
+    eps = _seed_episodes(env, MetricParams.from_env(env), ro, 0, check)
+    return {"metrics": seed_metrics(eps), "episodes": eps,
+            "native": _native_summary(check, DEFAULT_RESOLUTION, tol)}
 
 
 _PLANNER_FNS = {"straight_line": _plan_straight, "via_point": _plan_via_point,
@@ -219,10 +232,7 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
         "native": the native block, "seconds_per_query", "compile_seconds", "settings"}}}``.
     """
     from textile_mjx import envs
-    from textile_mjx.evaluate.base import DEFAULT_RESOLUTION
-    from textile_mjx.evaluate.metrics import MetricParams, seed_metrics
     from textile_mjx.evaluate.rollouts import _default_key
-    from textile_mjx.evaluate.runner import _native_summary, _NativeCheck, _seed_episodes
 
     unknown = [p for p in planners if p not in _PLANNER_FNS]
     if unknown or not planners:
@@ -232,25 +242,17 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     env = envs.make(env_name)
     targets = common.held_out_targets(env, int(episodes))
     key = _default_key() if key is None else key
-    params = MetricParams.from_env(env)
-    tol = float(env.clearance_model.spool_ring_error) + 1e-4
     log = log or (lambda _msg: None)
     out = {}
     for name in planners:
         ro, seconds, compile_s, extra = _PLANNER_FNS[name](
             env, targets, key, via_height=via_height, trajopt_cfg=trajopt_cfg,
             rrt_time_limit=rrt_time_limit)
-        check = _NativeCheck(env, DEFAULT_RESOLUTION, tol) if native_check else None
-        eps = _seed_episodes(env, params, ro, 0, check)
-        metrics = seed_metrics(eps)
-        out[name] = {"metrics": metrics, "episodes": eps,
-                     "native": _native_summary(check, DEFAULT_RESOLUTION, tol),
-                     "seconds_per_query": seconds / len(targets),
+        out[name] = {**_score(env, ro, native_check), "seconds_per_query": seconds / len(targets),
                      "compile_seconds": compile_s, "settings": extra}
-        log(f"{name}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}, "
+        m = out[name]["metrics"]
+        log(f"{name}: success {m['success']:.2f}, collision {m['collision']:.2f}, "
             f"{1e3 * seconds / len(targets):.1f} ms per query")
-    import platform
-
     return {"schema": SCHEMA_VERSION, "env": env_name, "episodes": int(episodes),
             "eval_seed": common.EVAL_SEED,
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

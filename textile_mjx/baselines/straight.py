@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BaselineInputError", "delta_of", "start_tcps", "straight_line_policy", "via_point_plan",
-           "via_point_plans"]
+__all__ = ["BaselineInputError", "delta_of", "start_states", "straight_line_policy",
+           "via_point_plan", "via_point_plans"]
 
 
 class BaselineInputError(ValueError):
@@ -81,12 +81,11 @@ def via_point_plans(start_tcp, targets, heights, horizon: int, max_step: float) 
                      for s, b in zip(start_tcp, targets, strict=True)])
 
 
-def start_tcps(env, targets, key) -> np.ndarray:
-    """The start TCPs ``(N, 3)`` [m] of the held-out episodes of ``targets`` under ``key``
-    (the starts :func:`textile_mjx.evaluate.rollout` uses)."""
+def start_states(env, targets, key):
+    """The start states (a batched ``State``) of the held-out episodes of ``targets`` (N, 3)
+    under ``key``: the starts :func:`textile_mjx.evaluate.rollout` uses."""
     from textile_mjx.agents import common
 
     k_reset, _ = jax.random.split(key)
     keys = common.episode_keys(k_reset, len(targets))
-    states = jax.jit(jax.vmap(env.reset_at))(keys, jnp.asarray(targets, jnp.float32))
-    return np.asarray(states.info["tcp"])
+    return jax.jit(jax.vmap(env.reset_at))(keys, jnp.asarray(targets, jnp.float32))

@@ -35,8 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from textile_mjx.agents import common
-from textile_mjx.baselines.straight import BaselineInputError, via_point_plans
+from textile_mjx.baselines.straight import BaselineInputError, start_states, via_point_plans
 
 __all__ = ["TrajOptConfig", "TrajOptResult", "optimise"]
 
@@ -115,23 +114,24 @@ def _solver(env, cfg: TrajOptConfig):
     def rank(j, ok):  # a feasible plan beats every infeasible one, then lower J
         return jnp.where(ok, j, j + 1e9)
 
+    def keep(best, u, j, ok):  # (best_u, best_j, best_ok) after scoring iterate u
+        better = rank(j, ok) < rank(best[1], best[2])
+        return (jnp.where(better[:, None, None], u, best[0]), jnp.where(better, j, best[1]),
+                jnp.where(better, ok, best[2]))
+
     def solve(u0, states):
         def it(carry, _):
-            u, opt_state, best_u, best = carry
-            g, (j, ok) = grad(u, states)
-            better = rank(j, ok) < best  # the iterate u, scored in this pass, is kept if best
-            best_u = jnp.where(better[:, None, None], u, best_u)
-            best = jnp.where(better, rank(j, ok), best)
+            u, opt_state, best = carry
+            g, (j, ok) = grad(u, states)  # scores the iterate u in the same pass
             upd, opt_state = opt.update(g, opt_state, u)
-            return (optax.apply_updates(u, upd), opt_state, best_u, best), j
+            return (optax.apply_updates(u, upd), opt_state, keep(best, u, j, ok)), j
 
-        inf = jnp.full(u0.shape[0], jnp.inf)
-        (u, _, best_u, best), hist = jax.lax.scan(it, (u0, opt.init(u0), u0, inf), None,
-                                                  length=cfg.iterations)
-        j, ok = per_problem(states, u)  # the last iterate, not yet scored
-        best_u = jnp.where((rank(j, ok) < best)[:, None, None], u, best_u)
-        j, ok = per_problem(states, best_u)
-        j0, _ = per_problem(states, u0)
+        n = u0.shape[0]
+        best0 = (u0, jnp.full(n, jnp.inf), jnp.zeros(n, bool))
+        (u, _, best), hist = jax.lax.scan(it, (u0, opt.init(u0), best0), None,
+                                          length=cfg.iterations)
+        best_u, j, ok = keep(best, u, *per_problem(states, u))  # the last iterate
+        j0 = hist[0] if cfg.iterations else j  # iteration 0 scores u0
         return best_u, j, ok, j0, hist
 
     return jax.jit(solve)
@@ -151,8 +151,7 @@ def optimise(env, targets, key: jax.Array | None = None,
     targets = _check_targets(targets)
     key = _default_key() if key is None else key
     n, s = targets.shape[0], len(cfg.heights)
-    k_reset, _ = jax.random.split(key)
-    states = jax.jit(jax.vmap(env.reset_at))(common.episode_keys(k_reset, n), targets)
+    states = start_states(env, targets, key)
     u0 = via_point_plans(np.asarray(states.info["tcp"]), np.asarray(targets), cfg.heights,
                          cfg.horizon, env.cfg.max_step).astype(np.float32)
     flat = jax.tree_util.tree_map(lambda x: jnp.repeat(x, s, axis=0), states)
