@@ -19,6 +19,8 @@ Example:
 
 from __future__ import annotations
 
+import functools
+
 import gymnasium as gym
 import jax
 import numpy as np
@@ -70,14 +72,35 @@ class TextileReachGym(gym.Env):
         self._key = jax.random.PRNGKey(0)
 
     def reset(self, *, seed: int | None = None, options=None):
+        """A new episode; ``options={"target": b}`` places B at ``b`` (3,) [m] (held-out
+        evaluation: :meth:`~textile_mjx.envs.reach.ReachEnv.reset_at`) instead of sampling it."""
         super().reset(seed=seed)
         if seed is not None:
             self._key = jax.random.PRNGKey(seed)
         self._key, key = jax.random.split(self._key)
-        self._state = self._reset(key)
+        options = dict(options or {})
+        target = options.pop("target", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['target']")
+        if target is None:
+            self._state = self._reset(key)
+        else:
+            target = np.asarray(target, np.float32)
+            if target.shape != (3,) or not np.all(np.isfinite(target)):
+                raise ValueError(f"options['target'] must be a finite (3,) point, got {target}")
+            self._state = self._reset_at(key, target)
         return np.asarray(self._state.obs, np.float32), self._info()
 
+    @functools.cached_property
+    def _reset_at(self):
+        return jax.jit(self.env.reset_at)
+
     def step(self, action):
+        self._state = self._step(self._state, self._checked(action))
+        return self._outcome()
+
+    def _checked(self, action) -> np.ndarray:
+        """``action`` as float32 (3,), after the checks of the Gymnasium boundary."""
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, np.float32)
@@ -86,7 +109,10 @@ class TextileReachGym(gym.Env):
                 f"action must have shape {self.action_space.shape}, got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise NonFiniteActionError(f"action has non-finite entries: {action}")
-        self._state = self._step(self._state, action)
+        return action
+
+    def _outcome(self):
+        """``(obs, reward, terminated, truncated, info)`` of the current state."""
         m = self._state.metrics
         terminated = bool(m["success"] or m["collision"] or m["at_limit"])
         truncated = bool(self._state.done) and not terminated

@@ -253,6 +253,32 @@ class ReachEnv(Env):
         new.metrics["tracking_error"] = jnp.max(jnp.abs(q_set - q))
         return new
 
+    def step_from(self, state: State, q: jax.Array, tcp: jax.Array, tcp_rot: jax.Array,
+                  per_obstacle: jax.Array) -> State:
+        """The rest of a kinematic-mode step, from geometry computed elsewhere.
+
+        For a step whose IK and geometry come from another backend (the native MuJoCo + mink
+        step of :mod:`textile_mjx.envs.native_gym`): ``q`` (6,) the arm's new joint angles
+        [rad], ``tcp`` (3,) [m] and ``tcp_rot`` (3, 3) the TCP site's pose there, and
+        ``per_obstacle`` (n_obstacles,) [m] the clearance to each obstacle of the clearance
+        model (its ``obstacle_names`` order). Flags, costs, reward, observation and
+        termination are those of :meth:`step`.
+        """
+        if self._physics is not None:
+            raise ValueError("step_from is a kinematic-mode step (this env is in physics mode)")
+        n_obstacles = self.clearance_model.n_obstacles
+        if jnp.shape(q) != (6,) or jnp.shape(tcp) != (3,) or jnp.shape(tcp_rot) != (3, 3) or (
+                jnp.shape(per_obstacle) != (n_obstacles,)):
+            raise ValueError(
+                f"need q (6,), tcp (3,), tcp_rot (3, 3), per_obstacle ({n_obstacles},); got "
+                f"{jnp.shape(q)}, {jnp.shape(tcp)}, {jnp.shape(tcp_rot)}, "
+                f"{jnp.shape(per_obstacle)}")
+        k = jnp.argmin(per_obstacle)
+        clear = clearance.Clearance(per_obstacle[k], per_obstacle, jnp.asarray(-1), k)
+        frame = self._frame_of(tcp, tcp_rot, clear, state.info["target"])
+        pipeline = ArmState(q, state.pipeline_state.mocap_pos)
+        return self._transition(state, pipeline, q, frame, jnp.zeros((), bool))
+
     # ------------------------------------------------------------------ pieces of a step
     def _target(self, pos: jax.Array):
         yaw = jnp.arctan2(pos[1], pos[0]) - self._yaw0
@@ -260,10 +286,12 @@ class ReachEnv(Env):
 
     def _frame(self, q, spool, b) -> _Frame:
         xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
-        cm = self.clearance_model
-        clear = clearance.clearance(cm, xpos, xmat, spool)
+        return self._frame_of(tcp, tcp_rot, clearance.clearance(self.clearance_model, xpos, xmat,
+                                                                 spool), b)
+
+    def _frame_of(self, tcp, tcp_rot, clear: clearance.Clearance, b) -> _Frame:
         inserting = jnp.linalg.norm(tcp[:2] - b[:2]) < self.cfg.insertion_radius
-        others = jnp.min(clear.per_obstacle.at[cm.spool_obstacle].set(jnp.inf))
+        others = jnp.min(clear.per_obstacle.at[self.clearance_model.spool_obstacle].set(jnp.inf))
         return _Frame(tcp, tool_tilt(tcp_rot), clear, jnp.where(inserting, others, clear.d_min))
 
     def _flags(self, q, frame: _Frame, b):

@@ -1,0 +1,96 @@
+"""The native (mink IK + MuJoCo geometry) Gymnasium adapter against the JAX one, step by step."""
+
+import functools
+
+import numpy as np
+import pytest
+
+from textile_mjx import envs
+from textile_mjx.envs.gym_adapter import TextileReachGym
+from textile_mjx.envs.native_gym import NativeReachGym
+
+
+@functools.cache
+def _pair(name="reach_em"):
+    """The JAX and the native adapter of one env object (one compile of reset/step)."""
+    env = envs.make(name)
+    return TextileReachGym(env=env), NativeReachGym(env=env)
+
+
+def _follow(gym_env, waypoints, seed, target):
+    """Drive ``gym_env`` along ``waypoints`` (k, 3) from its obs; every step's record."""
+    obs, _ = gym_env.reset(seed=seed, options={"target": target})
+    tcp0 = obs[:3]
+    waypoints = np.vstack([tcp0, waypoints])
+    records, i = [], 0
+    for _ in range(gym_env.env.cfg.episode_length):
+        tcp = obs[:3]
+        while i < len(waypoints) - 1 and np.linalg.norm(waypoints[i] - tcp) < 2e-3:
+            i += 1
+        action = np.clip((waypoints[i] - tcp) / gym_env.env.cfg.max_step, -1, 1)
+        obs, r, terminated, truncated, info = gym_env.step(action.astype(np.float32))
+        st = gym_env._state
+        records.append({"q": np.asarray(st.info["qpos"]), "tcp": obs[:3], "reward": r,
+                        "terminated": terminated, "truncated": truncated, **info})
+        if terminated or truncated:
+            break
+    return records
+
+
+def _b(cell):
+    return np.asarray(cell.task.region_1.lo) * 0.5 + np.asarray(cell.task.region_1.hi) * 0.5
+
+
+@pytest.mark.parametrize("route", ["paper", "straight"])
+def test_native_steps_follow_the_jax_steps(route):
+    """The same actions from the same start: mink's IK lands within 1e-4 rad of the JAX QP IK
+    at every step, and reward, flags and clearance agree (the spool ring vs annulus: 5 mm)."""
+    jax_gym, nat_gym = _pair()
+    cell = jax_gym.env.cell
+    b, a = _b(cell), np.asarray(cell.task.A)
+    if route == "paper":  # issue 2's hand-made route: out, across, over B, down
+        waypoints = np.array([[1.10, a[1], a[2]], [1.10, b[1], a[2]], [b[0], b[1], a[2]], b])
+    else:
+        waypoints = b[None]
+    ref = _follow(jax_gym, waypoints, 7, b)
+    got = _follow(nat_gym, waypoints, 7, b)
+    assert len(got) == len(ref)
+    for r, g in zip(ref, got, strict=True):
+        np.testing.assert_allclose(g["q"], r["q"], atol=1e-4)
+        for flag in ("success", "collision", "at_limit", "terminated", "truncated"):
+            assert g[flag] == r[flag], flag
+        assert abs(g["d_min"] - r["d_min"]) <= 5e-3
+        assert abs(g["reward"] - r["reward"]) <= 1e-3 * max(1.0, abs(r["reward"]))
+    end = ref[-1]
+    if route == "paper":
+        assert end["success"] == 1.0 and end["collision"] == 0.0
+    else:
+        assert end["collision"] == 1.0
+
+
+def test_native_adapter_passes_env_checker_and_rejects_bad_input():
+    from gymnasium.utils.env_checker import check_env
+
+    from textile_mjx.envs.gym_adapter import NonFiniteActionError
+
+    _, g = _pair()
+    check_env(g, skip_render_check=True)
+    g.reset(seed=0)
+    with pytest.raises(NonFiniteActionError):
+        g.step(np.array([np.nan, 0, 0], np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        g.step(np.zeros(4, np.float32))
+    with pytest.raises(ValueError, match="unknown reset options"):
+        g.reset(options={"spool": [1.0, 0.0, 0.5]})
+    with pytest.raises(ValueError, match="finite"):
+        g.reset(options={"target": [np.nan, 0.0, 0.5]})
+    b = _b(g.env.cell)
+    obs, _ = g.reset(seed=1, options={"target": b})
+    np.testing.assert_allclose(np.asarray(g._state.info["target"]), b, atol=1e-6)
+
+
+def test_step_from_checks_its_geometry():
+    env = _pair()[0].env
+    state = env.jit_reset(np.zeros(2, np.uint32))
+    with pytest.raises(ValueError, match="per_obstacle"):
+        env.step_from(state, np.zeros(6), np.zeros(3), np.eye(3), np.zeros(2))
