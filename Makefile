@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report baselines test test-slow lint bench wheels view picture clean
+.PHONY: setup train eval report baselines test test-slow lint bench peer wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -49,6 +49,12 @@ lint: setup
 
 bench: setup  ## benchmarks -> BENCHMARKS.md
 	$(PY) -m textile_mjx.bench
+
+# torch's CPU build: PEER_TORCH='torch==2.13.0+cpu' with PyTorch's CPU index in pip's config
+PEER_TORCH ?= torch>=2.3
+peer: setup  ## stable-baselines3 SAC on the native (mink + MuJoCo) env to 90% held-out success -> BENCHMARKS.md: make peer [ARGS="--exp sac --backend native ..."]
+	@$(PY) -c 'import torch, stable_baselines3' 2>/dev/null || $(PY) -m pip install -q '$(PEER_TORCH)' stable-baselines3==2.9.2
+	$(PY) -m textile_mjx.bench.peer $(ARGS)
 
 # an offline GPU machine that has jax with CUDA but no package index: our other dependencies as
 # wheels for its Python (see BENCHMARKS.md, "On the GPU machine", for the commands run there)

@@ -94,3 +94,32 @@ def test_step_from_checks_its_geometry():
     state = env.jit_reset(np.zeros(2, np.uint32))
     with pytest.raises(ValueError, match="per_obstacle"):
         env.step_from(state, np.zeros(6), np.zeros(3), np.eye(3), np.zeros(2))
+
+
+class _Scripted:
+    """A stand-in for an SB3 model: ``predict(obs)`` -> (action, None)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def predict(self, obs, deterministic=True):
+        return self.fn(obs).astype(np.float32), None
+
+
+def test_peer_evaluation_scores_scripted_policies():
+    """bench.peer's held-out evaluation: straight at B collides, standing still times out."""
+    from textile_mjx.agents import common
+    from textile_mjx.bench import peer
+
+    _, g = _pair()
+    targets = np.asarray(common.held_out_targets(g.env, 2))
+    delta = slice(9, 12)  # EM obs: TCP, theta, delta, Done, goal direction
+    straight = peer.evaluate_policy(_Scripted(lambda o: o[delta] / g.env.cfg.max_step), g, targets)
+    assert straight["collision"] == 1.0 and straight["success"] == 0.0
+    still = peer.evaluate_policy(_Scripted(lambda o: np.zeros(3)), g, targets)
+    assert still == {"success": 0.0, "collision": 0.0, "length": g.env.cfg.episode_length}
+    rec = {"exp": "em_sac", "backend": "native", "threshold": 0.9, "episodes": 2, "seed": 0,
+           "torch_threads": 2, "steps_per_s": 51.2, "reached": None,
+           "history": [{"env_steps": 5000, "wall_s": 97.6, **still}]}
+    row = peer.peer_row(rec)
+    assert row[1] == "51" and row[2] == "- (not by 5,000)" and row[4] == "0.00 (5k)"
