@@ -83,6 +83,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from textile_mjx import native
+from textile_mjx._checks import positive_number
 from textile_mjx.envs.config import ReachConfig
 from textile_mjx.evaluate.base import DEFAULT_RESOLUTION
 from textile_mjx.scene import Scene
@@ -171,13 +172,7 @@ def _vector(name: str, value, size: int) -> np.ndarray:
 
 
 def _positive(name: str, value) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as err:
-        raise PlanningInputError(f"{name} must be a number > 0, got {value!r}") from err
-    if not (math.isfinite(x) and x > 0):
-        raise PlanningInputError(f"{name} must be finite and > 0, got {value!r}")
-    return x
+    return positive_number(name, value, PlanningInputError)
 
 
 def _joint_steps(name: str, value) -> np.ndarray:

@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 
 import mujoco
 import numpy as np
 
+from textile_mjx._checks import positive_number
 from textile_mjx.render.gl import (
     RenderInputError,
     _path_model,
@@ -48,13 +48,7 @@ def _check_path(q) -> np.ndarray:
 
 
 def _positive(name: str, value) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError) as err:
-        raise RenderInputError(f"{name} must be a number > 0, got {value!r}") from err
-    if not (math.isfinite(value) and value > 0):
-        raise RenderInputError(f"{name} must be a finite number > 0, got {value!r}")
-    return value
+    return positive_number(name, value, RenderInputError)
 
 
 def _check_size(size, cell: Scene | None = None, even: bool = False) -> tuple[int, int]:
