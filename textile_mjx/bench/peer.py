@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["HEADER", "evaluate_policy", "main", "train_peer"]
+__all__ = ["HEADER", "env_rate", "evaluate_policy", "main", "peer_row", "train_peer"]
 
 HEADER = ["peer", "env steps/s (training)", "env steps to threshold", "wall s to threshold",
           "held-out success per evaluation (env steps)", "final held-out success",
@@ -42,6 +42,24 @@ def _gym(exp, backend: str):
     if cls is None:
         raise ValueError(f"unknown backend {backend!r}; valid: native, jax")
     return cls(env=exp.make_env())
+
+
+def env_rate(exp_name: str = "sac", backend: str = "native", steps: int = 2_000,
+             seed: int = 0) -> float:
+    """Env steps/s of one Gymnasium env of ``backend`` under uniform random actions (resets
+    included, compile excluded)."""
+    from textile_mjx import experiments
+
+    g = _gym(experiments.load(exp_name), backend)
+    rng = np.random.default_rng(seed)
+    g.reset(seed=seed)
+    g.step(np.zeros(3, np.float32))  # compile
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = g.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        if terminated or truncated:
+            g.reset()
+    return steps / (time.perf_counter() - t0)
 
 
 def evaluate_policy(model, gym_env, targets: np.ndarray, seed: int = 0) -> dict[str, float]:
