@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report baselines test test-slow lint bench peer wheels view picture clean
+.PHONY: setup train eval report baselines robustness test test-slow lint bench peer wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -29,6 +29,10 @@ report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPIS
 
 baselines: setup  ## straight-line IK, trajectory optimisation, RRT-Connect on the held-out spools -> runs/baselines.json: make baselines [EPISODES=100] [RUNS=runs] [POLICIES="runs/em_sac/<id> ..."] [ARGS=...]
 	$(PY) -m textile_mjx baselines --out $(or $(RUNS),runs)/baselines.json $(if $(EPISODES),--episodes $(EPISODES)) $(if $(POLICIES),--policies $(POLICIES)) $(ARGS)
+
+robustness: setup  ## trained policies under noise, moved obstacles, new spools -> runs/robustness.json: make robustness POLICIES="runs/sac/<id> ..." [RUNS=runs] [EPISODES=50] [ARGS=...]
+	@test -n "$(POLICIES)" || { echo 'usage: make robustness POLICIES="runs/<exp>/<run-id> ..." [EPISODES=n] [RUNS=runs] [ARGS=...]' >&2; exit 1; }
+	$(PY) -m textile_mjx robustness $(POLICIES) --out $(or $(RUNS),runs)/robustness.json $(if $(EPISODES),--episodes $(EPISODES)) $(ARGS)
 
 .PHONY: render
 render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]

@@ -423,6 +423,47 @@ def _synthetic_baselines(rng, episodes: int = 4) -> dict:
                                     "compile_seconds": 1.0}}}
 
 
+def _synthetic_robustness() -> dict:
+    """A ``robustness.json`` in :func:`textile_mjx.evaluate.robustness.sweep_runs`' schema:
+    EM-SAC with two seeds (pooled per level), SAC with one."""
+    def rec(name, level, n, success, collision, d):
+        return {"perturbation": name, "level": level, "episodes": n, "success": success,
+                "success_ci95": [0, 1], "collision": collision, "collision_ci95": [0, 1],
+                "timeout": 1 - success - collision, "min_clearance_mean": d,
+                "min_clearance_min": d - 0.01}
+
+    def records(s):
+        return [rec("observation", 0.0, 10, 1.0, 0.0, 0.07), rec("observation", 0.01, 10, s, 0.1,
+                                                                  0.06),
+                rec("obstacles", 0.05, 20, s, 0.2, 0.03)]
+
+    return {"schema": 1, "episodes": 10, "draws": 2, "seed": 0, "levels": {},
+            "displaced": ["beam_*"], "policies": [
+                {"run": "runs/em_sac/r1", "experiment": "em_sac", "seed_index": 0,
+                 "records": records(0.8)},
+                {"run": "runs/em_sac/r1", "experiment": "em_sac", "seed_index": 1,
+                 "records": records(0.6)},
+                {"run": "runs/sac/r1", "experiment": "sac", "seed_index": 0,
+                 "records": records(0.5)}]}
+
+
+def test_robustness_section_pools_seeds_and_rejects_bad_files(tmp_path):
+    from textile_mjx.report import robustness
+    from textile_mjx.report.runs import RunFormatError
+
+    md = robustness.robustness_markdown(_synthetic_robustness())
+    # EM-SAC at 10 mm: (8 + 6) / 20 = 0.70, Wilson 95% [0.48, 0.85]; SAC: 5 / 10
+    assert "| EM-SAC | 10 | 0.70 [0.48, 0.85] | 0.10 | 0.060 (0.050) |" in md
+    assert "| SAC | 10 | 0.50 [0.24, 0.76] | 0.10 | 0.060 (0.050) |" in md
+    assert "| EM-SAC | 50 | 0.70 [0.55, 0.82] | 0.20 | 0.030 (0.020) |" in md
+    fig = robustness.fig16_robustness(_synthetic_robustness(), tmp_path)
+    assert fig.path.stat().st_size > 0 and "Figure 16" in fig.caption
+    assert robustness.load(tmp_path / "none.json") is None
+    (tmp_path / "bad.json").write_text('{"schema": 2, "policies": []}')
+    with pytest.raises(RunFormatError, match="schema"):
+        robustness.load(tmp_path / "bad.json")
+
+
 def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp_path):
     rng = np.random.default_rng(1)
     for name in ("sac", "ea_sac", "em_sac", "ddpg", "em_ddpg"):
@@ -442,10 +483,12 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     assert not (out / "baselines.md").exists()
     assert "*No baselines.json in the runs directory" in (out / "index.md").read_text()
     (tmp_path / "runs" / "baselines.json").write_text(json.dumps(_synthetic_baselines(rng)))
+    (tmp_path / "runs" / "robustness.json").write_text(json.dumps(_synthetic_robustness()))
     assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(out)]) == 0
     for f in ("fig10_training_curves.png", "fig11_stability.png", "fig12_radar.png",
               "fig13_paths.png", "fig14_joint_angles.png", "metrics.md", "metrics.csv",
-              "claims.md", "index.md", "baselines.md", "fig15_baseline_paths.png"):
+              "claims.md", "index.md", "baselines.md", "fig15_baseline_paths.png",
+              "robustness.md", "fig16_robustness.png"):
         assert (out / f).stat().st_size > 0, f
     base = (out / "baselines.md").read_text()
     # 3 of 4 successes: Wilson 95% interval [0.30, 0.95]; 12.5 ms per query
@@ -457,6 +500,7 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     assert "![Figure 15 (beyond the paper): baselines against EM-SAC](fig15_baseline_paths.png)" \
         in page
     assert "![Figure 13: final paths among the obstacles](fig13_paths.png)" in page
+    assert "(fig16_robustness.png)" in page and "| EM-SAC | 10 | 0.70 [0.48, 0.85] |" in page
     assert "| PPO | **missing** (no runs) |" in page
     assert "| EM-SAC | evaluated | r1 | 3 | 4,000 | 3 |" in page
     assert "EM-SAC: 3 seed(s), 4,000 env steps/seed (runs em_sac/r1)" in page

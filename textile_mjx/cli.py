@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from pathlib import Path
 
 from textile_mjx.experiments import EXPERIMENTS
 
@@ -132,6 +133,27 @@ def _baselines(args: argparse.Namespace) -> int:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
     print(f"wrote {args.out}")
+    return 0
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    import json
+
+    from textile_mjx import evaluate
+    from textile_mjx.evaluate import robustness
+
+    try:
+        if args.episodes < 1 or args.draws < 1:
+            raise evaluate.EvaluationInputError("--episodes and --draws must be >= 1")
+        result = robustness.sweep_runs(args.run_dirs, args.episodes, draws=args.draws,
+                                       seed_indices=args.seed_index)
+    except (evaluate.EvaluationError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(f"wrote {out}")
     return 0
 
 
@@ -249,6 +271,16 @@ def _parser() -> argparse.ArgumentParser:
                     help="trained runs whose policies are timed the same way")
     bl.add_argument("--out", default="runs/baselines.json", help="the JSON file to write")
     bl.set_defaults(func=_baselines)
+
+    rob = sub.add_parser("robustness", help="trained policies under sensing and actuation "
+                         "noise, moved obstacles and spools outside Region 1")
+    rob.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="runs/<exp>/<run-id>")
+    rob.add_argument("--episodes", type=int, default=50, help="held-out spools per level")
+    rob.add_argument("--draws", type=int, default=4, help="moved-obstacle layouts per level")
+    rob.add_argument("--seed-index", type=int, nargs="+", default=[0],
+                     help="which of each run's seeds (policies) to test")
+    rob.add_argument("--out", default="runs/robustness.json", help="the JSON file to write")
+    rob.set_defaults(func=_robustness)
 
     ren = sub.add_parser("render", help="MP4 and PNG filmstrip of a trained policy's path")
     ren.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")

@@ -128,7 +128,9 @@ Modules: :mod:`~textile_mjx.evaluate.base` (constants, metric names, errors),
 (:func:`path_metrics`, :func:`rollout_metrics`, :func:`seed_metrics`, :func:`aggregate`),
 :mod:`~textile_mjx.evaluate.replay` (:func:`native_replay`, :func:`native_clearance`) and
 :mod:`~textile_mjx.evaluate.runner` (:func:`evaluate_run`, :func:`summary`); every name is
-importable from ``textile_mjx.evaluate`` itself.
+importable from ``textile_mjx.evaluate`` itself. :mod:`~textile_mjx.evaluate.robustness` (imported
+on its own) rolls a policy out under sensing and actuation noise, moved obstacles and spools
+outside Region 1 (``python -m textile_mjx robustness``).
 
 Example (a run trained by ``make train``)::
 
@@ -162,6 +164,7 @@ from textile_mjx.evaluate.metrics import (
     path_metrics,
     rollout_metrics,
     seed_metrics,
+    wilson,
 )
 from textile_mjx.evaluate.replay import NativeReplay, native_clearance, native_replay
 from textile_mjx.evaluate.replay import _native_episode as _native_episode
@@ -199,5 +202,6 @@ __all__ = [
     "rollout_metrics",
     "seed_metrics",
     "summary",
+    "wilson",
 ]
 

@@ -182,6 +182,21 @@ def rollout_metrics(ro: Rollouts, params: MetricParams,
     return out
 
 
+def wilson(successes: float, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score 95% interval of a binomial rate ``successes / n`` (nan, nan for n = 0).
+
+    >>> [round(x, 3) for x in wilson(9, 10)]
+    [0.596, 0.982]
+    """
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
 def confidence_interval(values: Sequence[float], level: float = 0.95) -> float | None:
     """Half-width of the t-distribution confidence interval of the mean of ``values``.
 

@@ -44,9 +44,10 @@ import numpy as np
 from textile_mjx.agents import common
 from textile_mjx.envs.reach import observation
 from textile_mjx.evaluate.base import CLEARANCE_EXCLUDE, EvaluationInputError
+from textile_mjx.evaluate.metrics import wilson
 
 __all__ = ["DEFAULT_LEVELS", "DISPLACED", "PERTURBATIONS", "displaced_boxes", "displaced_model",
-           "noisy_policy", "outside_targets", "perturbed_rollout", "sweep", "wilson"]
+           "noisy_policy", "outside_targets", "perturbed_rollout", "sweep"]
 
 #: obstacles that ``obstacles`` moves (fnmatch patterns on the clearance model's names)
 DISPLACED = ("beam_*", "obstacle_*")
@@ -58,21 +59,6 @@ DEFAULT_LEVELS: dict[str, tuple[float, ...]] = {
     "spool_region": (0.0, 0.05, 0.10, 0.15),
 }
 SPOOL_CLEARANCE = 0.005  # [m] a new spool position's ring must clear every obstacle by this
-
-
-def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a rate ``successes / n``.
-
-    >>> [round(x, 3) for x in wilson(9, 10)]
-    [0.596, 0.982]
-    """
-    if n <= 0:
-        return (float("nan"), float("nan"))
-    p = successes / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (float(max(0.0, centre - half)), float(min(1.0, centre + half)))
 
 
 def _obs_parts(env, obs):
@@ -286,3 +272,30 @@ def _record(name: str, level: float, out: dict) -> dict:
             "success": s / n, "success_ci95": wilson(s, n),
             "collision": c / n, "collision_ci95": wilson(c, n), "timeout": t / n,
             "min_clearance_mean": float(np.mean(d)), "min_clearance_min": float(np.min(d))}
+
+
+SCHEMA = 1
+
+
+def sweep_runs(run_dirs: Sequence, episodes: int = 50, levels=None, draws: int = 4,
+               seed_indices: Sequence[int] = (0,), seed: int = 0, log=print) -> dict:
+    """:func:`sweep` for the saved policies (``seed_indices``) of each run in ``run_dirs``:
+    the contents of ``robustness.json`` (schema :data:`SCHEMA`)."""
+    import time
+
+    from textile_mjx.train import load_policy
+
+    out = {"schema": SCHEMA, "episodes": episodes, "draws": draws, "seed": seed,
+           "levels": {k: list(v) for k, v in dict(DEFAULT_LEVELS if levels is None
+                                                   else levels).items()},
+           "displaced": list(DISPLACED), "policies": []}
+    for run in run_dirs:
+        for i in seed_indices:
+            t0 = time.perf_counter()
+            policy = load_policy(run, seed_index=i)
+            records = sweep(policy, episodes, levels, draws, seed)
+            out["policies"].append({"run": str(run), "experiment": policy.experiment.name,
+                                    "seed_index": i, "records": records,
+                                    "seconds": round(time.perf_counter() - t0, 1)})
+            log(f"{run} seed {i}: {len(records)} settings in {time.perf_counter() - t0:.0f} s")
+    return out

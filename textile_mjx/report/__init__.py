@@ -12,11 +12,14 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
     baselines.md               straight-line IK, trajectory optimisation and RRT-Connect beside
                                the policies, and fig15_baseline_paths.png (when the runs
                                directory holds baselines.json: python -m textile_mjx baselines)
+    robustness.md              success and clearance under noise, moved obstacles and new
+                               spools, and fig16_robustness.png (with robustness.json:
+                               python -m textile_mjx robustness)
 
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
 :mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
-:mod:`.baselines`, :mod:`.page`.
+:mod:`.baselines`, :mod:`.robustness`, :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -52,7 +55,17 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import baselines, claims, evals, figures, page, paths, runs, tables
+    from textile_mjx.report import (
+        baselines,
+        claims,
+        evals,
+        figures,
+        page,
+        paths,
+        robustness,
+        runs,
+        tables,
+    )
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -72,6 +85,8 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     bl = baselines.load(runs_dir / baselines.FILE)
     figs["fig15_baseline_paths.png"] = (None if bl is None else
                                         baselines.fig15_baseline_paths(bl, groups, out))
+    rb = robustness.load(runs_dir / robustness.FILE)
+    figs["fig16_robustness.png"] = None if rb is None else robustness.fig16_robustness(rb, out)
     for file, fig in figs.items():  # a stale figure of an earlier build must not stay
         if fig is None and (out / file).exists():
             (out / file).unlink()
@@ -87,10 +102,15 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     baselines_md = None if bl is None else baselines.comparison_markdown(bl, groups)
     if baselines_md is not None:
         (out / "baselines.md").write_text("# Baselines\n\n" + baselines_md)
+    robust_md = None if rb is None else robustness.robustness_markdown(rb)
+    if robust_md is not None:
+        (out / "robustness.md").write_text("# Robustness\n\n" + robust_md)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
-                                                     claims_md, evaluated_now, baselines_md))
+                                                     claims_md, evaluated_now, baselines_md,
+                                                     robust_md))
     files = [out / "index.md", out / "metrics.md", out / "metrics.csv", out / "claims.md"]
     files += [out / "baselines.md"] if baselines_md is not None else []
+    files += [out / "robustness.md"] if robust_md is not None else []
     files += [f.path for f in figs.values() if f is not None]
     log(f"wrote {out / 'index.md'} ({len(files)} files)")
     return Report(out, tuple(files), verdicts, evaluated_now)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from textile_mjx.evaluate.metrics import wilson
 from textile_mjx.report import evals, stats
 from textile_mjx.report.figures import FigureOut, _save
 from textile_mjx.report.runs import RunFormatError
@@ -55,17 +56,6 @@ def load(path: Path) -> dict | None:
     return data
 
 
-def _wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion k / n."""
-    if n == 0:
-        return math.nan, math.nan
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return mid - half, mid + half
-
-
 def _fmt(value, digits: int) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "-"
@@ -80,7 +70,7 @@ def comparison_markdown(data: dict, groups: dict) -> str:
     for name, rec in data["planners"].items():
         m = rec["metrics"]
         k = round(m["success"] * n)
-        lo, hi = _wilson(k, n)
+        lo, hi = wilson(k, n)
         cells = [f"{m['success']:.3g} [{lo:.2f}, {hi:.2f}]"]
         cells += [_fmt(m.get(key), d) for key, _, d in COLUMNS[1:]]
         cells.append(f"{1e3 * rec['seconds_per_query']:.3g}")

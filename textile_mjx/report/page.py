@@ -27,6 +27,8 @@ FIGURES = (
      "evaluated runs of EM-SAC, SAC, DDPG or EM-DDPG with joint paths"),
     ("fig15_baseline_paths.png", "Figure 15 (beyond the paper): baselines against EM-SAC",
      "baselines.json in the runs directory (python -m textile_mjx baselines)"),
+    ("fig16_robustness.png", "Figure 16 (beyond the paper): robustness to noise and new layouts",
+     "robustness.json in the runs directory (python -m textile_mjx robustness)"),
 )
 
 
@@ -54,7 +56,8 @@ def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str])
 
 def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments: list[str],
                   figures: dict[str, FigureOut | None], metrics_md: str, claims_md: str,
-                  evaluated_now: list[str], baselines_md: str | None = None) -> str:
+                  evaluated_now: list[str], baselines_md: str | None = None,
+                  robustness_md: str | None = None) -> str:
     """The whole ``index.md``."""
     n_runs = sum(len(er.used) for er in groups.values())
     parts = [
@@ -84,4 +87,8 @@ def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments
     parts += ["## Baselines: straight-line IK, trajectory optimisation, RRT-Connect", ""]
     parts += [baselines_md if baselines_md else
               "*No baselines.json in the runs directory (python -m textile_mjx baselines).*", ""]
+    parts += ["## Robustness: sensing and actuation noise, moved obstacles, new spools", ""]
+    parts += [robustness_md if robustness_md else
+              "*No robustness.json in the runs directory (python -m textile_mjx robustness).*",
+              ""]
     return "\n".join(parts)
