@@ -6,7 +6,7 @@ import pytest
 
 from textile_mjx import envs, native
 from textile_mjx.agents import common
-from textile_mjx.baselines import rrt
+from textile_mjx.baselines import joint_space, rrt
 from textile_mjx.evaluate.replay import native_replay
 
 N_QUERIES = 3  # held-out B targets in the default suite
@@ -110,7 +110,7 @@ def test_endpoint_in_collision_or_outside_limits_raises(cell, queries, data):
     with pytest.raises(rrt.InvalidEndpointError, match="q_goal is outside the joint range"):
         rrt.plan_rrt_connect(cell, home, q_lo, spool, data=data)
     # a valid IK solution of B on the other side of the arm: the arm lies in the cell's beams
-    branches, valid = rrt._ik_branches(cell, b, native.tool_down_rotation(b), home)
+    branches, valid = joint_space._ik_branches(cell, b, native.tool_down_rotation(b), home)
     colliding = [q for q, ok in zip(branches, valid, strict=True)
                  if ok and native.arm_contacts(cell, q, spool, data)]
     assert colliding

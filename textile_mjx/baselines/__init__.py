@@ -8,7 +8,8 @@
   spool positions and initial guesses;
 * :mod:`.rrt`: RRT-Connect from OMPL in joint space, with native MuJoCo collision checking on
   the real geoms and shortcutting (needs the ``baselines`` extra: ``pip install
-  textile_mjx[baselines]``).
+  textile_mjx[baselines]``); its goal configuration (the collision-free closed-form IK branch
+  at B) and input checks live in :mod:`.joint_space`, which needs no OMPL.
 
 Every planner's output runs through the same env and metrics as a policy
 (:func:`textile_mjx.evaluate.rollout_actions` for action plans, the joint-path metrics of
