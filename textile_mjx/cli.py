@@ -218,9 +218,7 @@ def _devices(text: str) -> int | str:
     return int(text) if text.lstrip("-").isdigit() else text
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def _add_train(sub) -> None:
     train = sub.add_parser("train", help="train one of the paper's experiments")
     train.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
     train.add_argument("--seeds", type=int, default=None, help="seeds trained together (vmap)")
@@ -235,6 +233,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--runs-dir", default="runs", help="where runs are written")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(func=_train)
+
+
+def _add_report(sub) -> None:
     rep = sub.add_parser("report", help="figures, tables and claims of the trained runs")
     rep.add_argument("--runs-dir", default="runs", help="where the runs are")
     rep.add_argument("--out", default="report", help="the report folder to write")
@@ -244,6 +245,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="do not evaluate runs that lack eval.json (they stay out of the "
                           "evaluation-based figures and tables)")
     rep.set_defaults(func=_report)
+
+
+def _add_eval(sub) -> None:
     ev = sub.add_parser("eval", help="evaluate a run's policies on held-out spools")
     ev.add_argument("run_dir", help="runs/<exp>/<run-id>")
     ev.add_argument("--episodes", type=int, default=100, help="held-out episodes per seed")
@@ -256,6 +260,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--speed-fraction", type=float, default=None,
                     help="export at this fraction of Table 2's joint speeds (default 1)")
     ev.set_defaults(func=_eval)
+
+
+def _add_baselines(sub) -> None:
     bl = sub.add_parser("baselines", help="straight-line IK, trajectory optimisation and "
                         "RRT-Connect on the held-out spools")
     bl.add_argument("--episodes", type=int, default=100, help="held-out episodes")
@@ -272,6 +279,8 @@ def _parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", default="runs/baselines.json", help="the JSON file to write")
     bl.set_defaults(func=_baselines)
 
+
+def _add_robustness(sub) -> None:
     rob = sub.add_parser("robustness", help="trained policies under sensing and actuation "
                          "noise, moved obstacles and spools outside Region 1")
     rob.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="runs/<exp>/<run-id>")
@@ -282,6 +291,8 @@ def _parser() -> argparse.ArgumentParser:
     rob.add_argument("--out", default="runs/robustness.json", help="the JSON file to write")
     rob.set_defaults(func=_robustness)
 
+
+def _add_render(sub) -> None:
     ren = sub.add_parser("render", help="MP4 and PNG filmstrip of a trained policy's path")
     ren.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
     ren.add_argument("--run", default=None,
@@ -298,11 +309,25 @@ def _parser() -> argparse.ArgumentParser:
     ren.add_argument("--runs-dir", default="runs", help="where the runs are")
     ren.add_argument("--out-dir", default="renders", help="where the files are written")
     ren.set_defaults(func=_render)
+
+
+def _add_picture(sub) -> None:
     pic = sub.add_parser("picture", help="offscreen render of the cell to a PNG")
     pic.add_argument("--out", default="docs/cell.png")
     pic.set_defaults(func=_picture)
+
+
+def _add_view(sub) -> None:
     view = sub.add_parser("view", help="open the MuJoCo viewer on the cell (needs a display)")
     view.set_defaults(func=_view)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_train, _add_report, _add_eval, _add_baselines, _add_robustness,
+                _add_render, _add_picture, _add_view):
+        add(sub)
     return parser
 
 
