@@ -1,4 +1,4 @@
-"""Command line: ``python -m textile_mjx {train,eval,report,baselines,render,picture,view} ...``.
+"""Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,render,...} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
 :mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--devices`` (an
@@ -20,6 +20,11 @@ optimisation on F(X) and RRT-Connect (:func:`textile_mjx.baselines.compare.compa
 ``--out`` (default ``runs/baselines.json``, which ``report`` then includes): ``--episodes``,
 ``--planners`` (comma-separated), ``--iterations`` (trajectory optimisation), ``--rrt-time-limit``,
 ``--no-native``, and ``--policies RUN_DIR ...`` to time trained policies the same way.
+
+``robustness RUN_DIR ...`` rolls the saved policies (``--seed-index``, default 0) out under
+sensing and actuation noise, obstacles moved 2-5 cm and spools outside Region 1
+(:mod:`textile_mjx.evaluate.robustness`, ``--episodes`` per level, ``--draws`` obstacle layouts)
+and writes ``--out`` (default ``runs/robustness.json``, which ``report`` then includes).
 
 ``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
 episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
