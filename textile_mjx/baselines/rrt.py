@@ -253,6 +253,40 @@ def _setup(cell: Scene, validity: _Validity, max_step, resolution, range_):
     return space, ss, validator
 
 
+def _state(space, q: np.ndarray):
+    """An OMPL state of ``space`` holding ``q`` (6,)."""
+    state = space.allocState()
+    for j in range(6):
+        state[j] = float(q[j])
+    return state
+
+
+def _rows(waypoints: np.ndarray, max_step: np.ndarray) -> np.ndarray:
+    """The path through ``waypoints`` (k, 6), each edge cut into pieces of at most
+    ``max_step`` per joint (:func:`_interpolate`)."""
+    return np.concatenate([waypoints[:1]] + [_interpolate(a, b, max_step)[1:]
+                                             for a, b in zip(waypoints[:-1], waypoints[1:],
+                                                             strict=True)])
+
+
+def _seed(seed) -> int:
+    """``seed`` as an int in [0, _MAX_SEED] (``seed + 1`` seeds OMPL), else a named error."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not (
+            0 <= seed <= _MAX_SEED):
+        raise PlanningInputError(f"seed must be an integer in [0, {_MAX_SEED}], got {seed!r}")
+    return int(seed)
+
+
+def _simplified(ss, path, raw: np.ndarray, validator) -> tuple[np.ndarray, bool]:
+    """``(waypoints, True)`` of OMPL's simplification of ``path`` when it is no longer than
+    ``raw`` and passes the edge check once more, else ``(raw, False)``."""
+    _simplify(ss.getPathSimplifier(), path)
+    candidate = _states(path)
+    if joint_path_length(candidate) <= joint_path_length(raw) and validator.path_valid(candidate):
+        return candidate, True
+    return raw, False
+
+
 def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: float = 1.0,
                      range_: float | None = None, resolution: float = DEFAULT_RESOLUTION,
                      max_step=None, simplify: bool = True, seed: int = 0,
@@ -291,9 +325,7 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
     range_ = DEFAULT_RANGE if range_ is None else _positive("range_", range_)
     resolution = _positive("resolution", resolution)
     max_step = default_max_step(cell) if max_step is None else _joint_steps("max_step", max_step)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not (
-            0 <= seed <= _MAX_SEED):
-        raise PlanningInputError(f"seed must be an integer in [0, {_MAX_SEED}], got {seed!r}")
+    seed = _seed(seed)
     data = mujoco.MjData(cell.model) if data is None else data
     validity = _Validity(cell, spool_pos, data)
     q_start = _endpoint("q_start", q_start, validity)
@@ -301,11 +333,9 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
 
     with _ompl_log_level(ou.LOG_WARN):
         with _ompl_log_level(ou.LOG_NONE):  # "changing the seed now ..." (module docstring)
-            ou.RNG.setSeed(int(seed) + 1)
+            ou.RNG.setSeed(seed + 1)
         space, ss, validator = _setup(cell, validity, max_step, resolution, range_)
-        start, goal = space.allocState(), space.allocState()
-        for j in range(6):
-            start[j], goal[j] = float(q_start[j]), float(q_goal[j])
+        start, goal = _state(space, q_start), _state(space, q_goal)  # held while planning
         ss.setStartAndGoalStates(start, goal)
         t0 = time.perf_counter()
         status = ss.solve(time_limit)
@@ -315,18 +345,12 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
         raw = _states(path) if path is not None else q_start[None]
         waypoints, simplified = raw, False
         if solved and simplify and len(raw) > 2:
-            _simplify(ss.getPathSimplifier(), path)
-            candidate = _states(path)
-            if (joint_path_length(candidate) <= joint_path_length(raw)
-                    and validator.path_valid(candidate)):
-                waypoints, simplified = candidate, True
+            waypoints, simplified = _simplified(ss, path, raw, validator)
         if solved and not simplified and not validator.path_valid(raw):
             # cannot happen (every tree edge was checked as the path runs), but is cheap to see
             solved, status = False, f"{status} (rejected by the final edge check)"
         planning_time = time.perf_counter() - t0
-    q = np.concatenate([waypoints[:1]] + [_interpolate(a, b, max_step)[1:]
-                                          for a, b in zip(waypoints[:-1], waypoints[1:],
-                                                          strict=True)])
+    q = _rows(waypoints, max_step)
     return RRTPlan(q=q, waypoints=waypoints, solved=solved, simplified=simplified,
                    planning_time=planning_time, solve_time=solve_time, raw_states=len(raw),
                    raw_length=joint_path_length(raw), length=joint_path_length(q),

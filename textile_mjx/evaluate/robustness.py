@@ -43,8 +43,9 @@ import numpy as np
 
 from textile_mjx.agents import common
 from textile_mjx.envs.reach import observation
-from textile_mjx.evaluate.base import CLEARANCE_EXCLUDE, EvaluationInputError
+from textile_mjx.evaluate.base import EvaluationInputError
 from textile_mjx.evaluate.metrics import wilson
+from textile_mjx.evaluate.rollouts import _LOADED_FNS, _rollout_arrays
 
 __all__ = ["DEFAULT_LEVELS", "DISPLACED", "PERTURBATIONS", "displaced_boxes", "displaced_model",
            "noisy_policy", "outside_targets", "perturbed_rollout", "sweep"]
@@ -155,45 +156,34 @@ def outside_targets(env, margin: float, n: int, seed: int = 0) -> np.ndarray:
     return np.array(out)
 
 
-_FNS: dict = {}
-
-
 def _rollout_fn(policy):
     """``jit((params, targets, key, obs_sigma, act_sigma, offsets) -> per-episode arrays)``,
-    compiled once per (env, experiment)."""
-    from textile_mjx import agents, clearance
+    compiled once per (env, experiment), cached beside the evaluator's rollout programs."""
+    from textile_mjx import agents
 
     env, exp = policy.env, policy.experiment
-    cache_key = (id(env), exp.algorithm, repr(exp.agent))
-    if cache_key in _FNS and _FNS[cache_key][0] is env:
-        return _FNS[cache_key][1]
+    per_env = _LOADED_FNS.setdefault(env, {})
+    cache_key = ("robustness", exp.algorithm, repr(exp.agent))
+    if cache_key in per_env:
+        return per_env[cache_key]
     trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
     cm0 = env.clearance_model
-    keep = jnp.asarray([name not in CLEARANCE_EXCLUDE for name in cm0.obstacle_names])
 
     def run(params, targets, key, obs_sigma, act_sigma, offsets):
         moved = copy.copy(env)  # the same env with its obstacles moved (traced box centres)
-        moved.clearance_model = cm = displaced_model(cm0, offsets)
+        moved.clearance_model = displaced_model(cm0, offsets)
         pol = noisy_policy(moved, trainer.make_policy(params, deterministic=True),
                            obs_sigma, act_sigma)
-        raw = common.rollout_steps(moved, pol, targets, key)
-
-        def d_obst(qi, spool):
-            xpos, xmat, _, _ = moved.arm.body_poses(qi)
-            per = clearance.clearance(cm, xpos, xmat, spool).per_obstacle
-            return jnp.min(jnp.where(keep, per, jnp.inf))
-
-        d = jax.vmap(jax.vmap(d_obst, in_axes=(0, None)))(raw["q"], raw["spool_pos"])
+        raw = _rollout_arrays(moved, pol, targets, key)  # d_obstacles: the moved boxes
         alive = jnp.concatenate([jnp.ones_like(raw["alive"][:, :1]), raw["alive"]], 1)
         return {"success": jnp.sum(raw["success"], 1) > 0,
                 "collision": jnp.sum(raw["collision"], 1) > 0,
                 "at_limit": jnp.sum(raw["at_limit"], 1) > 0,
                 "steps": jnp.sum(raw["alive"], 1),
-                "min_clearance": jnp.min(jnp.where(alive > 0, d, jnp.inf), 1)}
+                "min_clearance": jnp.min(jnp.where(alive > 0, raw["d_obstacles"], jnp.inf), 1)}
 
-    fn = jax.jit(run)
-    _FNS[cache_key] = (env, fn)
-    return fn
+    per_env[cache_key] = jax.jit(run)
+    return per_env[cache_key]
 
 
 def perturbed_rollout(policy, targets, obs_sigma: float = 0.0, act_sigma: float = 0.0,

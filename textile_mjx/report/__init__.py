@@ -55,17 +55,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import (
-        baselines,
-        claims,
-        evals,
-        figures,
-        page,
-        paths,
-        robustness,
-        runs,
-        tables,
-    )
+    from textile_mjx.report import claims, evals, figures, page, paths, runs
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -82,29 +72,15 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig13_paths.png": paths.fig13_paths(groups, out),
         "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
     }
-    bl = baselines.load(runs_dir / baselines.FILE)
-    figs["fig15_baseline_paths.png"] = (None if bl is None else
-                                        baselines.fig15_baseline_paths(bl, groups, out))
-    rb = robustness.load(runs_dir / robustness.FILE)
-    figs["fig16_robustness.png"] = None if rb is None else robustness.fig16_robustness(rb, out)
+    extra_figs, baselines_md, robust_md = _beyond_the_paper(runs_dir, groups, out)
+    figs.update(extra_figs)
     for file, fig in figs.items():  # a stale figure of an earlier build must not stay
         if fig is None and (out / file).exists():
             (out / file).unlink()
-    rows = tables.metrics_rows(groups, names)
-    metrics_md = tables.metrics_markdown(rows, groups, names, tables.KEY_METRICS)
-    (out / "metrics.md").write_text(
-        "# Held-out metrics\n\n" + tables.METRICS_NOTE + "\n\n## Key metrics\n\n" + metrics_md
-        + "\n## Every metric\n\n" + tables.metrics_by_metric_markdown(rows))
-    (out / "metrics.csv").write_text(tables.metrics_csv(rows))
+    metrics_md = _write_metrics(groups, names, out)
     verdicts = claims.evaluate_claims(groups)
     claims_md = claims.claims_markdown(verdicts)
     (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
-    baselines_md = None if bl is None else baselines.comparison_markdown(bl, groups)
-    if baselines_md is not None:
-        (out / "baselines.md").write_text("# Baselines\n\n" + baselines_md)
-    robust_md = None if rb is None else robustness.robustness_markdown(rb)
-    if robust_md is not None:
-        (out / "robustness.md").write_text("# Robustness\n\n" + robust_md)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
                                                      claims_md, evaluated_now, baselines_md,
                                                      robust_md))
@@ -114,3 +90,36 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     files += [f.path for f in figs.values() if f is not None]
     log(f"wrote {out / 'index.md'} ({len(files)} files)")
     return Report(out, tuple(files), verdicts, evaluated_now)
+
+
+def _write_metrics(groups: dict, names: list[str], out: Path) -> str:
+    """``metrics.md`` and ``metrics.csv``; returns the key-metrics table for the page."""
+    from textile_mjx.report import tables
+
+    rows = tables.metrics_rows(groups, names)
+    metrics_md = tables.metrics_markdown(rows, groups, names, tables.KEY_METRICS)
+    (out / "metrics.md").write_text(
+        "# Held-out metrics\n\n" + tables.METRICS_NOTE + "\n\n## Key metrics\n\n" + metrics_md
+        + "\n## Every metric\n\n" + tables.metrics_by_metric_markdown(rows))
+    (out / "metrics.csv").write_text(tables.metrics_csv(rows))
+    return metrics_md
+
+
+def _beyond_the_paper(runs_dir: Path, groups: dict, out: Path):
+    """The baselines and robustness parts, from ``baselines.json`` / ``robustness.json`` in
+    ``runs_dir`` when there: ``(figures, baselines_md, robustness_md)`` (None where absent),
+    ``baselines.md`` and ``robustness.md`` written."""
+    from textile_mjx.report import baselines, robustness
+
+    bl = baselines.load(runs_dir / baselines.FILE)
+    rb = robustness.load(runs_dir / robustness.FILE)
+    figs = {"fig15_baseline_paths.png": (None if bl is None else
+                                         baselines.fig15_baseline_paths(bl, groups, out)),
+            "fig16_robustness.png": None if rb is None else robustness.fig16_robustness(rb, out)}
+    baselines_md = None if bl is None else baselines.comparison_markdown(bl, groups)
+    if baselines_md is not None:
+        (out / "baselines.md").write_text("# Baselines\n\n" + baselines_md)
+    robust_md = None if rb is None else robustness.robustness_markdown(rb)
+    if robust_md is not None:
+        (out / "robustness.md").write_text("# Robustness\n\n" + robust_md)
+    return figs, baselines_md, robust_md
