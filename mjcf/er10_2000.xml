@@ -142,6 +142,13 @@
                           fromto="-0.010 -0.01732 0.06 -0.010 -0.01732 0.192"/>
                     <!-- TCP: on the tool axis at the finger tips (0.200 m from the flange). -->
                     <site name="tcp" pos="0 0 0.200" rgba="0 1 0 1" size="0.012"/>
+                    <!-- Grasp: where a held yarn package's frame (origin at the centre of its
+                         bottom face, z up) sits in the gripper. The fingers reach 0.05 m into
+                         the central hole of the cell's 0.28 m package, whose bottom is then
+                         0.25 m beyond the TCP along the tool axis; the package's z axis points
+                         against the tool axis. The cell moves the package (a mocap body) here
+                         while it is held (textile_mjx.scene: TaskConstants.grasp_*). -->
+                    <site name="grasp" pos="0 0 0.450" quat="0 1 0 0" rgba="1 0.5 0 1" size="0.01"/>
                   </body>
                 </body>
               </body>

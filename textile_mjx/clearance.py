@@ -18,6 +18,15 @@ and capsule-plane pairs agree to < 1e-6 m, shallow penetrations too; deeper, MuJ
 the segment's deepest point, and its capsule-box misses some capsules crossing a thin box
 obliquely (the tests pin one, checked against a float64 reference).
 
+A held spool (segment 2 of the cycle, :mod:`textile_mjx.envs.reach`) moves with the gripper and
+collides with the environment itself: :func:`clearance_holding` adds its distances to every box
+and plane, with the spool as the solid upright cylinder through the ring geoms' outer corners
+(so never closer than the ring: a lower bound, at most ``spool_ring_error`` below MuJoCo's
+distance for an upright spool). Cylinder-box is exact for upright cylinders and boxes
+yawed about the vertical (:func:`textile_mjx.sdf.cylinder_box_distance`); a spool tilted by
+phi is bounded by the upright cylinder of radius r + h sin(phi) and half height
+h cos(phi) + r sin(phi) (h its half height), so the bound stays a bound.
+
 Cost per configuration of the cell (11 capsules, 16 obstacles = 14 boxes + floor + spool):
 154 capsule-box pairs (~1.1 kFLOP each), 11 capsule-plane and 11 capsule-spool pairs (~2 kFLOP
 each, ~90 SDF evaluations): XLA counts 0.20 MFLOP for the value and 0.26 MFLOP with its gradient
@@ -49,7 +58,7 @@ import numpy as np
 
 from textile_mjx.precision import highest
 from textile_mjx.scene import Scene
-from textile_mjx.sdf import segment_annulus_distance, segment_box_distance
+from textile_mjx.sdf import cylinder_box_distance, segment_annulus_distance, segment_box_distance
 
 __all__ = [
     "Clearance",
@@ -62,6 +71,8 @@ __all__ = [
     "arm_poses",
     "build",
     "clearance",
+    "clearance_holding",
+    "held_spool_distances",
     "pair_distances",
     "pair_names",
 ]
@@ -126,6 +137,7 @@ class ClearanceModel:
     plane_offset: np.ndarray  # (n_plane,) normal . point [m]
     spool_rot: np.ndarray  # (3, 3) world-from-spool rotation (axis = its z)
     spool_dims: np.ndarray  # (4,) r_in, r_out, z_bottom, z_top [m] in the spool frame
+    held_dims: np.ndarray  # (3,) radius through the ring's corners, z_bottom, z_top [m]
     box_pairs: np.ndarray  # (P_box, 2) capsule index, box index
     plane_pairs: np.ndarray  # (P_plane, 2) capsule index, plane index
     spool_pairs: np.ndarray  # (P_spool,) capsule index
@@ -140,6 +152,7 @@ class ClearanceModel:
     spool_samples: int = dataclasses.field(metadata={"static": True})
     spool_iters: int = dataclasses.field(metadata={"static": True})
     spool_ring_error: float = dataclasses.field(metadata={"static": True})
+    boxes_upright: bool = dataclasses.field(metadata={"static": True})  # all box z axes vertical
 
     @property
     def n_obstacles(self) -> int:
@@ -216,6 +229,15 @@ def _ring_dims(model: mujoco.MjModel, geoms: np.ndarray):
     return mean, float(error)
 
 
+def _ring_envelope(model: mujoco.MjModel, geoms: np.ndarray) -> np.ndarray:
+    """(radius, z_bottom, z_top) of the upright cylinder through the ring boxes' corners."""
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    corners = np.concatenate([model.geom_pos[g] + (signs * model.geom_size[g]) @
+                              _quat_mat(model.geom_quat[g]).T for g in geoms])
+    return np.array([np.hypot(corners[:, 0], corners[:, 1]).max(), corners[:, 2].min(),
+                     corners[:, 2].max()])
+
+
 def _pairs(names_c, names_o, kinds, exclude):
     keep = np.ones((len(names_c), len(names_o)), dtype=bool)
     for pc, po in exclude:
@@ -272,6 +294,7 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         plane_normal=normals,
         plane_offset=np.einsum("ij,ij->i", normals, data.geom_xpos[planes].reshape(-1, 3)),
         spool_rot=data.xmat[ids.spool_body].reshape(3, 3).copy(), spool_dims=spool_dims,
+        held_dims=_ring_envelope(model, ids.spool_geoms),
         box_pairs=box_p.reshape(-1, 2), plane_pairs=plane_p.reshape(-1, 2),
         spool_pairs=spool_p[:, 0],
         box_obstacle=np.flatnonzero(kinds == 0), plane_obstacle=np.flatnonzero(kinds == 1),
@@ -281,6 +304,7 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         arm_bodies=tuple(int(b) for b in ids.arm_bodies),
         spool_samples=config.spool_samples, spool_iters=config.spool_iters,
         spool_ring_error=ring_error,
+        boxes_upright=bool(np.all(np.abs(xmat[boxes, 2, 2]) > 1 - 1e-9)),
     )
 
 
@@ -384,6 +408,74 @@ def clearance(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> 
     return Clearance(jnp.min(per), per, flat // cm.n_obstacles, flat % cm.n_obstacles)
 
 
+@highest
+def held_spool_distances(cm: ClearanceModel, spool_pos, spool_rot) -> jax.Array:
+    """Signed distances [m] from a held spool to every obstacle, one configuration.
+
+    Args:
+        cm: from :func:`build`.
+        spool_pos: (3,) the held spool's origin (bottom centre) [m].
+        spool_rot: (3, 3) its world rotation (z = its axis, pointing up).
+
+    Returns:
+        (n_obstacles,) distances (a lower bound, see the module docstring), +inf in the spool's
+        own column.
+
+    Raises:
+        ClearanceModelError: a box of the cell is not upright (yawed about the vertical only).
+    """
+    if not cm.boxes_upright:
+        raise ClearanceModelError("a held spool's clearance needs boxes yawed about the "
+                                  "vertical only")
+    for name, x, shape in (("spool_pos", spool_pos, (3,)), ("spool_rot", spool_rot, (3, 3))):
+        if tuple(jnp.shape(x)) != shape:
+            raise ClearanceInputError(f"{name} must have shape {shape}, got {jnp.shape(x)} "
+                                      "(use jax.vmap for batches)")
+    return _held_spool_distances(cm, spool_pos, spool_rot)
+
+
+@jax.jit
+def _held_spool_distances(cm, spool_pos, spool_rot):
+    spool_pos = jnp.asarray(spool_pos)
+    dt = spool_pos.dtype if jnp.issubdtype(spool_pos.dtype, jnp.floating) else jnp.float32
+    spool_pos, spool_rot = jnp.asarray(spool_pos, dt), jnp.asarray(spool_rot, dt)
+    arr = {f.name: _cast(getattr(cm, f.name), dt) for f in dataclasses.fields(cm)
+           if not f.metadata.get("static")}
+    radius, z_bottom, z_top = arr["held_dims"]
+    axis = spool_rot[:, 2]
+    center = spool_pos + axis * (z_bottom + z_top) / 2
+    half = (z_top - z_bottom) / 2
+    sin = jnp.sqrt(jnp.maximum(1.0 - axis[2] ** 2, 0.0))  # the bound's tilt: |axis_xy|
+    cos = jnp.abs(axis[2])
+    r_up, h_up = radius + half * sin, half * cos + radius * sin
+    local = jnp.einsum("bji,bj->bi", arr["box_rot"], center - arr["box_center"])
+    d_box = cylinder_box_distance(local, r_up, h_up, arr["box_half"])
+    n = arr["plane_normal"]
+    d_plane = (n @ center - h_up * jnp.abs(n[:, 2])
+               - r_up * jnp.sqrt(jnp.maximum(1.0 - n[:, 2] ** 2, 0.0)) - arr["plane_offset"])
+    out = jnp.full((cm.n_obstacles,), jnp.inf, dt)
+    out = out.at[arr["box_obstacle"]].set(d_box)
+    return out.at[arr["plane_obstacle"]].set(d_plane)
+
+
+@highest
+def clearance_holding(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot) -> Clearance:
+    """Clearance [m] of the arm holding the spool: the arm's capsules and the held spool
+    against every obstacle but the spool itself (:func:`held_spool_distances`).
+
+    Args: ``xpos``, ``xmat`` as :func:`pair_distances`; ``spool_pos`` (3,), ``spool_rot``
+    (3, 3) the held spool's pose. ``capsule`` of the result is ``len(cm.capsule_names)`` where
+    the held spool is the closest (:func:`pair_names` names it ``"spool (held)"``).
+    """
+    arm = pair_distances(cm, xpos, xmat, spool_pos, False)
+    pairs = jnp.concatenate([arm, held_spool_distances(cm, spool_pos, spool_rot)[None]])
+    flat = jnp.argmin(pairs)
+    per = jnp.min(pairs, axis=0)
+    return Clearance(jnp.min(per), per, flat // cm.n_obstacles, flat % cm.n_obstacles)
+
+
 def pair_names(cm: ClearanceModel, c: Clearance) -> tuple[str, str]:
     """(capsule geom name, obstacle name) of the closest pair of one (unbatched) result."""
-    return cm.capsule_names[int(c.capsule)], cm.obstacle_names[int(c.obstacle)]
+    capsule = int(c.capsule)
+    name = cm.capsule_names[capsule] if capsule < len(cm.capsule_names) else "spool (held)"
+    return name, cm.obstacle_names[int(c.obstacle)]

@@ -104,6 +104,7 @@ class SceneIds:
     arm_actuators: np.ndarray  # (6,) position actuators
     tcp_site: int
     flange_site: int
+    grasp_site: int  # on the gripper: a held spool's frame (its bottom centre, z up)
     site_A: int
     site_B: int
     site_C: int
@@ -133,6 +134,10 @@ class TaskConstants:
     payload_kg: float
     home_qpos: np.ndarray  # (6,) arm joints with the TCP at A, tool vertical-down
     home_tcp_rot: np.ndarray  # (3, 3) TCP orientation at home; its z axis is world -z (tool down)
+    # the grasp (site ``grasp`` of the gripper): a held spool's frame in the gripper body frame
+    grasp_pos: np.ndarray  # (3,) [m]
+    grasp_rot: np.ndarray  # (3, 3) gripper-from-spool rotation
+    grasp_depth: float  # [m] how far the TCP sits below B when grasping (fingers in the hole)
 
 
 @dataclass(frozen=True)
@@ -222,6 +227,7 @@ def _gather_ids(model: mujoco.MjModel) -> SceneIds:
         arm_actuators=np.array([_id(model, obj.mjOBJ_ACTUATOR, n) for n in actuators]),
         tcp_site=_id(model, obj.mjOBJ_SITE, f"{ARM_PREFIX}tcp"),
         flange_site=_id(model, obj.mjOBJ_SITE, f"{ARM_PREFIX}flange"),
+        grasp_site=_id(model, obj.mjOBJ_SITE, f"{ARM_PREFIX}grasp"),
         site_A=_id(model, obj.mjOBJ_SITE, "A"),
         site_B=_id(model, obj.mjOBJ_SITE, "B"),
         site_C=_id(model, obj.mjOBJ_SITE, "C"),
@@ -261,6 +267,7 @@ def _task_constants(model: mujoco.MjModel, ids: SceneIds) -> TaskConstants:
         raise MissingNameError("numeric 'er10_max_joint_speed' must hold 6 speeds [deg/s]")
     spool_pos = data.xpos[ids.spool_body].copy()
     b = data.site_xpos[ids.site_B].copy()
+    grasp_pos, grasp_rot, grasp_depth = _grasp(model, ids, b - spool_pos)
     return TaskConstants(
         A=data.site_xpos[ids.site_A].copy(),
         B=b,
@@ -274,4 +281,31 @@ def _task_constants(model: mujoco.MjModel, ids: SceneIds) -> TaskConstants:
         payload_kg=float(_numeric(model, f"{ARM_PREFIX}payload_kg")[0]),
         home_qpos=data.qpos[ids.arm_qpos].copy(),
         home_tcp_rot=data.site_xmat[ids.tcp_site].reshape(3, 3).copy(),
+        grasp_pos=grasp_pos,
+        grasp_rot=grasp_rot,
+        grasp_depth=grasp_depth,
     )
+
+
+def _grasp(model: mujoco.MjModel, ids: SceneIds, spool_to_b: np.ndarray):
+    """The grasp site's pose in the gripper frame and the grasp depth; checks that the site
+    holds the spool upright on the tool axis with the TCP inside the hole, below B."""
+    gripper = int(ids.arm_bodies[-1])
+    for site in (ids.grasp_site, ids.tcp_site):
+        if model.site_bodyid[site] != gripper:
+            raise MissingNameError(f"site {model.site(site).name!r} must be on the gripper body")
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, model.site_quat[ids.grasp_site])
+    rot = rot.reshape(3, 3)
+    pos, tcp = model.site_pos[ids.grasp_site].copy(), model.site_pos[ids.tcp_site]
+    tcp_rot = np.empty(9)
+    mujoco.mju_quat2Mat(tcp_rot, model.site_quat[ids.tcp_site])
+    axis = tcp_rot.reshape(3, 3)[:, 2]  # the tool axis in the gripper frame
+    offset = pos - tcp
+    depth = float(spool_to_b[2] - offset @ axis)
+    if (np.linalg.norm(np.cross(offset, axis)) > 1e-9 or rot[:, 2] @ axis > -1 + 1e-9
+            or not 0 < depth < spool_to_b[2]):
+        raise MissingNameError(
+            "site 'grasp' must lie on the tool axis beyond the TCP, its z axis against the tool "
+            f"axis, with the TCP inside the held spool below B (depth {depth:.3f} m)")
+    return pos, rot, depth

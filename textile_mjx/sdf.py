@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["segment_annulus_distance", "segment_box_distance"]
+__all__ = ["cylinder_box_distance", "segment_annulus_distance", "segment_box_distance"]
 
 _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
@@ -135,6 +135,35 @@ def segment_box_distance(a: jax.Array, b: jax.Array, half: jax.Array) -> jax.Arr
     t_in, depth = _interior_t(a, d, half)
     t = jnp.where(depth <= 0, t_in, t_out)
     return _box_sdf(a + t[..., None] * d, half)
+
+
+def cylinder_box_distance(center: jax.Array, radius: jax.Array, half_height: jax.Array,
+                          half: jax.Array) -> jax.Array:
+    """Signed distance [m] between upright solid cylinders and boxes, in the box frame.
+
+    The cylinder's axis is the box's z axis (a box yawed about the vertical, a cylinder
+    upright). Both are convex, so their distance is the SDF of their Minkowski sum at the
+    cylinder's centre; that sum is a product, (rectangle + disc) x interval, whose SDF combines
+    a 2-D rounded-rectangle SDF and a 1-D one as a box SDF does its axes: exact, inside too
+    (negative: the translational penetration depth).
+
+    Args:
+        center: (..., 3) cylinder centres in the box frame [m].
+        radius, half_height: (...,) the cylinders' radius and half height [m].
+        half: (..., 3) box half sizes [m].
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> one = jnp.ones(())
+        >>> float(cylinder_box_distance(jnp.array([3.0, 0, 0.5]), one, one, jnp.ones(3)))
+        1.0
+    """
+    q = jnp.abs(center) - half
+    q_xy = q[..., :2]
+    d_xy = _safe_norm(jnp.maximum(q_xy, 0.0)) + jnp.minimum(jnp.max(q_xy, axis=-1), 0.0) - radius
+    d_z = q[..., 2] - half_height
+    both = jnp.stack([d_xy, d_z], axis=-1)
+    return _safe_norm(jnp.maximum(both, 0.0)) + jnp.minimum(jnp.max(both, axis=-1), 0.0)
 
 
 def _annulus_sdf(p, dims, solid=False):

@@ -54,6 +54,7 @@ __all__ = [
     "psum",
     "reset_pool",
     "rollout_steps",
+    "rollout_steps_from",
 ]
 
 #: Optimizer names accepted by every trainer config (``optimizer=...``).
@@ -254,11 +255,13 @@ def episode_keys(key: jax.Array, n: int) -> jax.Array:
 
 
 def held_out_targets(env, n: int, seed: int = EVAL_SEED) -> jax.Array:
-    """``n`` fixed B positions in Region 1 from their own seed (never a training draw).
+    """``n`` fixed episode points (B in Region 1; C in Region 2 for segments 2 and 3, the env's
+    ``episode_region``) from their own seed (never a training draw).
 
     Nested: the first ``k`` of ``n`` are the ``k`` positions, so an evaluation on fewer
     episodes (during training) is a prefix of one on more (``textile_mjx eval``)."""
-    return jax.vmap(env.cell.task.region_1.uniform)(episode_keys(jax.random.PRNGKey(seed), n))
+    region = getattr(env, "episode_region", env.cell.task.region_1)
+    return jax.vmap(region.uniform)(episode_keys(jax.random.PRNGKey(seed), n))
 
 
 def rollout_steps(env, policy: Callable, targets: jax.Array,
@@ -290,6 +293,18 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
     return _episodes(env, act, targets, key)
 
 
+def rollout_steps_from(env, policy: Callable, state, key: jax.Array) -> dict[str, jax.Array]:
+    """:func:`rollout_steps` from given start states: ``state`` a batched env ``State`` (e.g.
+    ``jax.vmap(env.reset_from)(...)``, the next segment of a chained cycle) instead of
+    ``reset_at`` on targets; ``key`` drives the policy only."""
+    n = state.obs.shape[0]
+
+    def act(obs, t, k):
+        return jax.vmap(policy)(obs, jax.random.split(k, n))
+
+    return _scan_episodes(env, act, state, key)
+
+
 def actions_steps(env, actions: jax.Array, targets: jax.Array,
                   key: jax.Array) -> dict[str, jax.Array]:
     """:func:`rollout_steps` with an open-loop plan instead of a policy: ``actions`` ``(n, H,
@@ -311,10 +326,14 @@ def actions_steps(env, actions: jax.Array, targets: jax.Array,
 
 def _episodes(env, act: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
     """The scan of :func:`rollout_steps`; ``act(obs (n, obs), t, key) -> (n, 3)`` actions."""
-    n = targets.shape[0]
     k_reset, k_act = jax.random.split(key)
     # episode i gets the same start perturbation whatever n
-    state = jax.vmap(env.reset_at)(episode_keys(k_reset, n), targets)
+    state = jax.vmap(env.reset_at)(episode_keys(k_reset, targets.shape[0]), targets)
+    return _scan_episodes(env, act, state, k_act)
+
+
+def _scan_episodes(env, act: Callable, state, k_act: jax.Array) -> dict[str, jax.Array]:
+    n = state.obs.shape[0]
     step_keys = ("reward", "success", "collision", "at_limit", "stability", "joint_speed",
                  "bad_action", "f1", "f2", "f3", "f4")
 

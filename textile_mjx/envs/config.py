@@ -50,6 +50,7 @@ import numpy as np
 
 __all__ = [
     "MODES",
+    "SEGMENTS",
     "VARIANTS",
     "InvalidConfigError",
     "ReachConfig",
@@ -60,6 +61,7 @@ __all__ = [
 
 VARIANTS = ("base", "ea", "em")
 MODES = ("kinematic", "physics")
+SEGMENTS = (1, 2, 3)
 
 
 class InvalidConfigError(ValueError):
@@ -76,6 +78,11 @@ class ReachConfig:
 
     variant: str = "base"  # base | ea | em (observation and reward)
     mode: str = "kinematic"  # kinematic: qpos <- IK; physics: position servos + mjx.step
+    # the cycle's trajectory segment (Section 6.2): 1 A -> B, the paper's task (B in Region 1,
+    # the spool on the table below it); 2 B -> C with the spool held (grasped at B, see
+    # scene.TaskConstants.grasp_*; C in Region 2); 3 C -> A, the spool placed on the platform
+    # below C. The episode's point (reset_at's ``b``) is B in segment 1 and C in 2 and 3.
+    segment: int = 1
     # observation extension "goal direction" (0 = off: the paper's Eq 7 / Eq 9 state exactly):
     # s > 0 appends g = delta / (|delta| + s) (3,), the direction to B, of length 0 at B and
     # -> 1 far from it, so the last centimetres are resolved on the scale s [m]
@@ -88,6 +95,10 @@ class ReachConfig:
     explore_start_prob: float = 0.0
     explore_start_xy: float = 0.03  # [m]
     explore_start_height: tuple[float, float] = (0.02, 0.30)  # [m] above B
+    # () above the goal as just said; or ((x0, y0, z0), (x1, y1, z1)) [m]: the exploring
+    # starts uniform in this world box instead, a reverse curriculum over a whole route (e.g.
+    # segment 2's way over the gantry, where the start's greedy direction hits the cross beam)
+    explore_start_box: tuple = ()
     # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
     max_step: float = 0.03
     episode_length: int = 120  # time limit in steps (>= 2 x the 50-step minimum of |A - B|)
@@ -143,6 +154,11 @@ def _validate(cfg: ReachConfig) -> None:
         raise InvalidConfigError(f"variant {cfg.variant!r} is not one of {VARIANTS}")
     if cfg.mode not in MODES:
         raise InvalidConfigError(f"mode {cfg.mode!r} is not one of {MODES}")
+    if cfg.segment not in SEGMENTS:
+        raise InvalidConfigError(f"segment {cfg.segment!r} is not one of {SEGMENTS}")
+    if cfg.segment == 2 and cfg.mode == "physics":
+        raise InvalidConfigError("segment 2 (the spool held) runs in kinematic mode only: the "
+                                 "physics mode has no model of the held spool's load")
     positive = ("max_step", "control_dt", "success_tolerance", "success_angle_deg",
                 "progress_scale", "stability_k", "safety_sigma", "max_joint_acc_factor",
                 "d_delta")
@@ -167,6 +183,14 @@ def _validate(cfg: ReachConfig) -> None:
             f"explore_start_prob must be in [0, 1], got {cfg.explore_start_prob!r}")
     if not cfg.explore_start_xy >= 0:
         raise InvalidConfigError(f"explore_start_xy must be >= 0, got {cfg.explore_start_xy!r}")
+    if cfg.explore_start_box != ():
+        try:
+            box = np.asarray(cfg.explore_start_box, dtype=float)
+        except (TypeError, ValueError):
+            box = np.zeros(0)
+        if box.shape != (2, 3) or not np.all(np.isfinite(box)) or np.any(box[0] > box[1]):
+            raise InvalidConfigError("explore_start_box must be () or ((x0, y0, z0), (x1, y1, "
+                                     f"z1)) with x0 <= x1 etc., got {cfg.explore_start_box!r}")
     lo_h, hi_h = cfg.explore_start_height
     if not cfg.success_tolerance < lo_h <= hi_h:
         raise InvalidConfigError(
@@ -198,5 +222,10 @@ def replace(cfg: ReachConfig, **changes) -> ReachConfig:
         raise UnknownConfigKeyError(
             f"unknown config key(s) {unknown}; valid keys: {', '.join(sorted(valid))}"
         )
-    changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
+    changes = {k: _tuples(v) for k, v in changes.items()}
     return dataclasses.replace(cfg, **changes)
+
+
+def _tuples(value):
+    """Lists (from TOML or JSON) as tuples, nested ones too: configs stay hashable."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, (list, tuple)) else value

@@ -1,4 +1,11 @@
-"""The reach task A -> B (trajectory segment 1, Section 6.2) as a batched, jit-able environment.
+"""The reach tasks of the yarn cycle (Section 6.2) as batched, jit-able environments.
+
+Segment 1 is the paper's task, A -> B (``ReachConfig.segment``): B is sampled in Region 1 with
+the spool on the table below it. Segment 2 carries the spool from B to C (Region 2): it is held
+at the gripper's grasp site (the MJCF's ``grasp``; the spool, a mocap body, follows it), and
+collides with the cell itself (:func:`textile_mjx.clearance.clearance_holding`). Segment 3
+returns from C to A with the spool placed on the platform below C. The grasp and the placing
+between them are the straight vertical moves of :mod:`textile_mjx.cycle`.
 
 The API is Brax's (``brax.envs.base.Env``): ``reset(rng) -> State`` and
 ``step(state, action) -> State`` with ``State(pipeline_state, obs, reward, done, metrics, info)``,
@@ -95,20 +102,44 @@ def mjx_data(env: ReachEnv, pipeline_state):
         return pipeline_state
     mx = env.cell.mjx_model
     d = mjx.make_data(mx).replace(qpos=pipeline_state.qpos, mocap_pos=pipeline_state.mocap_pos)
+    if env.holding:  # the held spool turns with the gripper
+        if jnp.ndim(pipeline_state.qpos) != 1:
+            raise ValueError("mjx_data takes one state (vmap for a batch)")
+        rot = env.held_spool_pose(pipeline_state.qpos)[1]
+        d = d.replace(mocap_quat=_mat_quat(rot)[None].astype(d.mocap_quat.dtype))
     return mjx.kinematics(mx, d)
+
+
+def _mat_quat(rot: jax.Array) -> jax.Array:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3) (Shepperd's method)."""
+    m = rot
+    tr = jnp.trace(m)
+    cands = jnp.stack([
+        jnp.array([1 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]),
+        jnp.array([m[2, 1] - m[1, 2], 1 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0],
+                   m[0, 2] + m[2, 0]]),
+        jnp.array([m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1 - m[0, 0] + m[1, 1] - m[2, 2],
+                   m[1, 2] + m[2, 1]]),
+        jnp.array([m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1],
+                   1 - m[0, 0] - m[1, 1] + m[2, 2]]),
+    ])
+    k = jnp.argmax(jnp.array([tr, m[0, 0], m[1, 1], m[2, 2]]))
+    quat = cands[k]
+    return quat / jnp.linalg.norm(quat)
 
 
 class _Frame(NamedTuple):
     """Everything a step derives from the arm's joint angles."""
 
     tcp: jax.Array  # (3,)
+    spool: jax.Array  # (3,) the spool's origin (moves with the gripper while held)
     tilt: jax.Array  # ()
     clear: clearance.Clearance  # every obstacle, the spool included: the collision test
     d_cost: jax.Array  # () the clearance the safety cost sees (no spool while inserting)
 
 
 class ReachEnv(Env):
-    """Reach A -> B with the tool vertical-down (see the module docstring and ``config``)."""
+    """Reach a goal with the tool vertical-down (see the module docstring and ``config``)."""
 
     def __init__(self, cfg: ReachConfig | None = None, cell: scene.Scene | None = None):
         self.cfg = cfg = default_config() if cfg is None else cfg
@@ -121,17 +152,21 @@ class ReachEnv(Env):
         self._lower, self._upper = np.asarray(t.joint_lower), np.asarray(t.joint_upper)
         self._home = np.asarray(t.home_qpos)
         self._yaw0 = float(np.arctan2(t.A[1], t.A[0]))
+        self.holding = cfg.segment == 2
+        self._grasp = (np.asarray(t.grasp_pos, np.float32), np.asarray(t.grasp_rot, np.float32))
         self.safety = costs.SafetyParams(
             lower=t.joint_lower, upper=t.joint_upper, vmax=t.max_joint_speed,
             amax=cfg.max_joint_acc_factor * t.max_joint_speed, sigma=cfg.safety_sigma,
             d_safe=cfg.d_safe, delta=cfg.d_delta, w=cfg.safety_weights)
-        # the IK seed of the exploring starts, solved once here (outside any trace)
+        # IK seeds, solved once here (outside any trace): above the goal for the exploring
+        # starts, above the start region for segments 2 and 3
         self._q_above = None
         if cfg.explore_start_prob > 0:
-            key = (id(cell), cfg.ik_posture_cost, cfg.ik_lm_damping, cfg.explore_start_height)
-            if key not in _Q_ABOVE or _Q_ABOVE[key][0] is not cell:  # (the entry keeps its cell)
-                _Q_ABOVE[key] = (cell, self._solve_q_above_region())
-            self._q_above = _Q_ABOVE[key][1]
+            self._q_above = self._seed_above(self._goal_centre())
+        self._q_start = None
+        if cfg.segment != 1:
+            region = t.region_1 if cfg.segment == 2 else t.region_2
+            self._q_start = self._seed_above(np.asarray(region.center), height=0.0)
         self._physics = None
         if cfg.mode == "physics":
             from textile_mjx.envs.physics import Physics
@@ -162,11 +197,25 @@ class ReachEnv(Env):
     def backend(self) -> str:
         return "mjx"
 
+    @property
+    def episode_region(self) -> scene.Region:
+        """Where an episode's point (``reset_at``'s ``b``) is sampled: Region 1 (B) in
+        segment 1, Region 2 (C) in segments 2 and 3."""
+        t = self.cell.task
+        return t.region_1 if self.cfg.segment == 1 else t.region_2
+
+    def goal(self, b: jax.Array) -> jax.Array:
+        """The TCP goal (3,) of an episode with point ``b``: B, C, or A in segment 3."""
+        if self.cfg.segment == 3:
+            return jnp.asarray(self.cell.task.A, jnp.float32)
+        return jnp.asarray(b, jnp.float32)
+
     def reset(self, rng: jax.Array) -> State:
-        """A training episode: B uniform in Region 1, the TCP near A (or, with probability
-        ``explore_start_prob``, above B: the "exploring starts" extension, see config)."""
+        """A training episode: its point uniform in :attr:`episode_region`, the TCP near the
+        segment's start (or, with probability ``explore_start_prob``, above the goal: the
+        "exploring starts" extension, see config)."""
         k_b, k_a = jax.random.split(rng)
-        b = self.cell.task.region_1.uniform(k_b)
+        b = self.episode_region.uniform(k_b)
         state = self.reset_at(k_a, b)
         if self.cfg.explore_start_prob == 0:
             return state
@@ -177,52 +226,106 @@ class ReachEnv(Env):
         return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
 
     def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
-        """Reset with B given (3,) [m] (held-out evaluation); ``rng`` perturbs the start at A."""
+        """Reset with the episode's point given (3,) [m] (held-out evaluation): B in segment 1,
+        C in segments 2 and 3; ``rng`` perturbs the start (at A, at a B it samples in Region 1,
+        at C) by up to ``start_noise`` per axis."""
         cfg, task = self.cfg, self.cell.task
         b = jnp.asarray(b, jnp.float32)
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
-        start = jnp.asarray(task.A) + jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * (
-            cfg.start_noise)
+        noise = jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * cfg.start_noise
         home = jnp.asarray(self._home, jnp.float32)
-        q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, home, self._target(start),
-                               home, horizon=1.0, steps=cfg.reset_ik_steps).q
-        return self._start_state(q, b)
+        if cfg.segment == 1:
+            start, seed, spool = jnp.asarray(task.A) + noise, home, b - self._spool_to_b()
+            horizon, steps = 1.0, cfg.reset_ik_steps
+        else:
+            at = task.region_1.uniform(jax.random.fold_in(rng, 2)) if cfg.segment == 2 else b
+            start, seed, spool = at + noise, jnp.asarray(self._q_start), at - self._spool_to_b()
+            horizon, steps = 2.0, 2 * cfg.reset_ik_steps
+        q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
+                               home, horizon=horizon, steps=steps).q
+        return self._start_state(q, self.goal(b), spool)
+
+    def reset_from(self, q: jax.Array, goal: jax.Array, spool_pos: jax.Array) -> State:
+        """An episode that starts at joint angles ``q`` (6,) [rad] with TCP goal ``goal`` (3,)
+        and the spool's origin at ``spool_pos`` (3,) (ignored while held: the grasp site places
+        it): the next segment of a chained cycle (:mod:`textile_mjx.cycle`)."""
+        for name, x, shape in (("q", q, (6,)), ("goal", goal, (3,)),
+                               ("spool_pos", spool_pos, (3,))):
+            if jnp.shape(x) != shape:
+                raise ValueError(f"{name} must have shape {shape} (vmap for a batch), "
+                                 f"got {jnp.shape(x)}")
+        f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
+        return self._start_state(f32(q), f32(goal), f32(spool_pos))
+
+    def _spool_to_b(self) -> jax.Array:
+        return jnp.asarray(self.cell.task.spool_to_B, jnp.float32)
+
+    def _goal_centre(self) -> np.ndarray:
+        t = self.cell.task
+        return np.asarray(t.A) if self.cfg.segment == 3 else np.asarray(
+            self.episode_region.center)
 
     def _reset_above(self, rng: jax.Array, b: jax.Array) -> tuple[State, jax.Array]:
-        """A start at a random point above B, and whether its IK reached it collision-free."""
+        """A start at a random point above the goal, and whether its IK reached it
+        collision-free."""
         cfg = self.cfg
         lo_h, hi_h = cfg.explore_start_height
         r = cfg.explore_start_xy
         offset = jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
                                     maxval=jnp.array([r, r, hi_h]))
-        start = b + offset
+        goal = self.goal(b)
+        spool = b - self._spool_to_b()  # below B or C (segment 2: held, placed by the grasp)
         seed = jnp.asarray(self._q_above, jnp.float32)
+        start, steps, horizon = goal + offset, 2 * cfg.reset_ik_steps, 2.0
+        if cfg.explore_start_box != ():
+            lo, hi = (jnp.asarray(x, jnp.float32) for x in cfg.explore_start_box)
+            start = jax.random.uniform(jax.random.fold_in(rng, 3), (3,), minval=lo, maxval=hi)
+            # the seed above the goal turned about J1 to the start's azimuth: still tool-down
+            centre = self._goal_centre()
+            turn = jnp.arctan2(start[1], start[0]) - np.arctan2(centre[1], centre[0])
+            seed, steps, horizon = seed.at[0].add(turn), 4 * cfg.reset_ik_steps, 4.0
         home = jnp.asarray(self._home, jnp.float32)
-        out = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
-                                 home, horizon=2.0, steps=2 * cfg.reset_ik_steps)
-        state = self._start_state(out.q, b)
+        out = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed,
+                                 self._target(start), home, horizon=horizon, steps=steps)
+        state = self._start_state(out.q, goal, spool)
         return state, out.reached & (state.metrics["d_min"] > 0.01)
 
-    def _solve_q_above_region(self) -> np.ndarray:
-        """Joint angles with the tool vertical-down above Region 1's centre (the IK seed of
-        the exploring starts), solved once from home."""
-        region = self.cell.task.region_1
-        centre = (np.asarray(region.lo) + np.asarray(region.hi)) / 2
-        lo_h, hi_h = self.cfg.explore_start_height
-        above = jnp.asarray(centre + np.array([0.0, 0.0, (lo_h + hi_h) / 2]), jnp.float32)
+    def _seed_above(self, point: np.ndarray, height: float | None = None) -> np.ndarray:
+        """Joint angles with the tool vertical-down ``height`` above ``point`` (default: the
+        middle of ``explore_start_height``), solved once from home and cached per process."""
+        cfg, cell = self.cfg, self.cell
+        if height is None:
+            lo_h, hi_h = cfg.explore_start_height
+            height = (lo_h + hi_h) / 2
+        above = np.asarray(point, float) + np.array([0.0, 0.0, height])
+        key = (id(cell), cfg.ik_posture_cost, cfg.ik_lm_damping, tuple(above.round(6)))
+        if key in _Q_ABOVE and _Q_ABOVE[key][0] is cell:  # (the entry keeps its cell)
+            return _Q_ABOVE[key][1]
+        target = jnp.asarray(above, jnp.float32)
         home = jnp.asarray(self._home, jnp.float32)
         out = jax.jit(lambda q: ik.solve_to_target(
-            self.arm.tcp_kinematics, self.ik_spec, q, self._target(above), q, horizon=4.0,
+            self.arm.tcp_kinematics, self.ik_spec, q, self._target(target), q, horizon=4.0,
             steps=80))(home)
         if not bool(out.reached):
-            raise RuntimeError("the IK found no tool-down pose above Region 1 (exploring starts)")
-        return np.asarray(out.q)
+            raise RuntimeError(f"the IK found no tool-down pose at {above.round(3).tolist()}")
+        _Q_ABOVE[key] = (cell, np.asarray(out.q))
+        return _Q_ABOVE[key][1]
 
-    def _start_state(self, q, b) -> State:
-        cfg, task = self.cfg, self.cell.task
-        spool = b - jnp.asarray(task.spool_to_B, jnp.float32)
-        frame = self._frame(q, spool, b)
+    def held_spool_pose(self, q: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The pose of a spool held at the grasp site with the arm at ``q`` (6,): its origin
+        (3,) [m] and rotation (3, 3)."""
+        xpos, xmat, _, _ = self.arm.body_poses(q)
+        return self._held_pose(xpos, xmat)
+
+    def _held_pose(self, xpos, xmat):
+        pos, rot = (jnp.asarray(x, xpos.dtype) for x in self._grasp)
+        return xpos[-1] + xmat[-1] @ pos, xmat[-1] @ rot
+
+    def _start_state(self, q, b, spool) -> State:
+        cfg = self.cfg
+        frame = self._frame(q, spool)
+        spool = frame.spool
         carry, _ = costs.step_costs(costs.empty_carry(3), frame.tcp, q, 1.0, cfg.control_dt,
                                     frame.d_cost, self.safety)
         zero = jnp.zeros((), jnp.float32)
@@ -248,7 +351,9 @@ class ReachEnv(Env):
                                    self._target(target), jnp.asarray(self._home, q_prev.dtype),
                                    horizon=cfg.control_dt, steps=cfg.ik_steps).q
         pipeline, q = self._pipeline_step(state.pipeline_state, q_set)
-        frame = self._frame(q, info["spool_pos"], b)
+        frame = self._frame(q, info["spool_pos"])
+        if self.holding:
+            pipeline = pipeline._replace(mocap_pos=frame.spool[None])
         new = self._transition(state, pipeline, q, frame, bad_action)
         new.metrics["tracking_error"] = jnp.max(jnp.abs(q_set - q))
         return new
@@ -266,6 +371,9 @@ class ReachEnv(Env):
         """
         if self._physics is not None:
             raise ValueError("step_from is a kinematic-mode step (this env is in physics mode)")
+        if self.holding:
+            raise ValueError("step_from takes the arm's clearance only: not for segment 2, "
+                             "where the held spool collides too")
         n_obstacles = self.clearance_model.n_obstacles
         if jnp.shape(q) != (6,) or jnp.shape(tcp) != (3,) or jnp.shape(tcp_rot) != (3, 3) or (
                 jnp.shape(per_obstacle) != (n_obstacles,)):
@@ -275,7 +383,7 @@ class ReachEnv(Env):
                 f"{jnp.shape(per_obstacle)}")
         k = jnp.argmin(per_obstacle)
         clear = clearance.Clearance(per_obstacle[k], per_obstacle, jnp.asarray(-1), k)
-        frame = self._frame_of(tcp, tcp_rot, clear, state.info["target"])
+        frame = self._frame_of(tcp, tcp_rot, clear, state.info["spool_pos"])
         pipeline = ArmState(q, state.pipeline_state.mocap_pos)
         return self._transition(state, pipeline, q, frame, jnp.zeros((), bool))
 
@@ -284,15 +392,29 @@ class ReachEnv(Env):
         yaw = jnp.arctan2(pos[1], pos[0]) - self._yaw0
         return ik.tool_down_pose(pos, self.cell, yaw)
 
-    def _frame(self, q, spool, b) -> _Frame:
-        xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
-        return self._frame_of(tcp, tcp_rot, clearance.clearance(self.clearance_model, xpos, xmat,
-                                                                 spool), b)
+    def clearance_at(self, q: jax.Array, spool_pos: jax.Array) -> clearance.Clearance:
+        """The collision clearance at joint angles ``q`` (6,) with the spool at ``spool_pos``
+        (3,) (ignored while held: the grasp site places it, and it collides too)."""
+        return self._clearance(*self.arm.body_poses(q)[:2], spool_pos)[0]
 
-    def _frame_of(self, tcp, tcp_rot, clear: clearance.Clearance, b) -> _Frame:
-        inserting = jnp.linalg.norm(tcp[:2] - b[:2]) < self.cfg.insertion_radius
+    def _clearance(self, xpos, xmat, spool):
+        if self.holding:
+            spool, spool_rot = self._held_pose(xpos, xmat)
+            return clearance.clearance_holding(self.clearance_model, xpos, xmat, spool,
+                                               spool_rot), spool
+        return clearance.clearance(self.clearance_model, xpos, xmat, spool), spool
+
+    def _frame(self, q, spool) -> _Frame:
+        xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
+        clear, spool = self._clearance(xpos, xmat, spool)
+        return self._frame_of(tcp, tcp_rot, clear, spool)
+
+    def _frame_of(self, tcp, tcp_rot, clear: clearance.Clearance, spool) -> _Frame:
+        # over the hole (the spool's axis), the safety cost leaves the spool out
+        inserting = jnp.linalg.norm(tcp[:2] - spool[:2]) < self.cfg.insertion_radius
         others = jnp.min(clear.per_obstacle.at[self.clearance_model.spool_obstacle].set(jnp.inf))
-        return _Frame(tcp, tool_tilt(tcp_rot), clear, jnp.where(inserting, others, clear.d_min))
+        return _Frame(tcp, spool, tool_tilt(tcp_rot), clear,
+                      jnp.where(inserting, others, clear.d_min))
 
     def _flags(self, q, frame: _Frame, b):
         cfg = self.cfg
@@ -326,7 +448,8 @@ class ReachEnv(Env):
         terminal = success | collision | at_limit
         timeout = elapsed >= cfg.episode_length
         done = terminal | timeout
-        new_info = {**info, "tcp": frame.tcp, "qpos": q, "carry": carry, "elapsed": elapsed,
+        new_info = {**info, "tcp": frame.tcp, "spool_pos": frame.spool, "qpos": q,
+                    "carry": carry, "elapsed": elapsed,
                     "truncation": (timeout & ~terminal).astype(jnp.float32)}
         joint_speed = jnp.abs(q - q_prev) / cfg.control_dt
         metrics = self._metrics(frame, s, jnp.max(joint_speed), r_base, bad_action, inc,

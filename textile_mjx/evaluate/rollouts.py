@@ -10,7 +10,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx import clearance
 from textile_mjx.agents import common
 from textile_mjx.evaluate.base import CLEARANCE_EXCLUDE, EvaluationInputError, NonFiniteError
 
@@ -98,8 +97,7 @@ def _obstacle_clearance(env, q, spool_pos):
     keep = jnp.asarray([name not in CLEARANCE_EXCLUDE for name in cm.obstacle_names])
 
     def one(qi, spool):
-        xpos, xmat, _, _ = env.arm.body_poses(qi)
-        per = jnp.where(keep, clearance.clearance(cm, xpos, xmat, spool).per_obstacle, jnp.inf)
+        per = jnp.where(keep, env.clearance_at(qi, spool).per_obstacle, jnp.inf)
         return jnp.min(per), jnp.argmin(per)
 
     return jax.vmap(jax.vmap(one, in_axes=(0, None)))(q, spool_pos)

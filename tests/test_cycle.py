@@ -1,0 +1,160 @@
+"""Segments 2 and 3 and the chained cycle: the held spool against native MuJoCo, the grasp and
+the placing against the MJCF, the cycle's stage logic, and one whole scripted cycle."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from textile_mjx import clearance, cycle, envs
+from textile_mjx.agents import common
+from textile_mjx.envs.reach import mjx_data
+
+
+def _native_spool_distance(cell, data, geoms) -> float:
+    """MuJoCo's distance between the spool's ring geoms and one obstacle's geoms."""
+    return min(mujoco.mj_geomDistance(cell.model, data, int(s), int(g), 10.0, None)
+               for s in cell.ids.spool_geoms for g in geoms)
+
+
+@pytest.fixture(scope="module")
+def seg_envs(cell):
+    return tuple(envs.make("reach_em", cell, segment=s, episode_length=(200 if s == 2 else 90))
+                 for s in (1, 2, 3))
+
+
+def test_held_spool_distance_bounds_mujoco(cell):
+    """The held-spool model never exceeds MuJoCo's distance between the ring geoms and each
+    obstacle, and stays within the ring's error plus the tilt bound of it."""
+    cm = clearance.build(cell)
+    data = mujoco.MjData(cell.model)
+    rng = np.random.default_rng(3)
+    fn = jax.jit(lambda p, r: clearance.held_spool_distances(cm, p, r))
+    rows = []
+    for _ in range(60):
+        pos = rng.uniform([0.2, -1.8, 0.85], [1.4, 1.6, 1.8])
+        tilt, azimuth, yaw = rng.uniform(0, 0.03), rng.uniform(0, 2 * np.pi), rng.uniform(0, 6)
+        axis = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
+        q_yaw, q_tilt, quat = np.zeros(4), np.zeros(4), np.zeros(4)
+        mujoco.mju_axisAngle2Quat(q_yaw, np.array([0.0, 0.0, 1.0]), yaw)
+        mujoco.mju_axisAngle2Quat(q_tilt, axis, tilt)
+        mujoco.mju_mulQuat(quat, q_tilt, q_yaw)
+        data.mocap_pos[cell.ids.spool_mocap], data.mocap_quat[cell.ids.spool_mocap] = pos, quat
+        mujoco.mj_kinematics(cell.model, data)
+        rot = data.xmat[cell.ids.spool_body].reshape(3, 3)
+        model_d = np.asarray(fn(jnp.asarray(pos, jnp.float32), jnp.asarray(rot, jnp.float32)))
+        assert np.isinf(model_d[cm.spool_obstacle])
+        for o, geoms in enumerate(cm.obstacle_geoms):
+            if o != cm.spool_obstacle:
+                rows.append((_native_spool_distance(cell, data, geoms), model_d[o], tilt))
+    native, model_d, tilt = np.array(rows).T
+    near = native < 0.5
+    assert near.sum() > 50  # the sample reaches close to the obstacles
+    assert np.all(model_d <= native + 2e-5)  # a lower bound (float32)
+    half = (cm.held_dims[2] - cm.held_dims[1]) / 2
+    slack = cm.spool_ring_error + (half + cm.held_dims[0]) * np.sin(tilt) + 2e-5
+    sep = (native > 0) & near  # (metres away, the tilt's bound grows by its second order)
+    assert np.all(native[sep] - model_d[sep] <= slack[sep])
+
+
+def test_held_spool_follows_the_grasp_site(cell, seg_envs):
+    """Segment 2 starts with the spool at the MJCF's grasp site (native ``site_xpos`` /
+    ``site_xmat``), and ``mjx_data`` shows it there."""
+    env = seg_envs[1]
+    state = env.jit_reset(jax.random.PRNGKey(4))
+    data = cell.make_data(np.asarray(state.info["qpos"], float))
+    site = cell.ids.grasp_site
+    np.testing.assert_allclose(state.info["spool_pos"], data.site_xpos[site], atol=2e-5)
+    pos, rot = env.held_spool_pose(state.info["qpos"])
+    np.testing.assert_allclose(rot, data.site_xmat[site].reshape(3, 3), atol=2e-5)
+    d = mjx_data(env, state.pipeline_state)
+    np.testing.assert_allclose(d.xpos[cell.ids.spool_body], data.site_xpos[site], atol=2e-5)
+    np.testing.assert_allclose(np.asarray(d.xmat[cell.ids.spool_body]).reshape(3, 3),
+                               data.site_xmat[site].reshape(3, 3), atol=2e-5)
+    # the spool hangs below the TCP, its bottom grasp-depth-less-B's-height under it
+    drop = cell.task.spool_to_B[2] - cell.task.grasp_depth
+    np.testing.assert_allclose(state.info["tcp"] - pos, [0, 0, drop], atol=1e-4)
+    # its clearance is the env's: the table below it is the closest obstacle, > 0
+    c = env.clearance_at(state.info["qpos"], state.info["spool_pos"])
+    assert clearance.pair_names(env.clearance_model, c)[0] == "spool (held)"
+
+
+def test_segment_3_starts_at_c_with_the_spool_on_the_platform(cell, seg_envs):
+    env = seg_envs[2]
+    c = jnp.asarray(cell.task.C, jnp.float32)
+    state = env.reset_at(jax.random.PRNGKey(0), c)
+    np.testing.assert_allclose(state.info["target"], cell.task.A, atol=1e-6)
+    assert float(jnp.linalg.norm(state.info["tcp"] - c)) < 0.02
+    data = cell.make_data(np.asarray(state.info["qpos"], float))
+    data.mocap_pos[cell.ids.spool_mocap] = np.asarray(state.info["spool_pos"])
+    mujoco.mj_kinematics(cell.model, data)
+    platform = cell.model.geom("platform").id
+    assert abs(_native_spool_distance(cell, data, [platform])) < 1e-6  # resting on it
+    assert env.episode_region is cell.task.region_2
+
+
+def test_config_and_input_errors(cell, seg_envs):
+    with pytest.raises(envs.InvalidConfigError, match="segment"):
+        envs.default_config("reach", segment=4)
+    with pytest.raises(envs.InvalidConfigError, match="kinematic mode only"):
+        envs.default_config("reach", segment=2, mode="physics")
+    with pytest.raises(envs.InvalidConfigError, match="explore_start_box"):
+        envs.default_config("reach", explore_start_box=((0, 0, 0), (1, 1)))
+    with pytest.raises(ValueError, match="goal must have shape"):
+        seg_envs[1].reset_from(jnp.zeros(6), jnp.zeros(2), jnp.zeros(3))
+    with pytest.raises(cycle.CycleError, match="segment-2 env"):
+        cycle.run_cycle([seg_envs[1]] * 3, [None] * 3, np.zeros((1, 3)), np.zeros((1, 3)))
+    b = np.asarray(cell.task.B)[None]
+    with pytest.raises(cycle.CycleError, match="every C"):
+        cycle.run_cycle(seg_envs, [None] * 3, b, b)
+    with pytest.raises(cycle.CycleError, match="substep"):
+        cycle.CycleConfig(substep=0.0)
+
+
+def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
+    """Synthetic records: a stage's pass rate is over the cycles that passed every stage
+    before it; the cycle succeeds only where all five passed."""
+    n = 4
+
+    def seg(ok, steps):
+        return {"ok": np.array(ok), "collision": ~np.array(ok), "steps": np.array(steps, float),
+                "d_min": np.array([0.1, 0.2, 0.3, 0.4]), "path_length": np.ones(n),
+                "f": np.ones((n, 4))}
+
+    def move(ok):
+        return {"ok": np.array(ok), "d_min": np.full(n, 0.01), "steps": 12}
+
+    out = {"segment_1": seg([1, 1, 1, 0], [50, 50, 50, 90]),
+           "grasp": move([1, 1, 0, 1]),
+           "segment_2": seg([1, 0, 1, 1], [100, 200, 100, 100]),
+           "place": move([1, 1, 1, 1]),
+           "segment_3": seg([1, 1, 1, 1], [60, 60, 60, 60]),
+           "grasp_offset": np.zeros(n)}
+    r = cycle._summarise(out, seg_envs, np.zeros((n, 3)), np.zeros((n, 3)))
+    s = r["stages"]
+    assert s["grasp"]["reached"] == 0.75 and s["grasp"]["passed"] == pytest.approx(2 / 3)
+    assert s["segment_2"]["reached"] == 0.5 and s["segment_2"]["passed"] == 0.5
+    assert s["segment_3"]["reached"] == 0.25 and s["segment_1"]["d_min"] == 0.1
+    assert r["per_cycle_success"] == [True, False, False, False]
+    assert r["cycle_success"] == 0.25
+    assert r["cycle_time_s"] == pytest.approx((50 + 12 + 100 + 12 + 60) * 0.1)
+
+
+def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
+    """The over-the-top route through the whole cycle: every stage passes, the spool does not
+    jump at the grasp (the grasp site is where the table spool is), and the placing leaves it
+    at C on the platform."""
+    policies = [cycle.over_the_top(e) for e in seg_envs]
+    n = 3
+    b = common.held_out_targets(seg_envs[0], n)
+    c = common.held_out_targets(seg_envs[1], n)
+    r = cycle.run_cycle(seg_envs, policies, b, c)
+    assert r["cycle_success"] == 1.0, cycle.summary(r)
+    assert r["grasp_offset"] < 1e-4
+    for name in cycle.STAGES:
+        assert r["stages"][name]["d_min"] > 0
+    # the placing's last move leaves the fingers 2 mm above the platform contact: the
+    # held spool's bottom at release_height over the platform's top
+    assert r["stages"]["place"]["d_min"] <= cycle.CycleConfig().release_height + 1e-3
+    assert r["stages"]["segment_2"]["path_length"] > 2.5  # up, across, down
