@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report baselines robustness test test-slow lint bench peer wheels view picture clean
+.PHONY: setup train eval report baselines robustness cycle test test-slow lint bench peer wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -33,6 +33,10 @@ baselines: setup  ## straight-line IK, trajectory optimisation, RRT-Connect on t
 robustness: setup  ## trained policies under noise, moved obstacles, new spools -> runs/robustness.json: make robustness POLICIES="runs/sac/<id> ..." [RUNS=runs] [EPISODES=50] [ARGS=...]
 	@test -n "$(POLICIES)" || { echo 'usage: make robustness POLICIES="runs/<exp>/<run-id> ..." [EPISODES=n] [RUNS=runs] [ARGS=...]' >&2; exit 1; }
 	$(PY) -m textile_mjx robustness $(POLICIES) --out $(or $(RUNS),runs)/robustness.json $(if $(EPISODES),--episodes $(EPISODES)) $(ARGS)
+
+cycle: setup  ## the whole yarn cycle, policies of segments 1-3 chained -> runs/cycle.json: make cycle POLICIES="runs/em_sac/<id> runs/seg2_em_sac/<id> runs/seg3_em_sac/<id>" [RUNS=runs] [EPISODES=50]
+	@test -n "$(POLICIES)" || { echo 'usage: make cycle POLICIES="<segment-1 run> <segment-2 run> <segment-3 run>" [EPISODES=n] [RUNS=runs]' >&2; exit 1; }
+	$(PY) -m textile_mjx cycle $(POLICIES) --out $(or $(RUNS),runs)/cycle.json $(if $(EPISODES),--episodes $(EPISODES)) $(ARGS)
 
 .PHONY: render
 render: setup  ## MP4 + PNG filmstrip of a trained policy's path -> renders/<exp>/: make render EXP=em_sac [RUN=runs/<exp>/<run-id>] [EPISODE=i] [SEED=j] [FPS=30] [ARGS=...]

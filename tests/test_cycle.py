@@ -112,18 +112,22 @@ def test_config_and_input_errors(cell, seg_envs):
         cycle.CycleConfig(substep=0.0)
 
 
-def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
-    """Synthetic records: a stage's pass rate is over the cycles that passed every stage
-    before it; the cycle succeeds only where all five passed."""
+def _synthetic_result(seg_envs) -> dict:
+    """Records of 4 cycles that fail at different stages, summarised."""
     n = 4
 
+    line = np.linspace([0.7, -1.3, 1.2], [0.7, 1.2, 1.2], 5)
+
     def seg(ok, steps):
+        valid = np.ones((n, 5), bool)
+        valid[:, 3:] = False
         return {"ok": np.array(ok), "collision": ~np.array(ok), "steps": np.array(steps, float),
                 "d_min": np.array([0.1, 0.2, 0.3, 0.4]), "path_length": np.ones(n),
-                "f": np.ones((n, 4))}
+                "f": np.ones((n, 4)), "tcp": np.broadcast_to(line, (n, 5, 3)), "valid": valid}
 
     def move(ok):
-        return {"ok": np.array(ok), "d_min": np.full(n, 0.01), "steps": 12}
+        return {"ok": np.array(ok), "d_min": np.full(n, 0.01), "steps": 12,
+                "tcp": np.broadcast_to(line[:2], (n, 2, 3))}
 
     out = {"segment_1": seg([1, 1, 1, 0], [50, 50, 50, 90]),
            "grasp": move([1, 1, 0, 1]),
@@ -131,7 +135,14 @@ def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
            "place": move([1, 1, 1, 1]),
            "segment_3": seg([1, 1, 1, 1], [60, 60, 60, 60]),
            "grasp_offset": np.zeros(n)}
-    r = cycle._summarise(out, seg_envs, np.zeros((n, 3)), np.zeros((n, 3)))
+    return cycle._summarise(out, seg_envs, np.zeros((n, 3)), np.zeros((n, 3)))
+
+
+def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
+    """Synthetic records: a stage's pass rate is over the cycles that passed every stage
+    before it; the cycle succeeds only where all five passed."""
+    r = _synthetic_result(seg_envs)
+    n = r["episodes"]
     s = r["stages"]
     assert s["grasp"]["reached"] == 0.75 and s["grasp"]["passed"] == pytest.approx(2 / 3)
     assert s["segment_2"]["reached"] == 0.5 and s["segment_2"]["passed"] == 0.5
@@ -139,6 +150,29 @@ def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
     assert r["per_cycle_success"] == [True, False, False, False]
     assert r["cycle_success"] == 0.25
     assert r["cycle_time_s"] == pytest.approx((50 + 12 + 100 + 12 + 60) * 0.1)
+    assert len(r["paths"]) == n and len(r["paths"][0]["segment_2"]) == 3  # the valid prefix
+
+
+def test_report_section_and_figure(tmp_path, seg_envs):
+    """``cycle.json`` -> the report's table (stage counts, Wilson intervals) and Figure 17;
+    a file of another kind is a named error."""
+    import json
+
+    from textile_mjx.report import cycle as report_cycle
+    from textile_mjx.report.runs import RunFormatError
+
+    r = _synthetic_result(seg_envs)
+    r["policies"] = ["em_sac", "seg2_em_sac", "seg3_em_sac"]
+    (tmp_path / "cycle.json").write_text(json.dumps(r))
+    data = report_cycle.load(tmp_path / "cycle.json")
+    md = report_cycle.cycle_markdown(data)
+    assert "**1/4**" in md and "| grasp (down, attach, lift) | 3/4 | 0.67 [" in md
+    fig = report_cycle.fig17_cycle(data, tmp_path)
+    assert fig.path.stat().st_size > 10_000 and "Figure 17" in fig.caption
+    (tmp_path / "bad.json").write_text(json.dumps({"schema": 1, "stages": {}}))
+    with pytest.raises(RunFormatError, match="missing stages"):
+        report_cycle.load(tmp_path / "bad.json")
+    assert report_cycle.load(tmp_path / "none.json") is None
 
 
 def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):

@@ -1,4 +1,4 @@
-"""Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,render,...} ...``.
+"""Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,cycle,...} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
 :mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--devices`` (an
@@ -25,6 +25,11 @@ optimisation on F(X) and RRT-Connect (:func:`textile_mjx.baselines.compare.compa
 sensing and actuation noise, obstacles moved 2-5 cm and spools outside Region 1
 (:mod:`textile_mjx.evaluate.robustness`, ``--episodes`` per level, ``--draws`` obstacle layouts)
 and writes ``--out`` (default ``runs/robustness.json``, which ``report`` then includes).
+
+``cycle RUN1 RUN2 RUN3`` chains the saved policies of segments 1, 2 and 3 (``--seed-index``)
+through the whole yarn cycle, grasp and placing included, on ``--episodes`` held-out (B, C)
+pairs (:func:`textile_mjx.cycle.evaluate_cycle`), and writes ``--out`` (default
+``runs/cycle.json``, which ``report`` then includes).
 
 ``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
 episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
@@ -158,6 +163,30 @@ def _robustness(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+def _cycle(args: argparse.Namespace) -> int:
+    import json
+
+    from textile_mjx import cycle
+    from textile_mjx.train import load_policy
+
+    try:
+        if len(args.run_dirs) != 3:
+            raise cycle.CycleError(f"need 3 runs (segments 1, 2, 3), got {len(args.run_dirs)}")
+        policies = [load_policy(d, args.seed_index) for d in args.run_dirs]
+        result = cycle.evaluate_cycle(policies, args.episodes)
+    except (cycle.CycleError, FileNotFoundError, IndexError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return BAD_INPUT
+    result["runs"] = [str(d) for d in args.run_dirs]
+    result["seed_index"] = args.seed_index
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    print(cycle.summary(result))
     print(f"wrote {out}")
     return 0
 
@@ -297,6 +326,17 @@ def _add_robustness(sub) -> None:
     rob.set_defaults(func=_robustness)
 
 
+def _add_cycle(sub) -> None:
+    cyc = sub.add_parser("cycle", help="the whole yarn cycle: the policies of segments 1, 2 "
+                         "and 3 chained, with the grasp and the placing")
+    cyc.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                     help="runs/<exp>/<run-id> of segments 1, 2 and 3, in order")
+    cyc.add_argument("--episodes", type=int, default=50, help="held-out (B, C) pairs")
+    cyc.add_argument("--seed-index", type=int, default=0, help="which seed of each run")
+    cyc.add_argument("--out", default="runs/cycle.json", help="the JSON file to write")
+    cyc.set_defaults(func=_cycle)
+
+
 def _add_render(sub) -> None:
     ren = sub.add_parser("render", help="MP4 and PNG filmstrip of a trained policy's path")
     ren.add_argument("exp", help=f"one of: {', '.join(EXPERIMENTS)}")
@@ -331,7 +371,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_train, _add_report, _add_eval, _add_baselines, _add_robustness,
-                _add_render, _add_picture, _add_view):
+                _add_cycle, _add_render, _add_picture, _add_view):
         add(sub)
     return parser
 

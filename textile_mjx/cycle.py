@@ -54,6 +54,8 @@ __all__ = [
     "summary",
 ]
 
+#: Version of the result's layout (``cycle.json``).
+SCHEMA = 1
 #: The cycle's stages in order.
 STAGES = ("segment_1", "grasp", "segment_2", "place", "segment_3")
 
@@ -115,7 +117,7 @@ def _move_record(env, cfg: CycleConfig, end, out) -> dict:
     q_end, tcp, d_min, tilt = out
     reached = jnp.linalg.norm(tcp[-1] - end) <= cfg.end_tolerance
     upright = jnp.max(tilt) <= jnp.deg2rad(env.cfg.success_angle_deg)
-    return {"q": q_end, "d_min": jnp.min(d_min), "steps": tcp.shape[0],
+    return {"q": q_end, "d_min": jnp.min(d_min), "steps": tcp.shape[0], "tcp": tcp,
             "ok": reached & upright & (jnp.min(d_min) > 0.0)}
 
 
@@ -157,7 +159,8 @@ def _place(envs, cfg: CycleConfig, q, c):
 def _combine(moves) -> dict:
     return {"ok": jnp.all(jnp.stack([m["ok"] for m in moves])),
             "d_min": jnp.min(jnp.stack([m["d_min"] for m in moves])),
-            "steps": sum(m["steps"] for m in moves)}
+            "steps": sum(m["steps"] for m in moves),
+            "tcp": jnp.concatenate([m["tcp"] for m in moves])}
 
 
 def _segment_record(raw: dict) -> dict:
@@ -170,7 +173,7 @@ def _segment_record(raw: dict) -> dict:
             "d_min": jnp.min(jnp.where(valid, raw["d_min"], jnp.inf), axis=1),
             "path_length": jnp.sum(alive * step_len, axis=1),
             "f": jnp.stack([jnp.sum(raw[f"f{i}"], axis=1) for i in range(1, 5)], axis=-1),
-            "q_end": raw["q"][:, -1], "tcp_end": raw["tcp"][:, -1]}
+            "q_end": raw["q"][:, -1], "tcp": raw["tcp"], "valid": valid}
 
 
 def _stages(envs, policies, cfg: CycleConfig, b, c, key) -> dict:
@@ -260,13 +263,32 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
                 for p in policies]
 
     def run(params, bb, cc, key):
-        pols = [t.make_policy(pp, deterministic=True) for t, pp in zip(trainers, params)]
+        pols = [t.make_policy(pp, deterministic=True)
+                for t, pp in zip(trainers, params, strict=True)]
         return _stages(envs, pols, cfg, bb, cc, key)
 
     out = jax.jit(run)(tuple(p.params for p in policies), b, c, jax.random.PRNGKey(seed + 2))
     result = _summarise(jax.device_get(out), envs, np.asarray(b), np.asarray(c))
     result["policies"] = [p.experiment.name for p in policies]
     return result
+
+
+#: Cycles whose TCP paths :func:`evaluate_cycle` keeps (for the report's figure).
+PATHS_KEPT = 6
+
+
+def _paths(out: dict, n: int) -> list:
+    """The TCP paths of the first cycles: per cycle, per stage, a list of [x, y, z] [m]."""
+    paths = []
+    for i in range(min(n, PATHS_KEPT)):
+        per = {}
+        for name in STAGES:
+            tcp = np.asarray(out[name]["tcp"])[i]
+            if "valid" in out[name]:
+                tcp = tcp[np.asarray(out[name]["valid"])[i]]
+            per[name] = np.round(tcp, 4).tolist()
+        paths.append(per)
+    return paths
 
 
 def _summarise(out: dict, envs, b, c) -> dict:
@@ -295,6 +317,7 @@ def _summarise(out: dict, envs, b, c) -> dict:
         alive &= ok
     dt = envs[0].cfg.control_dt
     return {
+        "schema": SCHEMA,
         "episodes": n,
         "cycle_success": float(alive.mean()),
         "cycle_time_s": float((steps[alive] * dt).mean()) if alive.any() else None,
@@ -302,6 +325,7 @@ def _summarise(out: dict, envs, b, c) -> dict:
         "grasp_offset": float(np.max(np.asarray(out["grasp_offset"]))),
         "per_cycle_success": alive.tolist(),
         "B": b.tolist(), "C": c.tolist(),
+        "paths": _paths(out, n) if all("tcp" in out[name] for name in STAGES) else [],
     }
 
 

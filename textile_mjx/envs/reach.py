@@ -345,7 +345,7 @@ class ReachEnv(Env):
                 f"action must have shape (3,) (vmap for a batch), got {jnp.shape(action)}")
         bad_action = ~jnp.all(jnp.isfinite(action))
         action = jnp.where(bad_action, 0.0, action)
-        q_prev, tcp_prev, b = info["qpos"], info["tcp"], info["target"]
+        q_prev, tcp_prev = info["qpos"], info["tcp"]
         target = tcp_prev + scale_action(action, cfg.max_step)
         q_set = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, q_prev,
                                    self._target(target), jnp.asarray(self._home, q_prev.dtype),

@@ -15,11 +15,13 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
     robustness.md              success and clearance under noise, moved obstacles and new
                                spools, and fig16_robustness.png (with robustness.json:
                                python -m textile_mjx robustness)
+    cycle.md                   the whole yarn cycle stage by stage, and fig17_cycle.png (with
+                               cycle.json: python -m textile_mjx cycle)
 
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
 :mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
-:mod:`.baselines`, :mod:`.robustness`, :mod:`.page`.
+:mod:`.baselines`, :mod:`.robustness`, :mod:`.cycle`, :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig13_paths.png": paths.fig13_paths(groups, out),
         "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
     }
-    extra_figs, baselines_md, robust_md = _beyond_the_paper(runs_dir, groups, out)
+    extra_figs, extra_md = _beyond_the_paper(runs_dir, groups, out)
     figs.update(extra_figs)
     for file, fig in figs.items():  # a stale figure of an earlier build must not stay
         if fig is None and (out / file).exists():
@@ -82,11 +84,10 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     claims_md = claims.claims_markdown(verdicts)
     (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
-                                                     claims_md, evaluated_now, baselines_md,
-                                                     robust_md))
+                                                     claims_md, evaluated_now, **extra_md))
     files = [out / "index.md", out / "metrics.md", out / "metrics.csv", out / "claims.md"]
-    files += [out / "baselines.md"] if baselines_md is not None else []
-    files += [out / "robustness.md"] if robust_md is not None else []
+    files += [out / f"{name.removesuffix('_md')}.md" for name, md in extra_md.items()
+              if md is not None]
     files += [f.path for f in figs.values() if f is not None]
     log(f"wrote {out / 'index.md'} ({len(files)} files)")
     return Report(out, tuple(files), verdicts, evaluated_now)
@@ -106,20 +107,25 @@ def _write_metrics(groups: dict, names: list[str], out: Path) -> str:
 
 
 def _beyond_the_paper(runs_dir: Path, groups: dict, out: Path):
-    """The baselines and robustness parts, from ``baselines.json`` / ``robustness.json`` in
-    ``runs_dir`` when there: ``(figures, baselines_md, robustness_md)`` (None where absent),
-    ``baselines.md`` and ``robustness.md`` written."""
-    from textile_mjx.report import baselines, robustness
+    """The baselines, robustness and cycle parts, from ``baselines.json``,
+    ``robustness.json`` and ``cycle.json`` in ``runs_dir`` when there: ``(figures, {
+    "baselines_md", "robustness_md", "cycle_md"})`` (None where absent), each part's ``.md``
+    written."""
+    from textile_mjx.report import baselines, cycle, robustness
 
     bl = baselines.load(runs_dir / baselines.FILE)
     rb = robustness.load(runs_dir / robustness.FILE)
+    cy = cycle.load(runs_dir / cycle.FILE)
     figs = {"fig15_baseline_paths.png": (None if bl is None else
                                          baselines.fig15_baseline_paths(bl, groups, out)),
-            "fig16_robustness.png": None if rb is None else robustness.fig16_robustness(rb, out)}
-    baselines_md = None if bl is None else baselines.comparison_markdown(bl, groups)
-    if baselines_md is not None:
-        (out / "baselines.md").write_text("# Baselines\n\n" + baselines_md)
-    robust_md = None if rb is None else robustness.robustness_markdown(rb)
-    if robust_md is not None:
-        (out / "robustness.md").write_text("# Robustness\n\n" + robust_md)
-    return figs, baselines_md, robust_md
+            "fig16_robustness.png": None if rb is None else robustness.fig16_robustness(rb, out),
+            "fig17_cycle.png": None if cy is None else cycle.fig17_cycle(cy, out)}
+    md = {"baselines_md": None if bl is None else baselines.comparison_markdown(bl, groups),
+          "robustness_md": None if rb is None else robustness.robustness_markdown(rb),
+          "cycle_md": None if cy is None else cycle.cycle_markdown(cy)}
+    titles = {"baselines_md": "Baselines", "robustness_md": "Robustness",
+              "cycle_md": "The whole yarn cycle"}
+    for name, text in md.items():
+        if text is not None:
+            (out / f"{name.removesuffix('_md')}.md").write_text(f"# {titles[name]}\n\n{text}")
+    return figs, md

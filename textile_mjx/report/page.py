@@ -29,6 +29,8 @@ FIGURES = (
      "baselines.json in the runs directory (python -m textile_mjx baselines)"),
     ("fig16_robustness.png", "Figure 16 (beyond the paper): robustness to noise and new layouts",
      "robustness.json in the runs directory (python -m textile_mjx robustness)"),
+    ("fig17_cycle.png", "Figure 17 (beyond the paper): the whole yarn cycle",
+     "cycle.json in the runs directory (python -m textile_mjx cycle)"),
 )
 
 
@@ -57,7 +59,7 @@ def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str])
 def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments: list[str],
                   figures: dict[str, FigureOut | None], metrics_md: str, claims_md: str,
                   evaluated_now: list[str], baselines_md: str | None = None,
-                  robustness_md: str | None = None) -> str:
+                  robustness_md: str | None = None, cycle_md: str | None = None) -> str:
     """The whole ``index.md``."""
     n_runs = sum(len(er.used) for er in groups.values())
     parts = [
@@ -91,4 +93,7 @@ def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments
     parts += [robustness_md if robustness_md else
               "*No robustness.json in the runs directory (python -m textile_mjx robustness).*",
               ""]
+    parts += ["## The whole yarn cycle: segments 1-3 with the grasp and the placing", ""]
+    parts += [cycle_md if cycle_md else
+              "*No cycle.json in the runs directory (python -m textile_mjx cycle).*", ""]
     return "\n".join(parts)
