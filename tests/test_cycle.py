@@ -192,3 +192,9 @@ def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
     # held spool's bottom at release_height over the platform's top
     assert r["stages"]["place"]["d_min"] <= cycle.CycleConfig().release_height + 1e-3
     assert r["stages"]["segment_2"]["path_length"] > 2.5  # up, across, down
+    # every configuration replayed in native MuJoCo (the held spool's ring at the grasp
+    # site) is collision-free, and each stage's clearance agrees with the JAX one within the
+    # ring's error (the JAX spool is an annulus, or the cylinder through the ring's corners)
+    for name, d in r["native_clearance"].items():
+        assert d > 0, name
+        assert abs(d - r["stages"][name]["d_min"]) < 5e-3, (name, d, r["stages"][name])

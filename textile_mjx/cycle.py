@@ -95,7 +95,8 @@ def straight_move(env, q, end, spool_pos, substeps: int):
     ``spool_pos`` or held) after each. One configuration, jit-able; vmap for a batch.
 
     Returns:
-        ``(q_end (6,), tcp (substeps, 3), d_min (substeps,), tilt (substeps,))``.
+        ``(q (substeps, 6), tcp (substeps, 3), d_min (substeps,), tilt (substeps,))`` after
+        each IK step; ``q[-1]`` is where the move ends.
     """
     from textile_mjx.envs.reach import tool_tilt
 
@@ -107,17 +108,19 @@ def straight_move(env, q, end, spool_pos, substeps: int):
         qi = ik.solve_to_target(env.arm.tcp_kinematics, env.ik_spec, qi, env._target(target),
                                 home, horizon=env.cfg.control_dt, steps=env.cfg.ik_steps).q
         _, _, tcp, tcp_rot = env.arm.body_poses(qi)
-        return qi, (tcp, env.clearance_at(qi, spool_pos).d_min, tool_tilt(tcp_rot))
+        return qi, (qi, tcp, env.clearance_at(qi, spool_pos).d_min, tool_tilt(tcp_rot))
 
-    q_end, (tcp, d_min, tilt) = jax.lax.scan(body, q, jnp.arange(substeps))
-    return q_end, tcp, d_min, tilt
+    _, out = jax.lax.scan(body, q, jnp.arange(substeps))
+    return out
 
 
-def _move_record(env, cfg: CycleConfig, end, out) -> dict:
-    q_end, tcp, d_min, tilt = out
+def _move_record(env, cfg: CycleConfig, end, out, spool) -> dict:
+    qs, tcp, d_min, tilt = out
     reached = jnp.linalg.norm(tcp[-1] - end) <= cfg.end_tolerance
     upright = jnp.max(tilt) <= jnp.deg2rad(env.cfg.success_angle_deg)
-    return {"q": q_end, "d_min": jnp.min(d_min), "steps": tcp.shape[0], "tcp": tcp,
+    held = jnp.full(tcp.shape[:1], env.holding)
+    return {"q": qs[-1], "d_min": jnp.min(d_min), "steps": tcp.shape[0], "tcp": tcp,
+            "qs": qs, "held": held, "spool": jnp.broadcast_to(spool, tcp.shape),
             "ok": reached & upright & (jnp.min(d_min) > 0.0)}
 
 
@@ -129,12 +132,12 @@ def _grasp(envs, cfg: CycleConfig, q, b):
     down = jnp.array([0.0, 0.0, t.grasp_depth], jnp.float32)
     reach = env1.cfg.success_tolerance
     align = _move_record(env1, cfg, b, straight_move(
-        env1, q, b, spool, _substeps(reach, cfg.substep)))
+        env1, q, b, spool, _substeps(reach, cfg.substep)), spool)
     descend = _move_record(env1, cfg, b - down, straight_move(
-        env1, align["q"], b - down, spool, _substeps(t.grasp_depth, cfg.substep)))
+        env1, align["q"], b - down, spool, _substeps(t.grasp_depth, cfg.substep)), spool)
     held, _ = env2.held_spool_pose(descend["q"])
     lift = _move_record(env2, cfg, b, straight_move(
-        env2, descend["q"], b, spool, _substeps(t.grasp_depth, cfg.substep)))
+        env2, descend["q"], b, spool, _substeps(t.grasp_depth, cfg.substep)), spool)
     moves = (align, descend, lift)
     return lift["q"], _combine(moves), jnp.linalg.norm(held - spool)
 
@@ -148,11 +151,11 @@ def _place(envs, cfg: CycleConfig, q, c):
     low = c - jnp.array([0.0, 0.0, drop], jnp.float32)
     reach = env2.cfg.success_tolerance
     align = _move_record(env2, cfg, c, straight_move(
-        env2, q, c, placed, _substeps(reach, cfg.substep)))
+        env2, q, c, placed, _substeps(reach, cfg.substep)), placed)
     descend = _move_record(env2, cfg, low, straight_move(
-        env2, align["q"], low, placed, _substeps(drop, cfg.substep)))
+        env2, align["q"], low, placed, _substeps(drop, cfg.substep)), placed)
     retract = _move_record(env3, cfg, c, straight_move(
-        env3, descend["q"], c, placed, _substeps(drop, cfg.substep)))
+        env3, descend["q"], c, placed, _substeps(drop, cfg.substep)), placed)
     return retract["q"], _combine((align, descend, retract)), placed
 
 
@@ -160,10 +163,10 @@ def _combine(moves) -> dict:
     return {"ok": jnp.all(jnp.stack([m["ok"] for m in moves])),
             "d_min": jnp.min(jnp.stack([m["d_min"] for m in moves])),
             "steps": sum(m["steps"] for m in moves),
-            "tcp": jnp.concatenate([m["tcp"] for m in moves])}
+            **{k: jnp.concatenate([m[k] for m in moves]) for k in ("tcp", "qs", "held", "spool")}}
 
 
-def _segment_record(raw: dict) -> dict:
+def _segment_record(raw: dict, held: bool) -> dict:
     alive = raw["alive"]
     valid = jnp.concatenate([jnp.ones_like(alive[:, :1]), alive], axis=1) > 0
     step_len = jnp.linalg.norm(raw["tcp"][:, 1:] - raw["tcp"][:, :-1], axis=-1)
@@ -173,20 +176,22 @@ def _segment_record(raw: dict) -> dict:
             "d_min": jnp.min(jnp.where(valid, raw["d_min"], jnp.inf), axis=1),
             "path_length": jnp.sum(alive * step_len, axis=1),
             "f": jnp.stack([jnp.sum(raw[f"f{i}"], axis=1) for i in range(1, 5)], axis=-1),
-            "q_end": raw["q"][:, -1], "tcp": raw["tcp"], "valid": valid}
+            "q_end": raw["q"][:, -1], "tcp": raw["tcp"], "valid": valid, "qs": raw["q"],
+            "held": jnp.full(valid.shape, held),
+            "spool": jnp.broadcast_to(raw["spool_pos"][:, None], raw["tcp"].shape)}
 
 
 def _stages(envs, policies, cfg: CycleConfig, b, c, key) -> dict:
     """Every stage of ``n`` cycles (traceable): ``policies`` are ``policy(obs, key)``."""
     k1, k2, k3 = jax.random.split(key, 3)
-    seg1 = _segment_record(common.rollout_steps(envs[0], policies[0], b, k1))
+    seg1 = _segment_record(common.rollout_steps(envs[0], policies[0], b, k1), False)
     q_g, grasp, offset = jax.vmap(lambda q, bb: _grasp(envs, cfg, q, bb))(seg1["q_end"], b)
     start2 = jax.vmap(envs[1].reset_from)(q_g, c, b)
-    seg2 = _segment_record(common.rollout_steps_from(envs[1], policies[1], start2, k2))
+    seg2 = _segment_record(common.rollout_steps_from(envs[1], policies[1], start2, k2), True)
     q_p, place, placed = jax.vmap(lambda q, cc: _place(envs, cfg, q, cc))(seg2["q_end"], c)
     a = jnp.broadcast_to(jnp.asarray(envs[2].cell.task.A, jnp.float32), c.shape)
     start3 = jax.vmap(envs[2].reset_from)(q_p, a, placed)
-    seg3 = _segment_record(common.rollout_steps_from(envs[2], policies[2], start3, k3))
+    seg3 = _segment_record(common.rollout_steps_from(envs[2], policies[2], start3, k3), False)
     return {"segment_1": seg1, "grasp": grasp, "segment_2": seg2, "place": place,
             "segment_3": seg3, "grasp_offset": offset}
 
@@ -277,18 +282,61 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
 PATHS_KEPT = 6
 
 
-def _paths(out: dict, n: int) -> list:
-    """The TCP paths of the first cycles: per cycle, per stage, a list of [x, y, z] [m]."""
-    paths = []
+def _kept(out: dict, n: int, key: str) -> list:
+    """``key`` of every stage of the first cycles (the valid configurations only)."""
+    kept = []
     for i in range(min(n, PATHS_KEPT)):
         per = {}
         for name in STAGES:
-            tcp = np.asarray(out[name]["tcp"])[i]
+            x = np.asarray(out[name][key])[i]
             if "valid" in out[name]:
-                tcp = tcp[np.asarray(out[name]["valid"])[i]]
-            per[name] = np.round(tcp, 4).tolist()
-        paths.append(per)
-    return paths
+                x = x[np.asarray(out[name]["valid"])[i]]
+            per[name] = x
+        kept.append(per)
+    return kept
+
+
+def _paths(out: dict, n: int) -> list:
+    """The TCP paths of the first cycles: per cycle, per stage, a list of [x, y, z] [m]."""
+    return [{name: np.round(x, 4).tolist() for name, x in per.items()}
+            for per in _kept(out, n, "tcp")]
+
+
+def native_clearance(cell, out: dict, n: int) -> dict:
+    """MuJoCo's least clearance [m] per stage over the first cycles' configurations.
+
+    Every configuration of the kept cycles replayed in native MuJoCo (``mj_kinematics``):
+    ``mj_geomDistance`` between the arm's collision geoms and every geom it can touch, and,
+    where the spool is held, the spool's ring geoms (moved to the grasp site) against every
+    geom of the cell but the arm's and its own. The counterpart of each stage's ``d_min``.
+    """
+    import mujoco
+
+    model, ids = cell.model, cell.ids
+    data = mujoco.MjData(model)
+    ring = set(ids.spool_geoms.tolist())
+    others = [int(g) for g in ids.env_geoms if int(g) not in ring]
+    arm_pairs = [(int(a), int(g)) for a in ids.arm_collision_geoms for g in ids.env_geoms]
+    held_pairs = [(a, g) for a, g in arm_pairs if g not in ring] + [
+        (int(s), g) for s in ids.spool_geoms for g in others]
+    qs, held, spool = (_kept(out, n, k) for k in ("qs", "held", "spool"))
+    result = {name: np.inf for name in STAGES}
+    for per_q, per_h, per_s in zip(qs, held, spool, strict=True):
+        for name in STAGES:
+            for q, h, s in zip(per_q[name], per_h[name], per_s[name], strict=True):
+                data.qpos[ids.arm_qpos] = q
+                data.mocap_pos[ids.spool_mocap] = s
+                data.mocap_quat[ids.spool_mocap] = (1.0, 0.0, 0.0, 0.0)
+                mujoco.mj_kinematics(model, data)
+                if h:
+                    data.mocap_pos[ids.spool_mocap] = data.site_xpos[ids.grasp_site]
+                    mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap],
+                                        data.site_xmat[ids.grasp_site])
+                    mujoco.mj_kinematics(model, data)
+                d = min(mujoco.mj_geomDistance(model, data, a, g, 1.0, None)
+                        for a, g in (held_pairs if h else arm_pairs))
+                result[name] = min(result[name], d)
+    return {name: float(d) for name, d in result.items()}
 
 
 def _summarise(out: dict, envs, b, c) -> dict:
@@ -326,6 +374,8 @@ def _summarise(out: dict, envs, b, c) -> dict:
         "per_cycle_success": alive.tolist(),
         "B": b.tolist(), "C": c.tolist(),
         "paths": _paths(out, n) if all("tcp" in out[name] for name in STAGES) else [],
+        "native_clearance": (native_clearance(envs[0].cell, out, n)
+                             if all("qs" in out[name] for name in STAGES) else None),
     }
 
 
