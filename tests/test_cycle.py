@@ -193,8 +193,10 @@ def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
     assert r["stages"]["place"]["d_min"] <= cycle.CycleConfig().release_height + 1e-3
     assert r["stages"]["segment_2"]["path_length"] > 2.5  # up, across, down
     # every configuration replayed in native MuJoCo (the held spool's ring at the grasp
-    # site) is collision-free, and each stage's clearance agrees with the JAX one within the
-    # ring's error (the JAX spool is an annulus, or the cylinder through the ring's corners)
+    # site) is collision-free, and the JAX clearance never overstates MuJoCo's by more than
+    # the ring's error (the JAX spool is an annulus, or held the cylinder through the ring's
+    # corners, a lower bound)
+    ring_error = seg_envs[0].clearance_model.spool_ring_error
     for name, d in r["native_clearance"].items():
         assert d > 0, name
-        assert abs(d - r["stages"][name]["d_min"]) < 5e-3, (name, d, r["stages"][name])
+        assert r["stages"][name]["d_min"] - d <= ring_error + 1e-4, (name, d, r["stages"][name])

@@ -97,10 +97,14 @@ def fig17_cycle(data: dict, out: Path, cell=None) -> FigureOut | None:
                 if len(pts):
                     ax.plot(pts[:, i], pts[:, j], color=_COLORS[name], lw=1.4,
                             label=_LABELS[name] if k == 0 and name.startswith("seg") else None)
-        for name, p, m in (("A", cell.task.A, "o"), ("B", None, "x"), ("C", None, "+")):
-            if p is not None:
-                ax.scatter(p[i], p[j], color="k", marker=m, zorder=5)
-                ax.annotate(name, (p[i], p[j]), xytext=(4, 4), textcoords="offset points")
+        ax.scatter(cell.task.A[i], cell.task.A[j], color="k", zorder=5)
+        ax.annotate("A", (cell.task.A[i], cell.task.A[j]), xytext=(4, 4),
+                    textcoords="offset points")
+        kept = len(data["paths"])
+        for name, m in (("B", "x"), ("C", "+")):
+            pts = np.asarray(data[name])[:kept]
+            ax.scatter(pts[:, i], pts[:, j], color="k", marker=m, zorder=5,
+                       label=f"{name} (held-out)" if ax is top else None)
         ax.set_aspect("equal")
     top.set(xlabel="y [m]", ylabel="x [m]", title="top view")
     side.set(xlabel="y [m]", ylabel="z [m]", title="side view (looking along -x)")
