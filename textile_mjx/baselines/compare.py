@@ -277,6 +277,9 @@ def time_policies(run_dirs: Sequence, episodes: int = 100,
         _, policy_path = run_paths(run_dir)
         loaded = train.load_policy(policy_path, 0)
         env, exp = loaded.env, loaded.experiment
+        if env.cfg.segment != 1:
+            raise ValueError(f"the baselines plan segment 1 (A -> B); {exp.name} is a "
+                             f"segment-{env.cfg.segment} policy")
         targets = common.held_out_targets(env, int(episodes))
         fn = _loaded_rollout_fn(env, exp)
         params = jax.tree_util.tree_map(lambda x: x[0], loaded.all_seeds)

@@ -232,6 +232,10 @@ def sweep(policy, episodes: int = 50, levels: Mapping[str, Sequence[float]] | No
         if any(not np.isfinite(v) or v < 0 for v in vals):
             raise EvaluationInputError(f"{name} levels must be finite and >= 0, got {vals}")
     env = policy.env
+    if env.cfg.segment != 1:
+        raise EvaluationInputError(f"the robustness suite perturbs segment 1 (A -> B); "
+                                   f"{policy.experiment.name} is a segment-{env.cfg.segment} "
+                                   "policy")
     cm = env.clearance_model
     held_out = np.asarray(common.held_out_targets(env, episodes))
     rng = np.random.default_rng(seed)

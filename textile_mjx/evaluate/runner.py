@@ -132,7 +132,9 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     targets = common.held_out_targets(env, episodes)
     key = _default_key() if key is None else key
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
-    check = _NativeCheck(env, resolution, tol) if native_check else None
+    # (the native replay places the spool where it starts: not for segment 2, which holds
+    # it; textile_mjx.cycle replays that natively)
+    check = _NativeCheck(env, resolution, tol) if native_check and not env.holding else None
     run_seed = _loaded_rollout_fn(env, exp)
     params, seeds = MetricParams.from_env(env), []
     for s in range(exp.run.seeds):
