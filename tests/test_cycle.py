@@ -200,3 +200,21 @@ def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
     for name, d in r["native_clearance"].items():
         assert d > 0, name
         assert r["stages"][name]["d_min"] - d <= ring_error + 1e-4, (name, d, r["stages"][name])
+
+
+def test_cli_cycle_needs_three_saved_runs(tmp_path, capsys):
+    from textile_mjx import cli
+
+    assert cli.main(["cycle", str(tmp_path)]) == cli.BAD_INPUT
+    assert "need 3 runs" in capsys.readouterr().err
+    assert cli.main(["cycle", *(str(tmp_path),) * 3]) == cli.BAD_INPUT
+    assert "no saved policy" in capsys.readouterr().err
+
+
+def test_segment_experiments_load():
+    from textile_mjx import experiments
+
+    two = experiments.load("seg2_em_sac")
+    env2 = two.make_env()
+    assert env2.cfg.segment == 2 and env2.holding and env2.cfg.episode_length == 250
+    assert experiments.load("seg3_em_sac").env_overrides["segment"] == 3
