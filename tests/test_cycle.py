@@ -170,7 +170,7 @@ def test_report_section_and_figure(tmp_path, seg_envs):
     fig = report_cycle.fig17_cycle(data, tmp_path)
     assert fig.path.stat().st_size > 10_000 and "Figure 17" in fig.caption
     (tmp_path / "bad.json").write_text(json.dumps({"schema": 1, "stages": {}}))
-    with pytest.raises(RunFormatError, match="missing stages"):
+    with pytest.raises(RunFormatError, match="not a cycle file"):
         report_cycle.load(tmp_path / "bad.json")
     assert report_cycle.load(tmp_path / "none.json") is None
 

@@ -3,14 +3,13 @@ of the five stages and Figure 17 (the TCP's whole cycle among the obstacles)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from textile_mjx.report.figures import FigureOut, _save
-from textile_mjx.report.runs import RunFormatError
+from textile_mjx.report.runs import load_result
 from textile_mjx.report.tables import display
 
 __all__ = ["FILE", "cycle_markdown", "fig17_cycle", "load"]
@@ -25,16 +24,8 @@ _COLORS = {"segment_1": "tab:blue", "grasp": "k", "segment_2": "tab:orange", "pl
 
 def load(path: Path) -> dict | None:
     """``cycle.json`` or None when there is none; a named error when it is malformed."""
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-        ok = data["schema"] == 1 and set(_LABELS) <= set(data["stages"])
-    except (ValueError, KeyError, TypeError) as err:
-        raise RunFormatError(f"{path}: not a cycle file ({err})") from err
-    if not ok:
-        raise RunFormatError(f"{path}: unknown schema or missing stages")
-    return data
+    return load_result(path, "cycle",
+                       lambda d: d["schema"] == 1 and set(_LABELS) <= set(d["stages"]))
 
 
 def cycle_markdown(data: dict) -> str:

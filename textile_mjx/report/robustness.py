@@ -3,14 +3,13 @@ robustness``) as a table and Figure 16 (success and clearance against each pertu
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from textile_mjx.report.figures import FigureOut, _save
-from textile_mjx.report.runs import RunFormatError
+from textile_mjx.report.runs import load_result
 from textile_mjx.report.tables import display
 
 __all__ = ["FILE", "fig16_robustness", "load", "robustness_markdown"]
@@ -24,16 +23,8 @@ UNITS = {"observation": "sensing noise sigma [mm]",
 
 def load(path: Path) -> dict | None:
     """``robustness.json`` or None when there is none; a named error when it is malformed."""
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-        ok = data["schema"] == 1 and all("records" in p for p in data["policies"])
-    except (ValueError, KeyError, TypeError) as err:
-        raise RunFormatError(f"{path}: not a robustness file ({err})") from err
-    if not ok:
-        raise RunFormatError(f"{path}: unknown schema or missing records")
-    return data
+    return load_result(path, "robustness", lambda d: d["schema"] == 1 and all(
+        "records" in p for p in d["policies"]))
 
 
 def _series(data: dict):

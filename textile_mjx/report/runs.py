@@ -51,6 +51,24 @@ class RunFormatError(ReportError, ValueError):
     """A run's file is malformed (the message names the file and what is wrong)."""
 
 
+def load_result(path: Path, kind: str, valid) -> dict | None:
+    """A result file beside the runs (``baselines.json``, ``robustness.json``, ...): its JSON,
+    or None when there is none; :class:`RunFormatError` naming ``kind`` when it does not parse
+    or ``valid(data)`` is false or raises ``KeyError``/``TypeError``."""
+    import json
+
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        ok = valid(data)
+    except (ValueError, KeyError, TypeError) as err:
+        raise RunFormatError(f"{path}: not a {kind} file ({err})") from err
+    if not ok:
+        raise RunFormatError(f"{path}: not a {kind} file (unknown schema or missing parts)")
+    return data
+
+
 @dataclass
 class Run:
     """One training run: its experiment spec, its metrics rows and (if any) its evaluation."""
