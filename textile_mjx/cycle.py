@@ -243,7 +243,8 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
         policies: :class:`textile_mjx.train.LoadedPolicy` of segments 1, 2 and 3, in order
             (each runs on its own saved env).
         episodes: cycles; cycle i takes the i-th held-out B (Region 1) and C (Region 2),
-            ``common.held_out_targets`` of the segment-1 and segment-2 envs.
+            ``common.held_out_targets`` of the segment-1 env (``seed``) and of the segment-2
+            env (``seed + 1``: C drawn independently of B).
         config: the scripted moves (:class:`CycleConfig`).
         seed: the held-out positions' seed.
 
@@ -263,7 +264,7 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
     envs = _check_envs([p.env for p in policies])
     cfg = CycleConfig() if config is None else config
     b = common.held_out_targets(envs[0], episodes, seed)
-    c = common.held_out_targets(envs[1], episodes, seed)
+    c = common.held_out_targets(envs[1], episodes, seed + 1)  # independent of B
     trainers = [agents.make_trainer(p.experiment.algorithm, p.env, p.experiment.agent)
                 for p in policies]
 
