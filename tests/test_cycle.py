@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import clearance, cycle, envs
+from textile_mjx import clearance, clearance_held, cycle, envs
 from textile_mjx.agents import common
 from textile_mjx.envs.reach import mjx_data
 
@@ -30,7 +30,7 @@ def test_held_spool_distance_bounds_mujoco(cell):
     cm = clearance.build(cell)
     data = mujoco.MjData(cell.model)
     rng = np.random.default_rng(3)
-    fn = jax.jit(lambda p, r: clearance.held_spool_distances(cm, p, r))
+    fn = jax.jit(lambda p, r: clearance_held.held_spool_distances(cm, p, r))
     rows = []
     for _ in range(60):
         pos = rng.uniform([0.2, -1.8, 0.85], [1.4, 1.6, 1.8])

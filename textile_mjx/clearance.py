@@ -18,14 +18,8 @@ and capsule-plane pairs agree to < 1e-6 m, shallow penetrations too; deeper, MuJ
 the segment's deepest point, and its capsule-box misses some capsules crossing a thin box
 obliquely (the tests pin one, checked against a float64 reference).
 
-A held spool (segment 2 of the cycle, :mod:`textile_mjx.envs.reach`) moves with the gripper and
-collides with the environment itself: :func:`clearance_holding` adds its distances to every box
-and plane, with the spool as the solid upright cylinder through the ring geoms' outer corners
-(so never closer than the ring: a lower bound, at most ``spool_ring_error`` below MuJoCo's
-distance for an upright spool). Cylinder-box is exact for upright cylinders and boxes
-yawed about the vertical (:func:`textile_mjx.sdf.cylinder_box_distance`); a spool tilted by
-phi is bounded by the upright cylinder of radius r + h sin(phi) and half height
-h cos(phi) + r sin(phi) (h its half height), so the bound stays a bound.
+A held spool (segment 2 of the cycle) collides with the cell too:
+:mod:`textile_mjx.clearance_held` adds its distances (``ClearanceModel.held_dims``).
 
 Cost per configuration of the cell (11 capsules, 16 obstacles = 14 boxes + floor + spool):
 154 capsule-box pairs (~1.1 kFLOP each), 11 capsule-plane and 11 capsule-spool pairs (~2 kFLOP
@@ -58,7 +52,7 @@ import numpy as np
 
 from textile_mjx.precision import highest
 from textile_mjx.scene import Scene
-from textile_mjx.sdf import cylinder_box_distance, segment_annulus_distance, segment_box_distance
+from textile_mjx.sdf import segment_annulus_distance, segment_box_distance
 
 __all__ = [
     "Clearance",
@@ -71,8 +65,6 @@ __all__ = [
     "arm_poses",
     "build",
     "clearance",
-    "clearance_holding",
-    "held_spool_distances",
     "pair_distances",
     "pair_names",
 ]
@@ -403,72 +395,6 @@ def clearance(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> 
         ((7, 3), True)
     """
     pairs = pair_distances(cm, xpos, xmat, spool_pos, include_spool)
-    flat = jnp.argmin(pairs)
-    per = jnp.min(pairs, axis=0)
-    return Clearance(jnp.min(per), per, flat // cm.n_obstacles, flat % cm.n_obstacles)
-
-
-@highest
-def held_spool_distances(cm: ClearanceModel, spool_pos, spool_rot) -> jax.Array:
-    """Signed distances [m] from a held spool to every obstacle, one configuration.
-
-    Args:
-        cm: from :func:`build`.
-        spool_pos: (3,) the held spool's origin (bottom centre) [m].
-        spool_rot: (3, 3) its world rotation (z = its axis, pointing up).
-
-    Returns:
-        (n_obstacles,) distances (a lower bound, see the module docstring), +inf in the spool's
-        own column.
-
-    Raises:
-        ClearanceModelError: a box of the cell is not upright (yawed about the vertical only).
-    """
-    if not cm.boxes_upright:
-        raise ClearanceModelError("a held spool's clearance needs boxes yawed about the "
-                                  "vertical only")
-    for name, x, shape in (("spool_pos", spool_pos, (3,)), ("spool_rot", spool_rot, (3, 3))):
-        if tuple(jnp.shape(x)) != shape:
-            raise ClearanceInputError(f"{name} must have shape {shape}, got {jnp.shape(x)} "
-                                      "(use jax.vmap for batches)")
-    return _held_spool_distances(cm, spool_pos, spool_rot)
-
-
-@jax.jit
-def _held_spool_distances(cm, spool_pos, spool_rot):
-    spool_pos = jnp.asarray(spool_pos)
-    dt = spool_pos.dtype if jnp.issubdtype(spool_pos.dtype, jnp.floating) else jnp.float32
-    spool_pos, spool_rot = jnp.asarray(spool_pos, dt), jnp.asarray(spool_rot, dt)
-    arr = {f.name: _cast(getattr(cm, f.name), dt) for f in dataclasses.fields(cm)
-           if not f.metadata.get("static")}
-    radius, z_bottom, z_top = arr["held_dims"]
-    axis = spool_rot[:, 2]
-    center = spool_pos + axis * (z_bottom + z_top) / 2
-    half = (z_top - z_bottom) / 2
-    sin = jnp.sqrt(jnp.maximum(1.0 - axis[2] ** 2, 0.0))  # the bound's tilt: |axis_xy|
-    cos = jnp.abs(axis[2])
-    r_up, h_up = radius + half * sin, half * cos + radius * sin
-    local = jnp.einsum("bji,bj->bi", arr["box_rot"], center - arr["box_center"])
-    d_box = cylinder_box_distance(local, r_up, h_up, arr["box_half"])
-    n = arr["plane_normal"]
-    d_plane = (n @ center - h_up * jnp.abs(n[:, 2])
-               - r_up * jnp.sqrt(jnp.maximum(1.0 - n[:, 2] ** 2, 0.0)) - arr["plane_offset"])
-    out = jnp.full((cm.n_obstacles,), jnp.inf, dt)
-    out = out.at[arr["box_obstacle"]].set(d_box)
-    return out.at[arr["plane_obstacle"]].set(d_plane)
-
-
-@highest
-def clearance_holding(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot) -> Clearance:
-    """Clearance [m] of the arm holding the spool: the arm's capsules and the held spool
-    against every obstacle but the spool itself (:func:`held_spool_distances`).
-
-    Args: ``xpos``, ``xmat`` as :func:`pair_distances`; ``spool_pos`` (3,), ``spool_rot``
-    (3, 3) the held spool's pose. ``capsule`` of the result is ``len(cm.capsule_names)`` where
-    the held spool is the closest (:func:`pair_names` names it ``"spool (held)"``).
-    """
-    arm = pair_distances(cm, xpos, xmat, spool_pos, False)
-    pairs = jnp.concatenate([arm, held_spool_distances(cm, spool_pos, spool_rot)[None]])
     flat = jnp.argmin(pairs)
     per = jnp.min(pairs, axis=0)
     return Clearance(jnp.min(per), per, flat // cm.n_obstacles, flat % cm.n_obstacles)

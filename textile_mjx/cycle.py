@@ -304,40 +304,20 @@ def _paths(out: dict, n: int) -> list:
 
 
 def native_clearance(cell, out: dict, n: int) -> dict:
-    """MuJoCo's least clearance [m] per stage over the first cycles' configurations.
-
-    Every configuration of the kept cycles replayed in native MuJoCo (``mj_kinematics``):
-    ``mj_geomDistance`` between the arm's collision geoms and every geom it can touch, and,
-    where the spool is held, the spool's ring geoms (moved to the grasp site) against every
-    geom of the cell but the arm's and its own. The counterpart of each stage's ``d_min``.
-    """
+    """MuJoCo's least clearance [m] per stage over the first cycles' configurations: each
+    replayed by :func:`textile_mjx.evaluate.native_clearance` (``held`` where the spool is, its
+    ring geoms moved to the grasp site). The counterpart of each stage's ``d_min``."""
     import mujoco
 
-    model, ids = cell.model, cell.ids
-    data = mujoco.MjData(model)
-    ring = set(ids.spool_geoms.tolist())
-    others = [int(g) for g in ids.env_geoms if int(g) not in ring]
-    arm_pairs = [(int(a), int(g)) for a in ids.arm_collision_geoms for g in ids.env_geoms]
-    held_pairs = [(a, g) for a, g in arm_pairs if g not in ring] + [
-        (int(s), g) for s in ids.spool_geoms for g in others]
+    from textile_mjx.evaluate.replay import native_clearance as native
+
+    data = mujoco.MjData(cell.model)
     qs, held, spool = (_kept(out, n, k) for k in ("qs", "held", "spool"))
-    result = {name: np.inf for name in STAGES}
-    for per_q, per_h, per_s in zip(qs, held, spool, strict=True):
-        for name in STAGES:
-            for q, h, s in zip(per_q[name], per_h[name], per_s[name], strict=True):
-                data.qpos[ids.arm_qpos] = q
-                data.mocap_pos[ids.spool_mocap] = s
-                data.mocap_quat[ids.spool_mocap] = (1.0, 0.0, 0.0, 0.0)
-                mujoco.mj_kinematics(model, data)
-                if h:
-                    data.mocap_pos[ids.spool_mocap] = data.site_xpos[ids.grasp_site]
-                    mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap],
-                                        data.site_xmat[ids.grasp_site])
-                    mujoco.mj_kinematics(model, data)
-                d = min(mujoco.mj_geomDistance(model, data, a, g, 1.0, None)
-                        for a, g in (held_pairs if h else arm_pairs))
-                result[name] = min(result[name], d)
-    return {name: float(d) for name, d in result.items()}
+    return {name: float(min(native(cell, q, s, data, 1.0, held=bool(h))
+                            for per_q, per_h, per_s in zip(qs, held, spool, strict=True)
+                            for q, h, s in zip(per_q[name], per_h[name], per_s[name],
+                                               strict=True)))
+            for name in STAGES}
 
 
 def _summarise(out: dict, envs, b, c) -> dict:

@@ -72,23 +72,36 @@ def native_replay(cell: Scene, q_path, spool_pos=None, resolution: float = DEFAU
 
 
 def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None = None,
-                     distmax: float = 10.0, geoms: Sequence[int] | None = None) -> float:
+                     distmax: float = 10.0, geoms: Sequence[int] | None = None,
+                     held: bool = False) -> float:
     """MuJoCo's minimum signed distance [m] between the arm's collision capsules and the cell.
 
     ``mujoco.mj_geomDistance`` over every pair of ``cell.ids.arm_collision_geoms`` and
     ``geoms`` (default ``cell.ids.env_geoms``, every geom the arm can touch) at ``q`` (6,) [rad]
     with the spool at ``spool_pos`` (3,) [m]; distances beyond ``distmax`` read as ``distmax``.
-    The native counterpart of :func:`textile_mjx.clearance.clearance`'s ``d_min``.
+    ``held``: the spool held at the gripper's ``grasp`` site instead (``spool_pos`` ignored),
+    its ring geoms colliding with ``geoms`` as the arm's do, neither with the ring itself.
+    The native counterpart of :func:`textile_mjx.clearance.clearance`'s ``d_min`` (held:
+    :func:`textile_mjx.clearance_held.clearance_holding`'s).
     """
-    model = cell.model
+    model, ids = cell.model, cell.ids
     data = mujoco.MjData(model) if data is None else data
-    data.qpos[cell.ids.arm_qpos] = np.asarray(q, dtype=float)
+    data.qpos[ids.arm_qpos] = np.asarray(q, dtype=float)
     if spool_pos is not None:
-        data.mocap_pos[cell.ids.spool_mocap] = np.asarray(spool_pos, dtype=float)
+        data.mocap_pos[ids.spool_mocap] = np.asarray(spool_pos, dtype=float)
+        data.mocap_quat[ids.spool_mocap] = (1.0, 0.0, 0.0, 0.0)
     mujoco.mj_kinematics(model, data)
+    sources = list(ids.arm_collision_geoms)
+    targets = list(ids.env_geoms if geoms is None else geoms)
+    if held:
+        data.mocap_pos[ids.spool_mocap] = data.site_xpos[ids.grasp_site]
+        mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap], data.site_xmat[ids.grasp_site])
+        mujoco.mj_kinematics(model, data)
+        ring = set(ids.spool_geoms.tolist())
+        sources += list(ids.spool_geoms)
+        targets = [g for g in targets if int(g) not in ring]
     return float(min(mujoco.mj_geomDistance(model, data, int(g1), int(g2), distmax, None)
-                     for g1 in cell.ids.arm_collision_geoms
-                     for g2 in (cell.ids.env_geoms if geoms is None else geoms)))
+                     for g1 in sources for g2 in targets))
 
 
 def _obstacle_geoms(cm) -> list[int]:

@@ -144,16 +144,13 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         metrics = seed_metrics(eps)
         seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
         log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
-            + (f", native collision {metrics['native_collision']:.2f}" if native_check else ""))
+            + (f", native collision {metrics['native_collision']:.2f}" if check else ""))
     result = {
         "schema": SCHEMA_VERSION, "experiment": exp.name, "algorithm": exp.algorithm,
         "env": exp.env, "run_dir": str(run_path),
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "episodes": episodes, "eval_seed": common.EVAL_SEED,
-        "params": {"control_dt": float(env.cfg.control_dt),
-                   "episode_length": int(env.cfg.episode_length),
-                   "max_joint_speed": np.asarray(env.cell.task.max_joint_speed).tolist(),
-                   "joint_names": joint_names(env.cell)},
+        "params": _env_params(env),
         "units": dict(METRIC_UNITS),
         "seeds": seeds,
         "aggregate": aggregate([sd["metrics"] for sd in seeds]),
@@ -162,6 +159,14 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     if write:
         _write_json(run_path / EVAL_FILE, result)
     return result
+
+
+def _env_params(env) -> dict:
+    """The ``params`` block of ``eval.json``: what turns its paths into times and speeds."""
+    return {"control_dt": float(env.cfg.control_dt),
+            "episode_length": int(env.cfg.episode_length),
+            "max_joint_speed": np.asarray(env.cell.task.max_joint_speed).tolist(),
+            "joint_names": joint_names(env.cell)}
 
 
 def summary(result: dict) -> str:
