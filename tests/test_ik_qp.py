@@ -48,6 +48,30 @@ def test_too_few_iterations_are_flagged(problems):
         assert not np.any(wrong & np.asarray(sol.converged))  # a wrong answer is never "converged"
 
 
+def _fixed_steps(h, c, lo, hi, iterations):
+    """The solver with every one of its ``iterations`` steps run (no early exit)."""
+    x_unc = qp.masked_solve(h, c, jnp.ones(NV, bool), jnp.zeros(NV, h.dtype))
+    at_lo, at_hi = x_unc <= lo, (x_unc >= hi) & ~(x_unc <= lo)
+    s = qp._State(jnp.clip(x_unc, lo, hi), at_lo, at_hi, ~jnp.any(at_lo | at_hi),
+                  jnp.zeros((), bool))
+    s = jax.lax.fori_loop(0, iterations, lambda _, st: qp._step(h, c, lo, hi, st), s)
+    return s
+
+
+@pytest.mark.parametrize("iterations", [2, qp.DEFAULT_ITERATIONS])
+def test_early_exit_equals_running_every_step(problems, iterations):
+    """The while loop stops once every problem of the batch is solved: same bits as all steps."""
+    args = tuple(jnp.asarray(p, jnp.float32) for p in problems)
+    sol = jax.jit(jax.vmap(lambda *a: qp.solve_box_qp(*a, iterations=iterations)))(*args)
+    full = jax.jit(jax.vmap(lambda *a: _fixed_steps(*a, iterations)))(*args)
+    np.testing.assert_array_equal(sol.at_lower, full.at_lo)
+    np.testing.assert_array_equal(sol.at_upper, full.at_hi)
+    # one problem alone (its own loop length) and inside the batch agree too
+    one = jax.jit(lambda *a: qp.solve_box_qp(*a, iterations=iterations))(*(a[7] for a in args))
+    np.testing.assert_array_equal(one.at_lower, sol.at_lower[7])
+    np.testing.assert_allclose(one.x, sol.x[7], rtol=1e-6, atol=1e-6)
+
+
 def test_gradient_matches_finite_differences(problems):
     h, c, lo, hi = (p[25:30] for p in problems)
     with jax.enable_x64(True):

@@ -1,15 +1,16 @@
-"""Box-constrained convex QP, exact in a fixed number of steps, differentiable, in pure JAX.
+"""Box-constrained convex QP, exact in a bounded number of steps, differentiable, in pure JAX.
 
 Solves ``min_x 1/2 x^T H x + c^T x  s.t.  lower <= x <= upper`` for one small problem
 (``H`` (n, n) symmetric positive definite, ``c``, ``lower``, ``upper`` (n,)); ``jax.vmap`` it
 for batches. Both IK limits of a hinge chain are boxes, so this is the whole IK QP.
 
 Method: a primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds, warm-started at
-the clipped unconstrained minimiser. Each of the ``iterations`` steps (a ``lax.fori_loop``, no
-Python control flow on traced values) checks the multipliers of the working set (releasing
-the most negative one), solves the equality-constrained sub-problem by an unrolled Cholesky
-factorisation of the free block, and moves to it or to the first bound it hits (adding that
-bound). Once optimal a step changes nothing. With exact arithmetic it terminates in finitely
+the clipped unconstrained minimiser. Each step checks the multipliers of the working set
+(releasing the most negative one), solves the equality-constrained sub-problem by an unrolled
+Cholesky factorisation of the free block, and moves to it or to the first bound it hits (adding
+that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loop`` of at most
+``iterations`` steps; no Python control flow on traced values) ends there; under ``vmap`` it
+runs until every problem of the batch is solved. With exact arithmetic it terminates in finitely
 many steps with the exact KKT point, like daqp; ``converged`` reports a final KKT check.
 
 Differentiation: implicit, through the final active set. The solution is recomputed outside
@@ -160,7 +161,7 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
         h: (n, n) symmetric positive definite Hessian.
         c: (n,) linear term.
         lower, upper: (n,) bounds with ``lower <= upper`` (may be +-inf).
-        iterations: fixed number of active-set steps (static).
+        iterations: the most active-set steps (static); the loop ends sooner once solved.
 
     Returns:
         :class:`QPSolution`; ``x`` is differentiable in all four inputs.
@@ -171,7 +172,8 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
     x0 = jnp.clip(x_unc, ls, us)
     at_lo, at_hi = x_unc <= ls, (x_unc >= us) & ~(x_unc <= ls)
     s0 = _State(x0, at_lo, at_hi, ~jnp.any(at_lo | at_hi), jnp.zeros((), bool))
-    s = jax.lax.fori_loop(0, iterations, lambda _, st: _step(hs, cs, ls, us, st), s0)
+    _, s = jax.lax.while_loop(lambda c: (c[0] < iterations) & ~c[1].done,
+                              lambda c: (c[0] + 1, _step(hs, cs, ls, us, c[1])), (0, s0))
     free = ~(s.at_lo | s.at_hi)
     x = masked_solve(h, c, free, jnp.where(s.at_lo, lower, upper))
     x = jnp.clip(x, lower, upper)
