@@ -8,12 +8,18 @@ What it measures, in this order (each row printed as it is made, a table at the 
    written once, ``x * c``) and matrix rate (8192^2 float32 at ``highest`` precision, and bf16).
 2. For ``reach_ea`` in kinematic mode, per batch and per variant, ``--steps`` env steps in one
    ``lax.scan`` (as a trainer runs them, so no per-call dispatch is timed): time per env step
-   and env steps/s; XLA's cost analysis of one step (FLOPs, bytes accessed) and the floor those
-   give with the measured ceilings; and the kernels one env step launches, counted in the
+   and env steps/s; XLA's cost analysis of one step (FLOPs, bytes accessed; XLA counts a loop
+   body once, whatever its trip count, so this floor is a lower bound of the true one) and the
+   floor those give with the measured ceilings; and the kernels one env step launches, counted in the
    optimised HLO (the instructions of the entry computation and of every while body and
-   condition, times their known trip counts; fusions count once, their insides not).
-3. Variants: ``base`` (the code as it is), ``unrolled`` (every ``fori_loop`` and ``scan`` inside
-   the env step unrolled while tracing: no device-side loops, fewer and larger kernels).
+   condition, times their known trip counts; fusions count once, their insides not; a loop
+   whose trip count is decided at run time, like the QP's early exit, counts once and is
+   reported in ``loops_unknown_trip``).
+3. Variants: ``base`` (the code as it is); ``qp_all_steps`` (the IK's box QP runs all of its
+   active-set steps instead of stopping once every problem of the batch is solved: the loop as
+   it was before the early exit); ``unrolled`` (every ``fori_loop`` and ``scan`` inside the env
+   step unrolled while tracing: no device-side loops, fewer and larger kernels; slow to
+   compile).
 4. A ``jax.profiler`` trace of the base variant at the middle batch (perfetto JSON), summarised
    here as total kernel time vs. wall time, and the optimised HLO of each variant, both written
    to ``--out`` (trace.tgz, hlo.tgz).
@@ -134,7 +140,25 @@ def unrolled_loops():
         jax.lax.fori_loop, jax.lax.scan = fori, scan
 
 
-VARIANTS = {"base": contextlib.nullcontext, "unrolled": unrolled_loops}
+@contextlib.contextmanager
+def qp_all_steps():
+    """While active, the IK's QP runs all its active-set steps (the loop without early exit)."""
+    from textile_mjx.ik import qp
+
+    early = qp._active_set_loop
+
+    def every_step(h, c, lo, hi, s0, iterations):
+        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0)
+
+    qp._active_set_loop = every_step
+    try:
+        yield
+    finally:
+        qp._active_set_loop = early
+
+
+VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
+            "unrolled": unrolled_loops}
 
 
 def rollout_fn(env, steps):

@@ -153,6 +153,13 @@ def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
     return stat & sign & feas
 
 
+def _active_set_loop(h, c, lo, hi, s0: _State, iterations: int) -> _State:
+    """At most ``iterations`` steps from ``s0``, ending once every problem is solved."""
+    _, s = jax.lax.while_loop(lambda k: (k[0] < iterations) & ~k[1].done,
+                              lambda k: (k[0] + 1, _step(h, c, lo, hi, k[1])), (0, s0))
+    return s
+
+
 @highest
 def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QPSolution:
     """Solve ``min 1/2 x^T h x + c^T x`` s.t. ``lower <= x <= upper`` (see the module docstring).
@@ -172,8 +179,7 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
     x0 = jnp.clip(x_unc, ls, us)
     at_lo, at_hi = x_unc <= ls, (x_unc >= us) & ~(x_unc <= ls)
     s0 = _State(x0, at_lo, at_hi, ~jnp.any(at_lo | at_hi), jnp.zeros((), bool))
-    _, s = jax.lax.while_loop(lambda c: (c[0] < iterations) & ~c[1].done,
-                              lambda c: (c[0] + 1, _step(hs, cs, ls, us, c[1])), (0, s0))
+    s = _active_set_loop(hs, cs, ls, us, s0, iterations)
     free = ~(s.at_lo | s.at_hi)
     x = masked_solve(h, c, free, jnp.where(s.at_lo, lower, upper))
     x = jnp.clip(x, lower, upper)
