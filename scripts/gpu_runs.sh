@@ -5,8 +5,8 @@
 #   bash scripts/gpu_runs.sh RUN ...     RUN = EXP:SEEDS[:key=value,key=value,...]
 #
 # Environment: OUT (results folder, default ./gpu-out), PHYS (seconds for the physics-mode env
-# rows at batch 4096 and 16384; 0 skips them), PROFILE (seconds for scripts/gpu_profile.py;
-# 0 skips it; PROFILE_ARGS its arguments), LIMIT (run.time_limit_s of every training run).
+# rows at batch 4096 and 16384; 0 skips them), PROFILE (seconds for scripts/gpu_profile.py,
+# after the training runs; 0 skips it; PROFILE_ARGS its arguments), LIMIT (run.time_limit_s of every training run).
 # The runs train side by side on the one card, each `textile_mjx train EXP --seeds SEEDS`;
 # every 30 s the run folders (without their checkpoints) and each run's log ($RUNS/_logs/) are
 # copied to $OUT/runs.tgz, so a call that is cut short keeps what it had. At the end:
@@ -23,12 +23,6 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 
 if [ "$PHYS" -gt 0 ]; then
   timeout "$PHYS" python3 scripts/physics_rows.py 4096 16384 2>&1 | grep -v -i warp | tee "$OUT/physics_rows.txt"
-fi
-
-if [ "${PROFILE:-0}" -gt 0 ]; then
-  timeout "$PROFILE" python3 scripts/gpu_profile.py --out /tmp/profile ${PROFILE_ARGS:-} 2>&1 \
-    | grep -v -i warp | tee "$OUT/profile.txt"
-  cp /tmp/profile/profile.json /tmp/profile/hlo.tgz /tmp/profile/trace.tgz "$OUT/" 2>/dev/null
 fi
 
 snapshot() {
@@ -57,3 +51,10 @@ du -sh "$RUNS"/*/gpu 2>/dev/null
 for f in "$LOGS"/*.log; do echo "== $f"; grep -v -i warp "$f" | tail -6; done
 ls -d "$RUNS"/*/gpu >/dev/null 2>&1 && python3 -m textile_mjx.bench.training "$RUNS"/*/gpu \
   --out "$OUT/BENCHMARKS.md" --note "$# runs trained side by side on the one card (textile_mjx train EXP --seeds N, the seeds vmapped in one program per run, run.time_limit_s=$LIMIT), so the wall-clock and env steps/s of each are those of a shared GPU."
+
+# the profile runs last, alone on the card (a call cut short loses it first)
+if [ "${PROFILE:-0}" -gt 0 ]; then
+  timeout "$PROFILE" python3 scripts/gpu_profile.py --out /tmp/profile ${PROFILE_ARGS:-} 2>&1 \
+    | grep -v -i warp | tee "$OUT/profile.txt"
+  cp /tmp/profile/profile.json /tmp/profile/hlo.tgz /tmp/profile/trace.tgz "$OUT/" 2>/dev/null
+fi
