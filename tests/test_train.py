@@ -87,7 +87,16 @@ def test_bad_values_are_rejected_before_compiling():
         experiments.load("em_sacc")
 
 
-@pytest.mark.parametrize("name", experiments.EXPERIMENTS)
+# The default suite runs six of the twelve: every algorithm on the EM task with its file's
+# optimizer (K-FAC; Adam for PPO), and PPO and SAC on the base task with Adam; the other six (the
+# same trainers with Adam on the base or EA task, whose env variants tests/test_envs.py covers)
+# run under `make test-slow`.
+_SMOKE_DEFAULT = ("em_ppo", "em_sac", "em_ddpg", "em_td3", "ppo", "sac")
+
+
+@pytest.mark.parametrize("name", [
+    name if name in _SMOKE_DEFAULT else pytest.param(name, marks=pytest.mark.slow)
+    for name in experiments.EXPERIMENTS])
 def test_experiment_smoke_run_checkpoints_and_restores_bit_identically(name, tmp_path):
     exp = _tiny(name, updates=2)
     result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
