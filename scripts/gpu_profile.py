@@ -10,8 +10,8 @@ What it measures, in this order (each row printed as it is made, a table at the 
    ``lax.scan`` (as a trainer runs them, so no per-call dispatch is timed): time per env step
    and env steps/s; XLA's cost analysis of one step (FLOPs, bytes accessed; XLA counts a loop
    body once, whatever its trip count, so this floor is a lower bound of the true one) and the
-   floor those give with the measured ceilings; and the kernels one env step launches, counted in the
-   optimised HLO (the instructions of the entry computation and of every while body and
+   floor those give with the measured ceilings; and the kernels one env step launches, counted
+   in the optimised HLO (the instructions of the entry computation and of every while body and
    condition, times their known trip counts; fusions count once, their insides not; a loop
    whose trip count is decided at run time, like the QP's early exit, counts once and is
    reported in ``loops_unknown_trip``).
@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from textile_mjx import envs
+from textile_mjx.bench import best_time
 
 SKIP = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "after-all",
         "partition-id", "replica-id", "opt-barrier", "add-dependency"}
@@ -95,16 +96,6 @@ def kernel_count(hlo: str) -> tuple[int, int]:
         return total
 
     return count(entry), unknown
-
-
-def best_time(fn, args, repeats=5):
-    jax.block_until_ready(fn(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def ceilings():
@@ -182,7 +173,7 @@ def measure(env, n, steps, variant, out_dir, ceil):
         compiled = jax.jit(rollout_fn(env, steps)).lower(states, actions).compile()
         compile_s = time.perf_counter() - t0
         one = jax.jit(jax.vmap(env.step)).lower(states, actions[0]).compile()
-    seconds = best_time(compiled, (states, actions)) / steps
+    seconds = best_time(compiled, (states, actions), 5) / steps
     hlo = one.as_text()
     with open(os.path.join(out_dir, f"hlo_{variant}_{n}.txt"), "w") as f:
         f.write(hlo)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 __all__ = [
     "REGISTRY",
     "Section",
+    "best_time",
     "device_kind",
     "machine_lines",
     "merge",
@@ -65,13 +66,22 @@ def time_compiled(fn, args, repeats: int) -> tuple[float, float]:
     t0 = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(*args))
+    return best_time(compiled, args, repeats), compile_s
+
+
+def best_time(fn, args, repeats: int) -> float:
+    """Best seconds per call of an already compiled ``fn(*args)``, after one warm-up call."""
+    import time
+
+    import jax
+
+    jax.block_until_ready(fn(*args))
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
+        jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
-    return best, compile_s
+    return best
 
 
 def device_kind() -> str:
