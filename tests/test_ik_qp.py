@@ -50,12 +50,8 @@ def test_too_few_iterations_are_flagged(problems):
 
 def _fixed_steps(h, c, lo, hi, iterations):
     """The solver with every one of its ``iterations`` steps run (no early exit)."""
-    x_unc = qp.masked_solve(h, c, jnp.ones(NV, bool), jnp.zeros(NV, h.dtype))
-    at_lo, at_hi = x_unc <= lo, (x_unc >= hi) & ~(x_unc <= lo)
-    s = qp._State(jnp.clip(x_unc, lo, hi), at_lo, at_hi, ~jnp.any(at_lo | at_hi),
-                  jnp.zeros((), bool))
-    s = jax.lax.fori_loop(0, iterations, lambda _, st: qp._step(h, c, lo, hi, st), s)
-    return s
+    return jax.lax.fori_loop(0, iterations, lambda _, st: qp._step(h, c, lo, hi, st),
+                             qp._warm_start(h, c, lo, hi))
 
 
 @pytest.mark.parametrize("iterations", [2, qp.DEFAULT_ITERATIONS])

@@ -153,6 +153,15 @@ def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
     return stat & sign & feas
 
 
+def _warm_start(h, c, lo, hi) -> _State:
+    """The clipped unconstrained minimiser, its clipped bounds as the working set."""
+    n = c.shape[0]
+    x_unc = masked_solve(h, c, jnp.ones(n, bool), jnp.zeros(n, c.dtype))
+    at_lo, at_hi = x_unc <= lo, (x_unc >= hi) & ~(x_unc <= lo)
+    return _State(jnp.clip(x_unc, lo, hi), at_lo, at_hi, ~jnp.any(at_lo | at_hi),
+                  jnp.zeros((), bool))
+
+
 def _active_set_loop(h, c, lo, hi, s0: _State, iterations: int) -> _State:
     """At most ``iterations`` steps from ``s0``, ending once every problem is solved."""
     _, s = jax.lax.while_loop(lambda k: (k[0] < iterations) & ~k[1].done,
@@ -174,12 +183,7 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
         :class:`QPSolution`; ``x`` is differentiable in all four inputs.
     """
     hs, cs, ls, us = (jax.lax.stop_gradient(a) for a in (h, c, lower, upper))
-    n = cs.shape[0]
-    x_unc = masked_solve(hs, cs, jnp.ones(n, bool), jnp.zeros(n, cs.dtype))
-    x0 = jnp.clip(x_unc, ls, us)
-    at_lo, at_hi = x_unc <= ls, (x_unc >= us) & ~(x_unc <= ls)
-    s0 = _State(x0, at_lo, at_hi, ~jnp.any(at_lo | at_hi), jnp.zeros((), bool))
-    s = _active_set_loop(hs, cs, ls, us, s0, iterations)
+    s = _active_set_loop(hs, cs, ls, us, _warm_start(hs, cs, ls, us), iterations)
     free = ~(s.at_lo | s.at_hi)
     x = masked_solve(h, c, free, jnp.where(s.at_lo, lower, upper))
     x = jnp.clip(x, lower, upper)
