@@ -248,6 +248,32 @@ def test_segment_box_distance_is_exact():
     np.testing.assert_allclose(got, ref, atol=1e-8)  # the Brent reference converges to ~1e-9
 
 
+def test_interior_search_on_the_deepest_pairs_only():
+    # 300 pairs, 40 of whose segments meet their boxes: with inside >= 40 the batched function
+    # equals the per-pair one in value and gradient; with fewer, the pairs left out keep a depth
+    # <= 0 that is no deeper than the exact one, and the chosen ones stay exact.
+    rng = np.random.default_rng(3)
+    a, b = random_segments(rng, 300, -1.5, 1.5, 0.5)
+    half = rng.uniform(0.05, 0.3, (300, 3))
+    a[:40], b[:40] = a[:40] * 0.05, b[:40] * 0.05 + rng.uniform(-0.4, 0.4, (40, 3))
+    with jax.enable_x64(True):
+        exact = np.asarray(sdf.segment_box_distance(a, b, half))
+        meet = exact <= 0
+        assert 40 <= meet.sum() < 60
+        grad = jax.jit(jax.grad(lambda a, b, k: jnp.sum(sdf.segment_box_distances(a, b, half, k)),
+                                argnums=(0, 1)), static_argnums=2)
+        ref = jax.grad(lambda a, b: jnp.sum(sdf.segment_box_distance(a, b, half)), (0, 1))(a, b)
+        for k in (int(meet.sum()), 300, 1000):
+            np.testing.assert_array_equal(np.asarray(sdf.segment_box_distances(a, b, half, k)),
+                                          exact)
+            for g, r in zip(grad(a, b, k), ref, strict=True):
+                np.testing.assert_allclose(np.asarray(g), np.asarray(r), rtol=0, atol=1e-12)
+        few = np.asarray(sdf.segment_box_distances(a, b, half, 10))
+    np.testing.assert_array_equal(few[~meet], exact[~meet])
+    assert np.all(few[meet] <= 1e-12) and np.all(few[meet] >= exact[meet])
+    assert np.sum(few[meet] == exact[meet]) >= 10 and np.any(few[meet] > exact[meet] + 1e-3)
+
+
 def test_segment_annulus_distance_matches_dense_search(cm):
     dims = cm.spool_dims
     rng = np.random.default_rng(2)
@@ -401,6 +427,20 @@ def test_float32_matches_float64(cm, configs, reference, model64):
     np.testing.assert_allclose(d32, model64, atol=1e-4)
 
 
+def test_default_interior_search_equals_every_pair(cell, cm, configs, reference):
+    # the default searches the interior of 16 box pairs per configuration; on the test's
+    # configurations (a quarter of them colliding) no more segments meet boxes, so the pair
+    # matrix is that of the search on all 154 pairs, bit for bit
+    every = clearance.build(cell, clearance.ClearanceConfig(box_inside=len(cm.box_pairs)))
+    xpos, xmat = (jnp.asarray(x, jnp.float32) for x in reference[:2])
+    spool = jnp.asarray(configs[1], jnp.float32)
+    got, ref = batch_pairs(cm, xpos, xmat, spool), batch_pairs(every, xpos, xmat, spool)
+    ci, bi = cm.box_pairs[:, 0], cm.box_pairs[:, 1]
+    meet = (ref[:, ci, cm.box_obstacle[bi]] + cm.cap_radius[ci] <= 0).sum(axis=1)
+    assert 2 <= meet.max() <= cm.box_inside
+    np.testing.assert_array_equal(got, ref)
+
+
 def test_include_spool_flag_and_names(cm, configs, reference):
     n = len(configs[0]) - 1  # tool at the spool
     xpos, xmat, spool = reference[0][n], reference[1][n], configs[1][n]
@@ -428,6 +468,8 @@ def test_config_excludes_pairs(cell, cm, reference, configs):
         clearance.build(cell, clearance.ClearanceConfig(exclude=(("no_such_geom", "*"),)))
     with pytest.raises(clearance.ClearanceConfigError):
         clearance.ClearanceConfig(spool_samples=2)
+    with pytest.raises(clearance.ClearanceConfigError, match="box_inside"):
+        clearance.ClearanceConfig(box_inside=0)
 
 
 def test_bad_inputs_and_geometry_raise(cell, cm):

@@ -8,23 +8,27 @@ a :class:`ClearanceModel` built once from the compiled MJCF (never from hand-typ
 * environment: every box (world centre, rotation, half sizes), every plane (the floor), and the
   spool as ONE hollow cylinder whose radii and height come from its ring of box geoms.
 
-Methods (:mod:`textile_mjx.sdf`): capsule-box is exact (a closed-form minimiser along the
-segment); capsule-plane is exact (the lower end point); capsule-spool samples and refines the
-non-convex annulus SDF (< 2e-5 m from a dense float64 search). The annulus differs from the
-12-box ring that MuJoCo collides with: the ring's outer corners stick out 4.0 mm beyond
-r_out = 0.11 m and its hole is a 12-gon whose corners lie 1.2 mm beyond r_in = 0.035 m
-(``ClearanceModel.spool_ring_error``). Against ``mujoco.mj_geomDistance`` separated capsule-box
-and capsule-plane pairs agree to < 1e-6 m, shallow penetrations too; deeper, MuJoCo's depth is not
-the segment's deepest point, and its capsule-box misses some capsules crossing a thin box
-obliquely (the tests pin one, checked against a float64 reference).
+Methods (:mod:`textile_mjx.sdf`): capsule-box is exact (a closed-form minimiser along the segment;
+the search for the deepest point inside a box runs on the 16 pairs deepest at it,
+``ClearanceConfig.box_inside``, which covers every configuration where at most 16 capsule axes meet
+boxes; 4,000 random ones had at most 9); capsule-plane is exact (the lower end point);
+capsule-spool samples and refines the non-convex annulus SDF (< 2e-5 m from a dense float64
+search). The annulus differs from the 12-box ring that MuJoCo collides with: the ring's outer
+corners stick out 4.0 mm beyond r_out = 0.11 m and its hole is a 12-gon whose corners lie 1.2 mm
+beyond r_in = 0.035 m (``ClearanceModel.spool_ring_error``). Against ``mujoco.mj_geomDistance``
+separated capsule-box and capsule-plane pairs agree to < 1e-6 m, shallow penetrations too; deeper,
+MuJoCo's depth is not the segment's deepest point, and its capsule-box misses some capsules
+crossing a thin box obliquely (the tests pin one, checked against a float64 reference).
 
 A held spool (segment 2 of the cycle) collides with the cell too:
 :mod:`textile_mjx.clearance_held` adds its distances (``ClearanceModel.held_dims``).
 
 Cost per configuration of the cell (11 capsules, 16 obstacles = 14 boxes + floor + spool):
-154 capsule-box pairs (~1.1 kFLOP each), 11 capsule-plane and 11 capsule-spool pairs (~2 kFLOP
-each, ~90 SDF evaluations): XLA counts 0.20 MFLOP for the value and 0.26 MFLOP with its gradient
-(CPU). The config drops pairs (``exclude``) and sets the spool pairs' samples and steps.
+154 capsule-box pairs (~0.5 kFLOP each for the exterior minimiser, ~0.65 kFLOP more for each of
+the 16 interior searches), 11 capsule-plane and 11 capsule-spool pairs (~2 kFLOP each, ~90 SDF
+evaluations): XLA counts 0.11 MFLOP and 205 kB for the value, 0.14 MFLOP and 329 kB with its
+gradient (CPU; with the interior search on all 154 pairs: 0.20 and 0.26 MFLOP). The config
+drops pairs (``exclude``), sets the spool pairs' samples and steps and the interior searches.
 
 Example:
     >>> import jax.numpy as jnp
@@ -52,7 +56,7 @@ import numpy as np
 
 from textile_mjx.precision import highest
 from textile_mjx.scene import Scene
-from textile_mjx.sdf import segment_annulus_distance, segment_box_distance
+from textile_mjx.sdf import segment_annulus_distance, segment_box_distances
 
 __all__ = [
     "Clearance",
@@ -98,15 +102,22 @@ class ClearanceConfig:
             ``(("er10_link1_*", "beam_*"),)``; every pattern pair must match some pair.
         spool_samples: samples K >= 3 along each capsule axis for the spool pairs.
         spool_iters: golden-section and bisection steps >= 0 of the spool pairs.
+        box_inside: capsule-box pairs >= 1 per configuration that get the interior search
+            (:func:`textile_mjx.sdf.segment_box_distances`): the box distances are exact while
+            at most this many capsule axes meet a box (at most 9 did over 4,000 random
+            configurations of the cell); 154 (every pair) is always exact.
     """
 
     exclude: tuple[tuple[str, str], ...] = ()
     spool_samples: int = 16
     spool_iters: int = 12
+    box_inside: int = 16
 
     def __post_init__(self):
         if self.spool_samples < 3 or self.spool_iters < 0:
             raise ClearanceConfigError("need spool_samples >= 3 and spool_iters >= 0")
+        if self.box_inside < 1:
+            raise ClearanceConfigError(f"need box_inside >= 1, got {self.box_inside}")
         if any(len(p) != 2 for p in self.exclude):
             raise ClearanceConfigError("exclude holds (capsule pattern, obstacle pattern) pairs")
 
@@ -143,6 +154,7 @@ class ClearanceModel:
     arm_bodies: tuple[int, ...] = dataclasses.field(metadata={"static": True})
     spool_samples: int = dataclasses.field(metadata={"static": True})
     spool_iters: int = dataclasses.field(metadata={"static": True})
+    box_inside: int = dataclasses.field(metadata={"static": True})
     spool_ring_error: float = dataclasses.field(metadata={"static": True})
     boxes_upright: bool = dataclasses.field(metadata={"static": True})  # all box z axes vertical
 
@@ -295,6 +307,7 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         capsule_geoms=tuple(int(g) for g in ids.arm_collision_geoms),
         arm_bodies=tuple(int(b) for b in ids.arm_bodies),
         spool_samples=config.spool_samples, spool_iters=config.spool_iters,
+        box_inside=config.box_inside,
         spool_ring_error=ring_error,
         boxes_upright=bool(np.all(np.abs(xmat[boxes, 2, 2]) > 1 - 1e-9)),
     )
@@ -360,7 +373,8 @@ def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
     out = jnp.full((len(cm.capsule_names), cm.n_obstacles), jnp.inf, dt)
     ci, bi = arr["box_pairs"][:, 0], arr["box_pairs"][:, 1]
     local = jnp.einsum("pji,pej->pei", arr["box_rot"][bi], ends[ci] - arr["box_center"][bi, None])
-    d_box = segment_box_distance(local[:, 0], local[:, 1], arr["box_half"][bi]) - radius[ci]
+    d_box = segment_box_distances(local[:, 0], local[:, 1], arr["box_half"][bi],
+                                  cm.box_inside) - radius[ci]
     out = out.at[ci, arr["box_obstacle"][bi]].set(d_box)
     ci, pi = arr["plane_pairs"][:, 0], arr["plane_pairs"][:, 1]
     height = jnp.einsum("pej,pj->pe", ends[ci], arr["plane_normal"][pi])

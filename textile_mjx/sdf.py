@@ -35,7 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["cylinder_box_distance", "segment_annulus_distance", "segment_box_distance"]
+__all__ = ["cylinder_box_distance", "segment_annulus_distance", "segment_box_distance",
+           "segment_box_distances"]
 
 _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
@@ -135,6 +136,38 @@ def segment_box_distance(a: jax.Array, b: jax.Array, half: jax.Array) -> jax.Arr
     t_in, depth = _interior_t(a, d, half)
     t = jnp.where(depth <= 0, t_in, t_out)
     return _box_sdf(a + t[..., None] * d, half)
+
+
+@functools.partial(jax.jit, static_argnames="inside")
+def segment_box_distances(a: jax.Array, b: jax.Array, half: jax.Array, inside: int) -> jax.Array:
+    """:func:`segment_box_distance` of P pairs, the interior search on ``inside`` of them only.
+
+    The interior candidates (17 parameters x 6 lines per pair) cost about twice the exterior
+    minimiser and matter only for a segment that meets its box, which is rare: over 4,000 random
+    configurations of the cell within the joint limits at most 9 of the 154 capsule-box pairs
+    did. So the exterior minimiser runs on every pair and the interior search on the ``inside``
+    pairs that are deepest at it (``lax.top_k``). The result equals :func:`segment_box_distance`
+    bit for bit while at most ``inside`` segments meet their boxes; past that, the other meeting
+    pairs keep the SDF at the exterior minimiser, <= 0 up to rounding (the contact stays flagged)
+    but possibly shallower than their deepest point.
+
+    Args:
+        a, b: (P, 3) segment end points, each in its box's frame [m].
+        half: (P, 3) box half sizes [m].
+        inside: pairs (>= 1, static) that get the interior search; min(inside, P) are used.
+
+    Returns:
+        (P,) signed distances [m].
+    """
+    d = b - a
+    sg = jax.lax.stop_gradient
+    t = sg(_exterior_t(sg(a), sg(d), sg(half)))
+    k = min(int(inside), a.shape[0])
+    if k > 0:
+        _, idx = jax.lax.top_k(-sg(_box_sdf(a + t[:, None] * d, half)), k)
+        t_in, depth = _interior_t(a[idx], d[idx], half[idx])
+        t = t.at[idx].set(jnp.where(depth <= 0, t_in, t[idx]))
+    return _box_sdf(a + t[:, None] * d, half)
 
 
 def cylinder_box_distance(center: jax.Array, radius: jax.Array, half_height: jax.Array,
