@@ -17,9 +17,10 @@ What it measures, in this order (each row printed as it is made, a table at the 
    reported in ``loops_unknown_trip``).
 3. Variants: ``base`` (the code as it is); ``qp_all_steps`` (the IK's box QP runs all of its
    active-set steps instead of stopping once every problem of the batch is solved: the loop as
-   it was before the early exit); ``unrolled`` (every ``fori_loop`` and ``scan`` inside the env
-   step unrolled while tracing: no device-side loops, fewer and larger kernels; slow to
-   compile).
+   it was before the early exit); ``box_inside_all`` (the clearance's interior search on all
+   154 capsule-box pairs, as before it ran on the 16 deepest only); ``unrolled`` (every
+   ``fori_loop`` and ``scan`` inside the env step unrolled while tracing: no device-side loops,
+   fewer and larger kernels; slow to compile).
 4. A ``jax.profiler`` trace of the base variant at the middle batch (perfetto JSON), summarised
    here as total kernel time vs. wall time, and the optimised HLO of each variant, both written
    to ``--out`` (trace.tgz, hlo.tgz).
@@ -142,14 +143,35 @@ def qp_all_steps():
         return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0)
 
     qp._active_set_loop = every_step
+    jax.clear_caches()
     try:
         yield
     finally:
         qp._active_set_loop = early
+        jax.clear_caches()
+
+
+@contextlib.contextmanager
+def box_inside_all():
+    """While active, the clearance searches the interior of every capsule-box pair (not 16)."""
+    from textile_mjx import clearance
+
+    few = clearance.segment_box_distances
+
+    def every_pair(a, b, half, inside):
+        return few(a, b, half, a.shape[0])
+
+    clearance.segment_box_distances = every_pair
+    jax.clear_caches()  # the jitted pair function would otherwise keep its earlier trace
+    try:
+        yield
+    finally:
+        clearance.segment_box_distances = few
+        jax.clear_caches()
 
 
 VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
-            "unrolled": unrolled_loops}
+            "box_inside_all": box_inside_all, "unrolled": unrolled_loops}
 
 
 def rollout_fn(env, steps):
