@@ -18,7 +18,8 @@ What it measures, in this order (each row printed as it is made, a table at the 
 3. Variants: ``base`` (the code as it is); ``qp_all_steps`` (the IK's box QP runs all of its
    active-set steps instead of stopping once every problem of the batch is solved: the loop as
    it was before the early exit); ``box_inside_all`` (the clearance's interior search on all
-   154 capsule-box pairs, as before it ran on the 16 deepest only); ``unrolled`` (every
+   154 capsule-box pairs, as before it ran on the 16 deepest only); ``spool_unrolled`` (the
+   spool pairs' 60 golden-section and bisection steps unrolled); ``unrolled`` (every
    ``fori_loop`` and ``scan`` inside the env step unrolled while tracing: no device-side loops,
    fewer and larger kernels; slow to compile).
 4. A ``jax.profiler`` trace of the base variant at the middle batch (perfetto JSON), summarised
@@ -170,8 +171,24 @@ def box_inside_all():
         jax.clear_caches()
 
 
+@contextlib.contextmanager
+def spool_unrolled():
+    """While active, the spool pairs' search loops (``textile_mjx.sdf``) are unrolled."""
+    from textile_mjx import sdf
+
+    rolled = sdf._UNROLL_SEARCH
+    sdf._UNROLL_SEARCH = True
+    jax.clear_caches()
+    try:
+        yield
+    finally:
+        sdf._UNROLL_SEARCH = rolled
+        jax.clear_caches()
+
+
 VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
-            "box_inside_all": box_inside_all, "unrolled": unrolled_loops}
+            "box_inside_all": box_inside_all, "spool_unrolled": spool_unrolled,
+            "unrolled": unrolled_loops}
 
 
 def rollout_fn(env, steps):

@@ -42,6 +42,9 @@ _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
 _LINE_I, _LINE_J = _LINE_I.astype(np.int32), _LINE_J.astype(np.int32)
 _PARALLEL = 1e-9  # [m] |alpha_j - alpha_i| below which two slab lines count as parallel
+#: the spool pairs' golden-section and bisection loops: rolled (1) or unrolled (True); on the
+#: 2-core CPU unrolling them gave 7% at batch 1024 for a second more compile
+_UNROLL_SEARCH: int | bool = 1
 
 
 def _safe_norm(v: jax.Array) -> jax.Array:
@@ -220,7 +223,8 @@ def _golden(f, lo, hi, iters):
         fn = f(jnp.where(left, n1, n2))
         return lo, hi, n1, n2, jnp.where(left, fn, f2), jnp.where(left, f1, fn)
 
-    _, _, x1, x2, f1, f2 = jax.lax.fori_loop(0, iters, step, (lo, hi, x1, x2, f(x1), f(x2)))
+    _, _, x1, x2, f1, f2 = jax.lax.fori_loop(0, iters, step, (lo, hi, x1, x2, f(x1), f(x2)),
+                                             unroll=_UNROLL_SEARCH)
     return jnp.where(f1 < f2, x1, x2), jnp.minimum(f1, f2)
 
 
@@ -232,7 +236,7 @@ def _bisect(inside, out, inn, iters):
         ok = inside(mid)
         return jnp.where(ok, s[0], mid), jnp.where(ok, mid, s[1])
 
-    return jax.lax.fori_loop(0, iters, step, (out, inn))[0]
+    return jax.lax.fori_loop(0, iters, step, (out, inn), unroll=_UNROLL_SEARCH)[0]
 
 
 def _sample_refine(f, lo, hi, samples, iters):
