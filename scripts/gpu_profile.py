@@ -134,56 +134,43 @@ def unrolled_loops():
 
 
 @contextlib.contextmanager
-def qp_all_steps():
-    """While active, the IK's QP runs all its active-set steps (the loop without early exit)."""
-    from textile_mjx.ik import qp
+def patched(module, name, value):
+    """While active, ``module.name`` is ``value``; jit caches are cleared on entry and exit (a
+    jitted function would otherwise keep the trace made before the patch)."""
+    old = getattr(module, name)
+    setattr(module, name, value)
+    jax.clear_caches()
+    try:
+        yield
+    finally:
+        setattr(module, name, old)
+        jax.clear_caches()
 
-    early = qp._active_set_loop
+
+def qp_all_steps():
+    """The IK's QP runs all its active-set steps (the loop without early exit)."""
+    from textile_mjx.ik import qp
 
     def every_step(h, c, lo, hi, s0, iterations):
         return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0)
 
-    qp._active_set_loop = every_step
-    jax.clear_caches()
-    try:
-        yield
-    finally:
-        qp._active_set_loop = early
-        jax.clear_caches()
+    return patched(qp, "_active_set_loop", every_step)
 
 
-@contextlib.contextmanager
 def box_inside_all():
-    """While active, the clearance searches the interior of every capsule-box pair (not 16)."""
+    """The clearance searches the interior of every capsule-box pair (not the 16 deepest)."""
     from textile_mjx import clearance
 
     few = clearance.segment_box_distances
-
-    def every_pair(a, b, half, inside):
-        return few(a, b, half, a.shape[0])
-
-    clearance.segment_box_distances = every_pair
-    jax.clear_caches()  # the jitted pair function would otherwise keep its earlier trace
-    try:
-        yield
-    finally:
-        clearance.segment_box_distances = few
-        jax.clear_caches()
+    return patched(clearance, "segment_box_distances",
+                   lambda a, b, half, inside: few(a, b, half, a.shape[0]))
 
 
-@contextlib.contextmanager
 def spool_unrolled():
-    """While active, the spool pairs' search loops (``textile_mjx.sdf``) are unrolled."""
+    """The spool pairs' search loops (``textile_mjx.sdf``) are unrolled."""
     from textile_mjx import sdf
 
-    rolled = sdf._UNROLL_SEARCH
-    sdf._UNROLL_SEARCH = True
-    jax.clear_caches()
-    try:
-        yield
-    finally:
-        sdf._UNROLL_SEARCH = rolled
-        jax.clear_caches()
+    return patched(sdf, "_UNROLL_SEARCH", True)
 
 
 VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
