@@ -288,6 +288,26 @@ def test_segment_annulus_distance_matches_dense_search(cm):
     np.testing.assert_allclose(got, ref, atol=5e-5)
 
 
+def ref_cylinder_sdf(p, r, z0, z1):
+    q = np.stack([np.hypot(p[..., 0], p[..., 1]) - r,
+                  np.abs(p[..., 2] - (z0 + z1) / 2) - (z1 - z0) / 2], -1)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+
+def test_segment_cylinder_distance_matches_dense_search(cm):
+    r, z0, z1 = (float(x) for x in cm.held_dims)
+    rng = np.random.default_rng(4)
+    a, b = random_segments(rng, 400, [-0.25, -0.25, -0.1], [0.25, 0.25, 0.4], 0.6)
+    a[:30, :2], b[:30, :2] = 0.0, 0.0  # on the axis
+    with jax.enable_x64(True):
+        f = jax.jit(jax.vmap(lambda x, y: sdf.segment_cylinder_distance(x, y, r, z0, z1)))
+        got = np.asarray(f(a, b))
+    ref = np.array([ref_segment_min(lambda p: ref_cylinder_sdf(p, r, z0, z1), x, y)
+                    for x, y in zip(a, b, strict=True)])
+    assert (ref < 0).sum() > 50 and (ref > 0).sum() > 100
+    np.testing.assert_allclose(got, ref, atol=1e-7)
+
+
 def test_no_nan_in_value_or_gradient_at_degenerate_inputs(cm):
     # points, a segment on the spool axis, a point at the spool's and at the box's centre
     a = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0.1], [0.5, 0, 0], [0.0725, 0, 0.14]], np.float32)
@@ -340,6 +360,9 @@ def test_primitive_gradients_match_finite_differences(cm):
         fd_check(lambda x, h: sdf.segment_box_distance(x[:3], x[3:], h), boxes, half)
         dims = jnp.asarray(cm.spool_dims)
         fd_check(lambda x: sdf.segment_annulus_distance(x[:3], x[3:], dims), spools)
+        r, z0, z1 = (float(v) for v in cm.held_dims)
+        fd_check(lambda x: sdf.segment_cylinder_distance(x[:3], x[3:], r, z0, z1),
+                 spools[[0, 2]])  # outside (inside, t* sits at a kink of the max)
 
 
 def unique_closest(pairs, margin=2e-3):

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import clearance, clearance_held, cycle, envs
+from textile_mjx import clearance, clearance_held, cycle, envs, evaluate
 from textile_mjx.agents import common
 from textile_mjx.envs.reach import mjx_data
 
@@ -56,6 +56,53 @@ def test_held_spool_distance_bounds_mujoco(cell):
     slack = cm.spool_ring_error + (half + cm.held_dims[0]) * np.sin(tilt) + 2e-5
     sep = (native > 0) & near  # (metres away, the tilt's bound grows by its second order)
     assert np.all(native[sep] - model_d[sep] <= slack[sep])
+
+
+def test_held_spool_against_the_arm_bounds_mujoco(cell, seg_envs):
+    """The arm's links against the spool it holds: at random configurations within the joint
+    limits (the spool at the grasp site), a lower bound of MuJoCo's distance between each
+    capsule and the ring geoms, within the ring's error (beside it) or its hole's radius (over
+    it) when apart; the links a random arm folds into the spool are collisions for the
+    segment-2 env and for the native replay's clearance; the gripper is left out."""
+    env = seg_envs[1]
+    cm, ids = env.clearance_model, cell.ids
+    links = clearance.held_spool_capsules(cell)
+    names = {cell.model.geom(int(g)).name for g in links}
+    assert names == {n for n in cm.capsule_names if "gripper" not in n}
+    data = mujoco.MjData(cell.model)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(cell.task.joint_lower, cell.task.joint_upper, (500, 6))
+    native_d = np.empty((len(q), len(links)))
+    for n, qn in enumerate(q):
+        data.qpos[ids.arm_qpos] = qn
+        mujoco.mj_kinematics(cell.model, data)
+        data.mocap_pos[ids.spool_mocap] = data.site_xpos[ids.grasp_site]
+        mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap], data.site_xmat[ids.grasp_site])
+        mujoco.mj_kinematics(cell.model, data)
+        native_d[n] = [_native_spool_distance(cell, data, [g]) for g in links]
+    qj = jnp.asarray(q, jnp.float32)
+
+    def model(qi):
+        xpos, xmat = env.arm.body_poses(qi)[:2]
+        pos, rot = env.held_spool_pose(qi)
+        return (clearance_held.held_spool_arm_distances(cm, xpos, xmat, pos, rot),
+                env.clearance_at(qi, pos))
+
+    arm_d, clear = jax.jit(jax.vmap(model))(qj)
+    arm_d = np.asarray(arm_d)
+    assert np.all(np.isinf(np.delete(arm_d, cm.held_pairs, axis=1)))
+    model_d = arm_d[:, cm.held_pairs]
+    assert np.all(model_d <= native_d + 2e-5)
+    apart = (native_d > 0) & (native_d < 0.5)
+    slack = max(cm.spool_ring_error, cm.spool_dims[0]) + 2e-5
+    assert apart.sum() > 100 and np.all(native_d[apart] - model_d[apart] <= slack)
+    folded = np.flatnonzero((native_d < 0).any(axis=1))
+    assert len(folded) >= 3  # the sample has links inside the spool
+    per = np.asarray(clear.per_obstacle)[:, cm.spool_obstacle]
+    np.testing.assert_array_equal(per, model_d.min(axis=1))
+    assert np.all(np.asarray(clear.d_min)[folded] < 0)
+    for n in folded[:3]:
+        assert evaluate.native_clearance(cell, q[n], data=data, held=True) < 0
 
 
 def test_held_spool_follows_the_grasp_site(cell, seg_envs):

@@ -69,6 +69,7 @@ __all__ = [
     "arm_poses",
     "build",
     "clearance",
+    "held_spool_capsules",
     "pair_distances",
     "pair_names",
 ]
@@ -144,6 +145,7 @@ class ClearanceModel:
     box_pairs: np.ndarray  # (P_box, 2) capsule index, box index
     plane_pairs: np.ndarray  # (P_plane, 2) capsule index, plane index
     spool_pairs: np.ndarray  # (P_spool,) capsule index
+    held_pairs: np.ndarray  # (P_held,) capsules a held spool can hit (not rigid with the grasp)
     box_obstacle: np.ndarray  # (n_box,) obstacle index of each box
     plane_obstacle: np.ndarray  # (n_plane,) obstacle index of each plane
     spool_obstacle: int = dataclasses.field(metadata={"static": True})
@@ -192,6 +194,30 @@ def _quat_mat(quat: np.ndarray) -> np.ndarray:
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
     return mat.reshape(3, 3)
+
+
+def held_spool_capsules(cell: Scene) -> np.ndarray:
+    """The arm's collision geoms that a spool held at the grasp site can touch.
+
+    Those on bodies joined to the grasp site's body through at least one joint; the geoms of
+    the bodies rigidly attached to it (the gripper holding the spool, and any body welded to
+    it) keep their pose relative to the spool, so they are left out.
+    """
+    model, ids = cell.model, cell.ids
+    rigid, body = set(), int(model.site_bodyid[ids.grasp_site])
+    while body > 0:  # up to the first body with a joint, that one included
+        rigid.add(body)
+        if model.body_jntnum[body] > 0:
+            break
+        body = int(model.body_parentid[body])
+    grown = True
+    while grown:  # welded children
+        kids = {b for b in range(1, model.nbody) if model.body_parentid[b] in rigid
+                and model.body_jntnum[b] == 0} - rigid
+        rigid |= kids
+        grown = bool(kids)
+    geoms = np.asarray(ids.arm_collision_geoms)
+    return geoms[~np.isin(model.geom_bodyid[geoms], sorted(rigid))]
 
 
 def _capsules(cell: Scene):
@@ -301,6 +327,8 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         held_dims=_ring_envelope(model, ids.spool_geoms),
         box_pairs=box_p.reshape(-1, 2), plane_pairs=plane_p.reshape(-1, 2),
         spool_pairs=spool_p[:, 0],
+        held_pairs=spool_p[np.isin(ids.arm_collision_geoms[spool_p[:, 0]],
+                                   held_spool_capsules(cell)), 0],
         box_obstacle=np.flatnonzero(kinds == 0), plane_obstacle=np.flatnonzero(kinds == 1),
         spool_obstacle=int(np.flatnonzero(kinds == 2)[0]),
         capsule_names=cap_names, obstacle_names=tuple(names), obstacle_geoms=tuple(geoms),
@@ -360,16 +388,25 @@ def pair_distances(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True
     return _pair_distances(cm, xpos, xmat, spool_pos, include_spool)
 
 
-@jax.jit
-def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
+def _arrays(cm, xpos, *more):
+    """The model's arrays and the inputs, all in the dtype of ``xpos`` (float32 if not float)."""
     xpos = jnp.asarray(xpos)
     dt = xpos.dtype if jnp.issubdtype(xpos.dtype, jnp.floating) else jnp.float32
-    xpos, xmat, spool_pos = (jnp.asarray(x, dt) for x in (xpos, xmat, spool_pos))
     arr = {f.name: _cast(getattr(cm, f.name), dt) for f in dataclasses.fields(cm)
            if not f.metadata.get("static")}
+    return dt, arr, *(jnp.asarray(x, dt) for x in (xpos, *more))
+
+
+def _capsule_ends(arr, xpos, xmat):
+    """(n_cap, 2, 3) world end points of the capsules' segments."""
     body = arr["cap_body"]
-    ends = xpos[body, None] + jnp.einsum("cij,cej->cei", xmat[body], arr["cap_ends"])
-    radius = arr["cap_radius"]
+    return xpos[body, None] + jnp.einsum("cij,cej->cei", xmat[body], arr["cap_ends"])
+
+
+@jax.jit
+def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
+    dt, arr, xpos, xmat, spool_pos = _arrays(cm, xpos, xmat, spool_pos)
+    ends, radius = _capsule_ends(arr, xpos, xmat), arr["cap_radius"]
     out = jnp.full((len(cm.capsule_names), cm.n_obstacles), jnp.inf, dt)
     ci, bi = arr["box_pairs"][:, 0], arr["box_pairs"][:, 1]
     local = jnp.einsum("pji,pej->pei", arr["box_rot"][bi], ends[ci] - arr["box_center"][bi, None])

@@ -1,19 +1,18 @@
 """Clearance of the arm holding the spool (segment 2 of the yarn cycle).
 
-A held spool moves with the gripper and collides with the environment itself:
+A held spool moves with the gripper and collides with the environment and with the arm's own links:
 :func:`clearance_holding` adds its distances to every box and plane of
-:mod:`textile_mjx.clearance`'s model, with the spool as the solid upright cylinder through the
-ring geoms' outer corners (``ClearanceModel.held_dims``; so never closer than the ring: a lower
-bound, at most ``spool_ring_error`` below MuJoCo's distance for an upright spool).
-Cylinder-box is exact for upright cylinders and boxes yawed about the vertical
+:mod:`textile_mjx.clearance`'s model and to the capsules of the links that move relative to the
+gripper (link1 to link5; :func:`held_spool_arm_distances`), with the spool as the solid upright
+cylinder through the ring geoms' outer corners (``ClearanceModel.held_dims``; so never closer than
+the ring: a lower bound, at most ``spool_ring_error`` below MuJoCo's distance for an upright
+spool). Cylinder-box is exact for upright cylinders and boxes yawed about the vertical
 (:func:`textile_mjx.sdf.cylinder_box_distance`); a spool tilted by phi is bounded by the upright
-cylinder of radius r + h sin(phi) and half height h cos(phi) + r sin(phi) (h its half height),
-so the bound stays a bound.
+cylinder of radius r + h sin(phi) and half height h cos(phi) + r sin(phi) (h its half height), so
+the bound stays a bound.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -23,13 +22,15 @@ from textile_mjx.clearance import (
     ClearanceInputError,
     ClearanceModel,
     ClearanceModelError,
-    _cast,
+    _arrays,
+    _capsule_ends,
+    _check,
     pair_distances,
 )
 from textile_mjx.precision import highest
-from textile_mjx.sdf import cylinder_box_distance
+from textile_mjx.sdf import cylinder_box_distance, segment_cylinder_distance
 
-__all__ = ["clearance_holding", "held_spool_distances"]
+__all__ = ["clearance_holding", "held_spool_arm_distances", "held_spool_distances"]
 
 
 @highest
@@ -51,20 +52,13 @@ def held_spool_distances(cm: ClearanceModel, spool_pos, spool_rot) -> jax.Array:
     if not cm.boxes_upright:
         raise ClearanceModelError("a held spool's clearance needs boxes yawed about the "
                                   "vertical only")
-    for name, x, shape in (("spool_pos", spool_pos, (3,)), ("spool_rot", spool_rot, (3, 3))):
-        if tuple(jnp.shape(x)) != shape:
-            raise ClearanceInputError(f"{name} must have shape {shape}, got {jnp.shape(x)} "
-                                      "(use jax.vmap for batches)")
+    _check_pose(spool_pos, spool_rot)
     return _held_spool_distances(cm, spool_pos, spool_rot)
 
 
 @jax.jit
 def _held_spool_distances(cm, spool_pos, spool_rot):
-    spool_pos = jnp.asarray(spool_pos)
-    dt = spool_pos.dtype if jnp.issubdtype(spool_pos.dtype, jnp.floating) else jnp.float32
-    spool_pos, spool_rot = jnp.asarray(spool_pos, dt), jnp.asarray(spool_rot, dt)
-    arr = {f.name: _cast(getattr(cm, f.name), dt) for f in dataclasses.fields(cm)
-           if not f.metadata.get("static")}
+    dt, arr, spool_pos, spool_rot = _arrays(cm, spool_pos, spool_rot)
     radius, z_bottom, z_top = arr["held_dims"]
     axis = spool_rot[:, 2]
     center = spool_pos + axis * (z_bottom + z_top) / 2
@@ -82,16 +76,62 @@ def _held_spool_distances(cm, spool_pos, spool_rot):
     return out.at[arr["plane_obstacle"]].set(d_plane)
 
 
+def _check_pose(spool_pos, spool_rot):
+    for name, x, shape in (("spool_pos", spool_pos, (3,)), ("spool_rot", spool_rot, (3, 3))):
+        if tuple(jnp.shape(x)) != shape:
+            raise ClearanceInputError(f"{name} must have shape {shape}, got {jnp.shape(x)} "
+                                      "(use jax.vmap for batches)")
+
+
+@highest
+def held_spool_arm_distances(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot) -> jax.Array:
+    """Signed distances [m] from the arm's capsules to the spool it holds, one configuration.
+
+    The spool is the solid cylinder of ``ClearanceModel.held_dims`` in its own frame (a lower
+    bound of the distance to its ring geoms, at most ``spool_ring_error`` below it), each
+    capsule against it by :func:`textile_mjx.sdf.segment_cylinder_distance`. Only the capsules
+    of ``ClearanceModel.held_pairs`` are evaluated: those rigidly attached to the grasp (the
+    gripper holding the spool) never move relative to it
+    (:func:`textile_mjx.clearance.held_spool_capsules`).
+
+    Args: ``xpos``, ``xmat`` as :func:`textile_mjx.clearance.pair_distances`; ``spool_pos``
+    (3,), ``spool_rot`` (3, 3) the held spool's pose.
+
+    Returns:
+        (n_cap,) distances, +inf for the capsules not evaluated.
+    """
+    _check(cm, xpos, xmat, jnp.zeros(3))
+    _check_pose(spool_pos, spool_rot)
+    return _held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot)
+
+
+@jax.jit
+def _held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot):
+    dt, arr, xpos, xmat, spool_pos, spool_rot = _arrays(cm, xpos, xmat, spool_pos, spool_rot)
+    ci = arr["held_pairs"]
+    ends = _capsule_ends(arr, xpos, xmat)[ci]
+    local = jnp.einsum("ji,pej->pei", spool_rot, ends - spool_pos)
+    radius, z_bottom, z_top = arr["held_dims"]
+    d = jax.vmap(lambda a, b: segment_cylinder_distance(a, b, radius, z_bottom, z_top))(
+        local[:, 0], local[:, 1])
+    out = jnp.full((len(cm.capsule_names),), jnp.inf, dt)
+    return out.at[ci].set(d - arr["cap_radius"][ci])
+
+
 @highest
 def clearance_holding(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot) -> Clearance:
     """Clearance [m] of the arm holding the spool: the arm's capsules and the held spool
-    against every obstacle but the spool itself (:func:`held_spool_distances`).
+    against every obstacle (:func:`held_spool_distances`), and the arm's capsules against the
+    held spool (:func:`held_spool_arm_distances`, the spool's column).
 
     Args: ``xpos``, ``xmat`` as :func:`pair_distances`; ``spool_pos`` (3,), ``spool_rot``
     (3, 3) the held spool's pose. ``capsule`` of the result is ``len(cm.capsule_names)`` where
-    the held spool is the closest (:func:`pair_names` names it ``"spool (held)"``).
+    the held spool is the closest to an obstacle (:func:`pair_names` names it ``"spool
+    (held)"``); a link closest to the held spool gives that link and the obstacle ``"spool"``.
     """
     arm = pair_distances(cm, xpos, xmat, spool_pos, False)
+    arm = arm.at[:, cm.spool_obstacle].set(
+        held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot))
     pairs = jnp.concatenate([arm, held_spool_distances(cm, spool_pos, spool_rot)[None]])
     flat = jnp.argmin(pairs)
     per = jnp.min(pairs, axis=0)

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["cylinder_box_distance", "segment_annulus_distance", "segment_box_distance",
-           "segment_box_distances"]
+           "segment_box_distances", "segment_cylinder_distance"]
 
 _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
@@ -246,6 +246,35 @@ def _sample_refine(f, lo, hi, samples, iters):
     k = jnp.argmin(vals)
     t, v = _golden(f, grid[jnp.maximum(k - 1, 0)], grid[jnp.minimum(k + 1, samples - 1)], iters)
     return jnp.where(v < vals[k], t, grid[k]), jnp.minimum(v, vals[k])
+
+
+@functools.partial(jax.jit, static_argnames="iters")
+def segment_cylinder_distance(a, b, radius, z_bottom, z_top, iters: int = 30) -> jax.Array:
+    """Signed distance [m] from segment a-b to a solid cylinder about the z axis.
+
+    The cylinder's SDF is convex, so along the segment it is unimodal: golden section finds
+    t* (``iters`` steps shrink its bracket to 0.618^iters of the segment: 5e-7 for 30), under
+    ``stop_gradient``, and the SDF is re-evaluated there.
+
+    Args:
+        a, b: (3,) segment end points in the cylinder frame [m].
+        radius: () [m]; z_bottom, z_top: () the cylinder's extent along z [m].
+        iters: golden-section steps.
+
+    Returns:
+        () min of the SDF over the segment (negative inside).
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> a, b = jnp.array([-1.0, 0.3, 0.2]), jnp.array([1.0, 0.3, 0.2])
+        >>> round(float(segment_cylinder_distance(a, b, 0.1, 0.0, 0.28)), 6)
+        0.2
+    """
+    dims = jnp.stack([jnp.zeros_like(radius), radius, z_bottom, z_top])
+    c, d, dm = (jax.lax.stop_gradient(x) for x in (a, b - a, dims))
+    zero, one = jnp.zeros((), c.dtype), jnp.ones((), c.dtype)
+    t = _golden(lambda t: _annulus_sdf(c + t[..., None] * d, dm, solid=True), zero, one, iters)[0]
+    return _annulus_sdf(a + jax.lax.stop_gradient(t) * (b - a), dims, solid=True)
 
 
 @functools.partial(jax.jit, static_argnames=("samples", "iters"))

@@ -276,7 +276,10 @@ class ReachEnv(EpisodeStarts, Env):
         return self._frame_of(tcp, tcp_rot, clear, spool)
 
     def _frame_of(self, tcp, tcp_rot, clear: clearance.Clearance, spool) -> _Frame:
-        # over the hole (the spool's axis), the safety cost leaves the spool out
+        # over the hole (the spool's axis), the safety cost leaves the spool out; a held spool
+        # hangs under the tool, and its column is the arm's links against it: kept
+        if self.holding:
+            return _Frame(tcp, spool, tool_tilt(tcp_rot), clear, clear.d_min)
         inserting = jnp.linalg.norm(tcp[:2] - spool[:2]) < self.cfg.insertion_radius
         others = jnp.min(clear.per_obstacle.at[self.clearance_model.spool_obstacle].set(jnp.inf))
         return _Frame(tcp, spool, tool_tilt(tcp_rot), clear,

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from textile_mjx import native
+from textile_mjx.clearance import held_spool_capsules
 from textile_mjx.evaluate.base import (
     CLEARANCE_EXCLUDE,
     DEFAULT_RESOLUTION,
@@ -80,7 +81,9 @@ def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None 
     ``geoms`` (default ``cell.ids.env_geoms``, every geom the arm can touch) at ``q`` (6,) [rad]
     with the spool at ``spool_pos`` (3,) [m]; distances beyond ``distmax`` read as ``distmax``.
     ``held``: the spool held at the gripper's ``grasp`` site instead (``spool_pos`` ignored),
-    its ring geoms colliding with ``geoms`` as the arm's do, neither with the ring itself.
+    its ring geoms colliding with ``geoms`` as the arm's do (not with the ring itself) and with
+    the arm's capsules that move relative to the gripper (with ``geoms`` left at its default;
+    :func:`textile_mjx.clearance.held_spool_capsules`).
     The native counterpart of :func:`textile_mjx.clearance.clearance`'s ``d_min`` (held:
     :func:`textile_mjx.clearance_held.clearance_holding`'s).
     """
@@ -98,10 +101,14 @@ def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None 
         mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap], data.site_xmat[ids.grasp_site])
         mujoco.mj_kinematics(model, data)
         ring = set(ids.spool_geoms.tolist())
-        sources += list(ids.spool_geoms)
-        targets = [g for g in targets if int(g) not in ring]
+        pairs = [(g1, g2) for g1 in sources for g2 in targets if int(g2) not in ring]
+        links = list(held_spool_capsules(cell)) if geoms is None else []
+        pairs += [(g1, g2) for g1 in ids.spool_geoms for g2 in [*targets, *links]
+                  if int(g2) not in ring]
+    else:
+        pairs = [(g1, g2) for g1 in sources for g2 in targets]
     return float(min(mujoco.mj_geomDistance(model, data, int(g1), int(g2), distmax, None)
-                     for g1 in sources for g2 in targets))
+                     for g1, g2 in pairs))
 
 
 def _obstacle_geoms(cm) -> list[int]:
