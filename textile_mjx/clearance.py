@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import functools
 from typing import NamedTuple
 
 import jax
@@ -57,6 +58,13 @@ import numpy as np
 from textile_mjx.precision import highest
 from textile_mjx.scene import Scene
 from textile_mjx.sdf import segment_annulus_distance, segment_box_distances
+from textile_mjx.spool_ring import (
+    RingGeometryError,
+    held_spool_capsules,
+    quat_mat,
+    ring_dims,
+    ring_envelope,
+)
 
 __all__ = [
     "Clearance",
@@ -75,7 +83,6 @@ __all__ = [
 ]
 
 SPOOL_NAME = "spool"
-_GEOMETRY_TOL = 1e-4  # [m] tolerance of the ring-geometry checks (the MJCF has 4 digits)
 
 
 class ClearanceError(Exception):
@@ -190,82 +197,18 @@ class Clearance(NamedTuple):
 # ----------------------------------------------------------------------------- model building
 
 
-def _quat_mat(quat: np.ndarray) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=float))
-    return mat.reshape(3, 3)
-
-
-def held_spool_capsules(cell: Scene) -> np.ndarray:
-    """The arm's collision geoms that a spool held at the grasp site can touch.
-
-    Those on bodies joined to the grasp site's body through at least one joint; the geoms of
-    the bodies rigidly attached to it (the gripper holding the spool, and any body welded to
-    it) keep their pose relative to the spool, so they are left out.
-    """
-    model, ids = cell.model, cell.ids
-    rigid, body = set(), int(model.site_bodyid[ids.grasp_site])
-    while body > 0:  # up to the first body with a joint, that one included
-        rigid.add(body)
-        if model.body_jntnum[body] > 0:
-            break
-        body = int(model.body_parentid[body])
-    grown = True
-    while grown:  # welded children
-        kids = {b for b in range(1, model.nbody) if model.body_parentid[b] in rigid
-                and model.body_jntnum[b] == 0} - rigid
-        rigid |= kids
-        grown = bool(kids)
-    geoms = np.asarray(ids.arm_collision_geoms)
-    return geoms[~np.isin(model.geom_bodyid[geoms], sorted(rigid))]
-
-
 def _capsules(cell: Scene):
     model, arm_bodies = cell.model, list(cell.ids.arm_bodies)
     body, ends, radius, names = [], [], [], []
     for g in cell.ids.arm_collision_geoms:
         if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
             raise ClearanceModelError(f"arm collision geom {model.geom(g).name!r} is no capsule")
-        half = _quat_mat(model.geom_quat[g])[:, 2] * model.geom_size[g, 1]
+        half = quat_mat(model.geom_quat[g])[:, 2] * model.geom_size[g, 1]
         body.append(arm_bodies.index(model.geom_bodyid[g]))
         ends.append([model.geom_pos[g] - half, model.geom_pos[g] + half])
         radius.append(model.geom_size[g, 0])
         names.append(model.geom(g).name)
     return np.array(body), np.array(ends), np.array(radius), tuple(names)
-
-
-def _ring_dims(model: mujoco.MjModel, geoms: np.ndarray):
-    """(r_in, r_out, z_bottom, z_top) of a ring of boxes about the body z axis, and its error."""
-    dims, tangential = [], []
-    for g in geoms:
-        rot, half, pos = _quat_mat(model.geom_quat[g]), model.geom_size[g], model.geom_pos[g]
-        rho = np.hypot(pos[0], pos[1])
-        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX or rho < _GEOMETRY_TOL:
-            raise ClearanceModelError(f"spool geom {model.geom(g).name!r} is no off-axis box")
-        radial = np.array([pos[0] / rho, pos[1] / rho, 0.0])
-        along = np.abs(rot.T @ radial)
-        k = int(np.argmax(along))
-        if abs(rot[2, 2]) < 1 - _GEOMETRY_TOL or k == 2 or along[k] < 1 - _GEOMETRY_TOL:
-            raise ClearanceModelError(f"spool geom {model.geom(g).name!r} is not radial, upright")
-        dims.append([rho - half[k], rho + half[k], pos[2] - half[2], pos[2] + half[2]])
-        tangential.append(half[1 - k])
-    dims = np.array(dims)
-    if np.ptp(dims, axis=0).max() > _GEOMETRY_TOL or len(geoms) < 3:
-        raise ClearanceModelError("the spool geoms do not form one ring of equal boxes")
-    mean = dims.mean(axis=0)  # Hausdorff distance ring <-> annulus: corners, hole, rounding
-    error = max(np.max(np.hypot(dims[:, 1], tangential)) - mean[1],
-                np.max(dims[:, 0]) / np.cos(np.pi / len(geoms)) - mean[0],
-                np.abs(dims - mean).max())
-    return mean, float(error)
-
-
-def _ring_envelope(model: mujoco.MjModel, geoms: np.ndarray) -> np.ndarray:
-    """(radius, z_bottom, z_top) of the upright cylinder through the ring boxes' corners."""
-    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
-    corners = np.concatenate([model.geom_pos[g] + (signs * model.geom_size[g]) @
-                              _quat_mat(model.geom_quat[g]).T for g in geoms])
-    return np.array([np.hypot(corners[:, 0], corners[:, 1]).max(), corners[:, 2].min(),
-                     corners[:, 2].max()])
 
 
 def _pairs(names_c, names_o, kinds, exclude):
@@ -314,7 +257,10 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
     first = np.array([gs[0] for gs in geoms])
     boxes, planes = first[kinds == 0], first[kinds == 1]
     box_p, plane_p, spool_p = _pairs(cap_names, names, kinds, config.exclude)
-    spool_dims, ring_error = _ring_dims(model, ids.spool_geoms)
+    try:
+        spool_dims, ring_error = ring_dims(model, ids.spool_geoms)
+    except RingGeometryError as e:
+        raise ClearanceModelError(str(e)) from e
     xmat = data.geom_xmat.reshape(-1, 3, 3)
     normals = xmat[planes, :, 2].reshape(-1, 3)
     return ClearanceModel(
@@ -324,7 +270,7 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         plane_normal=normals,
         plane_offset=np.einsum("ij,ij->i", normals, data.geom_xpos[planes].reshape(-1, 3)),
         spool_rot=data.xmat[ids.spool_body].reshape(3, 3).copy(), spool_dims=spool_dims,
-        held_dims=_ring_envelope(model, ids.spool_geoms),
+        held_dims=ring_envelope(model, ids.spool_geoms),
         box_pairs=box_p.reshape(-1, 2), plane_pairs=plane_p.reshape(-1, 2),
         spool_pairs=spool_p[:, 0],
         held_pairs=spool_p[np.isin(ids.arm_collision_geoms[spool_p[:, 0]],
@@ -357,11 +303,11 @@ def arm_poses(cm: ClearanceModel, xpos, xmat) -> tuple[jax.Array, jax.Array]:
     return jnp.asarray(xpos)[idx], jnp.asarray(xmat).reshape(-1, 3, 3)[idx]
 
 
-def _check(cm, xpos, xmat, spool_pos):
+def _check(cm, xpos, xmat, spool_pos=None):
     n = len(cm.arm_bodies)
     for name, x, shape in (("xpos", xpos, (n, 3)), ("xmat", xmat, (n, 3, 3)),
                            ("spool_pos", spool_pos, (3,))):
-        if tuple(jnp.shape(x)) != shape:
+        if x is not None and tuple(jnp.shape(x)) != shape:
             raise ClearanceInputError(f"{name} must have shape {shape}, got {jnp.shape(x)} "
                                       "(use jax.vmap for batches)")
 
@@ -379,13 +325,14 @@ def pair_distances(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True
         xpos: (7, 3) world positions [m] of the arm bodies (``cell.ids.arm_bodies`` order).
         xmat: (7, 3, 3) their world rotations.
         spool_pos: (3,) spool body origin (bottom centre) [m].
-        include_spool: bool (may be traced); False puts +inf in the spool column.
+        include_spool: bool (may be traced); False puts +inf in the spool column (a Python
+            False skips the spool pairs' search altogether).
 
     Returns:
         (n_cap, n_obstacles) distances, +inf for pairs excluded by the config.
     """
     _check(cm, xpos, xmat, spool_pos)
-    return _pair_distances(cm, xpos, xmat, spool_pos, include_spool)
+    return _pair_distances(cm, xpos, xmat, spool_pos, include_spool, include_spool is False)
 
 
 def _arrays(cm, xpos, *more):
@@ -403,8 +350,8 @@ def _capsule_ends(arr, xpos, xmat):
     return xpos[body, None] + jnp.einsum("cij,cej->cei", xmat[body], arr["cap_ends"])
 
 
-@jax.jit
-def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
+@functools.partial(jax.jit, static_argnames="skip_spool")
+def _pair_distances(cm, xpos, xmat, spool_pos, include_spool, skip_spool):
     dt, arr, xpos, xmat, spool_pos = _arrays(cm, xpos, xmat, spool_pos)
     ends, radius = _capsule_ends(arr, xpos, xmat), arr["cap_radius"]
     out = jnp.full((len(cm.capsule_names), cm.n_obstacles), jnp.inf, dt)
@@ -417,6 +364,8 @@ def _pair_distances(cm, xpos, xmat, spool_pos, include_spool):
     height = jnp.einsum("pej,pj->pe", ends[ci], arr["plane_normal"][pi])
     d_plane = jnp.min(height, axis=1) - arr["plane_offset"][pi] - radius[ci]
     out = out.at[ci, arr["plane_obstacle"][pi]].set(d_plane)
+    if skip_spool:
+        return out
     ci = arr["spool_pairs"]
     local = jnp.einsum("ji,pej->pei", arr["spool_rot"], ends[ci] - spool_pos)
     d_spool = jax.vmap(lambda a, b: segment_annulus_distance(

@@ -100,7 +100,7 @@ def held_spool_arm_distances(cm: ClearanceModel, xpos, xmat, spool_pos, spool_ro
     Returns:
         (n_cap,) distances, +inf for the capsules not evaluated.
     """
-    _check(cm, xpos, xmat, jnp.zeros(3))
+    _check(cm, xpos, xmat)
     _check_pose(spool_pos, spool_rot)
     return _held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot)
 

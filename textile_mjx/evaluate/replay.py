@@ -10,7 +10,6 @@ import mujoco
 import numpy as np
 
 from textile_mjx import native
-from textile_mjx.clearance import held_spool_capsules
 from textile_mjx.evaluate.base import (
     CLEARANCE_EXCLUDE,
     DEFAULT_RESOLUTION,
@@ -19,6 +18,7 @@ from textile_mjx.evaluate.base import (
 )
 from textile_mjx.evaluate.rollouts import Rollouts
 from textile_mjx.scene import Scene
+from textile_mjx.spool_ring import held_spool_capsules
 
 
 class NativeReplay(NamedTuple):
@@ -94,19 +94,17 @@ def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None 
         data.mocap_pos[ids.spool_mocap] = np.asarray(spool_pos, dtype=float)
         data.mocap_quat[ids.spool_mocap] = (1.0, 0.0, 0.0, 0.0)
     mujoco.mj_kinematics(model, data)
-    sources = list(ids.arm_collision_geoms)
     targets = list(ids.env_geoms if geoms is None else geoms)
+    pairs = []  # (source, target) beyond the arm's capsules against the targets
     if held:
         data.mocap_pos[ids.spool_mocap] = data.site_xpos[ids.grasp_site]
         mujoco.mju_mat2Quat(data.mocap_quat[ids.spool_mocap], data.site_xmat[ids.grasp_site])
         mujoco.mj_kinematics(model, data)
         ring = set(ids.spool_geoms.tolist())
-        pairs = [(g1, g2) for g1 in sources for g2 in targets if int(g2) not in ring]
+        targets = [g for g in targets if int(g) not in ring]
         links = list(held_spool_capsules(cell)) if geoms is None else []
-        pairs += [(g1, g2) for g1 in ids.spool_geoms for g2 in [*targets, *links]
-                  if int(g2) not in ring]
-    else:
-        pairs = [(g1, g2) for g1 in sources for g2 in targets]
+        pairs = [(s, g) for s in ids.spool_geoms for g in [*targets, *links]]
+    pairs += [(a, g) for a in ids.arm_collision_geoms for g in targets]
     return float(min(mujoco.mj_geomDistance(model, data, int(g1), int(g2), distmax, None)
                      for g1, g2 in pairs))
 
