@@ -1,8 +1,9 @@
 """The runner and the twelve experiments: smoke runs, checkpoints, resume after kill -9.
 
 Sizes are tiny (a few envs, one hidden layer of 16) so each experiment compiles quickly; the
-compiled programs are cached on disk for the session (``conftest``), so the runs that rebuild
-the same program (resume, the uninterrupted reference) skip XLA's compile.
+compiled programs are cached on disk for the session (``conftest``) and ``train.run`` reuses a
+program it built earlier in the process, so the runs that rebuild the same program (resume,
+the uninterrupted reference, the killed subprocess) skip tracing or XLA's compile.
 """
 
 from __future__ import annotations
@@ -154,16 +155,20 @@ def test_policy_is_saved_and_loads(tmp_path):
 
 
 def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
-    """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once."""
-    overrides = ["agent.num_envs=16", "agent.unroll_length=16", "agent.batch_size=64",
-                 "agent.policy_hidden_sizes=(16,)", "agent.value_hidden_sizes=(16,)",
-                 "run.checkpoint_every=3", "run.eval_episodes=0", "env.episode_length=12"]
-    updates = 40
-    args = [sys.executable, "-m", "textile_mjx", "train", "ppo", "--steps", str(updates * 256),
+    """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once.
+
+    The run is the resume test's tiny EA-PPO program (the subprocess loads it from the
+    session's compile cache, the resume in this process reuses it), made long enough that the
+    first committed checkpoint comes well before the end."""
+    overrides = [f"{k}={v}" for k, v in TINY["ppo"].items()] + [
+        "run.seeds=2", "run.checkpoint_every=5", "run.eval_episodes=0", "env.episode_length=12"]
+    updates, per_update = 300, TINY["ppo"]["agent.num_envs"] * TINY["ppo"]["agent.unroll_length"]
+    args = [sys.executable, "-m", "textile_mjx", "train", "ea_ppo",
+            "--steps", str(updates * per_update),
             "--runs-dir", str(tmp_path), "--run-id", "r", "--no-progress"]
     for item in overrides:
         args += ["--set", item]
-    run_dir = tmp_path / "ppo" / "r"
+    run_dir = tmp_path / "ea_ppo" / "r"
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ})
     deadline = time.time() + 600
@@ -172,14 +177,14 @@ def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
                      if p.name.isdigit() and (p / "commit_success.txt").exists()]
         if committed:  # a checkpoint orbax has finished writing (not a tmp directory)
             break
-        time.sleep(0.05)
+        time.sleep(0.01)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     seen = [r["update"] for r in _rows(run_dir)] if (run_dir / "metrics.jsonl").exists() else []
     assert seen and seen[-1] < updates
-    exp = experiments.load("ppo", {**experiments.parse_overrides(overrides),
-                                   "run.total_steps": updates * 256})
+    exp = experiments.load("ea_ppo", {**experiments.parse_overrides(overrides),
+                                      "run.total_steps": updates * per_update})
     resumed = train.run(exp, runs_dir=tmp_path, resume=True, run_id="r", progress=False,
                         log=lambda *_: None)
     assert [r["update"] for r in _rows(run_dir)] == list(range(1, updates + 1))

@@ -19,10 +19,16 @@ Resume (``resume=True``) continues the newest run of the experiment (or ``run_id
 latest checkpoint; metrics lines written after that checkpoint are dropped first, so the file
 has neither gaps nor duplicates after a ``kill -9``. Training is deterministic given the seed,
 so a resumed run reproduces the uninterrupted one.
+
+Runs in one process that train the same program (same algorithm, env, env and agent configs
+and devices; the budget, seeds, periods, held-out set size and time limit may differ: a sweep
+over seeds or budgets, a resume) reuse its traced and compiled ``init``, ``update`` and
+evaluation instead of tracing them again (:func:`_built`; the last four programs are kept).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -200,23 +206,66 @@ def _programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devic
             parallel.first)
 
 
+class _Built(NamedTuple):
+    """An experiment's env, trainer and jitted programs (see :func:`_built`)."""
+
+    env: Any
+    trainer: agents.Trainer
+    init: Any
+    update: Any
+    one_copy: Any
+    evaluators: dict  # held-out episodes -> evaluate(params, keys), built when first asked for
+
+    def evaluator(self, exp: experiments.Experiment):
+        n = max(exp.run.eval_episodes, 1)
+        if n not in self.evaluators:
+            self.evaluators[n] = _evaluator(self.env, self.trainer, n)
+        return self.evaluators[n]
+
+
+_BUILT: dict[str, _Built] = {}
+_BUILT_KEEP = 4  # programs kept per process (the least recently used goes first)
+
+
+def _built(exp: experiments.Experiment, n_devices: int) -> _Built:
+    """The env, trainer and programs of ``exp``: built once per process for each program.
+
+    The key is everything the programs depend on: the algorithm, env, env overrides, agent
+    config and device count; not the budget, seeds or periods (jit traces again by itself for
+    another number of seeds)."""
+    key = json.dumps({"algorithm": exp.algorithm, "env": exp.env,
+                      "env_overrides": exp.env_overrides,
+                      "agent": dataclasses.asdict(exp.agent), "devices": n_devices},
+                     sort_keys=True, default=repr)
+    if key in _BUILT:
+        _BUILT[key] = _BUILT.pop(key)  # most recently used last
+        return _BUILT[key]
+    env = exp.make_env()
+    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
+    built = _Built(env, trainer, *_programs(exp, env, trainer, n_devices), {})
+    while len(_BUILT) >= _BUILT_KEEP:
+        _BUILT.pop(next(iter(_BUILT)))
+    _BUILT[key] = built
+    return built
+
+
 def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bool = False,
         run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
     """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
     t0 = time.time()
     cfg = exp.run
     n_devices = parallel.check_devices(exp.agent, cfg.devices)
-    env = exp.make_env()
-    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
+    built = _built(exp, n_devices)
+    trainer, init, update, one_copy = built.trainer, built.init, built.update, built.one_copy
     steps_per_update = trainer.env_steps_per_update
     n_updates = max(1, math.ceil(cfg.total_steps / steps_per_update))
 
     run_dir = _run_dir(exp, Path(runs_dir), resume, run_id)
     keys = jax.random.split(jax.random.PRNGKey(cfg.seed), cfg.seeds)
-    init, update, one_copy = _programs(exp, env, trainer, n_devices)
     if n_devices > 1:
         log(f"{exp.name}: data-parallel over {n_devices} {jax.default_backend()} devices")
-    evaluate = _evaluator(exp, env, trainer)
+    evaluate, eval_keys = built.evaluator(exp), jax.random.split(
+        jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
 
     state = init(keys)
     manager = _checkpointer(run_dir)
@@ -237,7 +286,7 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         if u % cfg.log_every == 0 or u == n_updates:
             row.update(_means(jax.device_get(one_copy(m)), ""))
         if cfg.eval_episodes and (u % cfg.eval_every == 0 or u == n_updates):
-            ev = jax.device_get(evaluate(one_copy(trainer.policy_params(state))))
+            ev = jax.device_get(evaluate(one_copy(trainer.policy_params(state)), eval_keys))
             last_eval = {k: np.asarray(v).tolist() for k, v in ev.items()}
             row.update(_means(ev, "eval/"))
         if row:
@@ -261,17 +310,15 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     return result
 
 
-def _evaluator(exp: experiments.Experiment, env, trainer):
-    """``evaluate(params) -> metrics over seeds``: the deterministic policy of every seed on
-    the same held-out spool positions, compiled once."""
-    targets = common.held_out_targets(env, max(exp.run.eval_episodes, 1))
-    keys = jax.random.split(jax.random.PRNGKey(exp.run.seed + 1), exp.run.seeds)
+def _evaluator(env, trainer, episodes: int):
+    """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
+    seed on the same ``episodes`` held-out spool positions, compiled once."""
+    targets = common.held_out_targets(env, episodes)
 
     def eval_one(params, key):
         return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
 
-    batched = jax.jit(jax.vmap(eval_one))
-    return lambda params: batched(params, keys)
+    return jax.jit(jax.vmap(eval_one))
 
 
 def _resume_from(manager, run_dir: Path, log) -> int:
