@@ -231,3 +231,16 @@ def test_summary_shows_no_path_length_for_a_seed_without_success():
     ev = {"success": [0.5, 0.0], "collision": [0.1, 0.3], "path_length_success": [1.234, 0.0]}
     text = train.summary(exp, train.RunResult(Path("runs/sac/x"), 3, 96, ev, 1.0))
     assert "1.234, - (no success)" in text and "0.000" not in text
+
+
+def test_runs_of_one_program_share_its_build():
+    """Budget, seeds and periods leave the program alone; the agent config does not."""
+    a = experiments.load("sac", {"run.seeds": 2, "run.total_steps": 64})
+    b = experiments.load("sac", {"run.seeds": 3, "run.eval_episodes": 5, "run.time_limit_s": 9})
+    c = experiments.load("sac", {"agent.learning_rate": 1e-3})
+    built = train._built(a, 1)
+    assert train._built(b, 1) is built and train._built(c, 1) is not built
+    assert built.evaluator(a) is built.evaluator(a) and built.evaluator(b) is not built.evaluator(a)
+    for lr in (1e-4, 2e-4, 4e-4, 5e-4):  # four more programs: the least recently used goes
+        train._built(experiments.load("sac", {"agent.learning_rate": lr}), 1)
+    assert train._built(a, 1) is not built
