@@ -23,12 +23,11 @@ so a resumed run reproduces the uninterrupted one.
 Runs in one process that train the same program (same algorithm, env, env and agent configs
 and devices; the budget, seeds, periods, held-out set size and time limit may differ: a sweep
 over seeds or budgets, a resume) reuse its traced and compiled ``init``, ``update`` and
-evaluation instead of tracing them again (:func:`_built`; the last four programs are kept).
+evaluation instead of tracing them again (:mod:`textile_mjx.programs`, the last four kept).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -42,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from textile_mjx import agents, experiments, parallel
-from textile_mjx.agents import common
+from textile_mjx.programs import built as _built
 
 __all__ = ["LoadedPolicy", "RunResult", "load_policy", "run"]
 
@@ -192,63 +191,6 @@ def _restore(manager, update: int, like):
     return manager.restore(update, args=ocp.args.StandardRestore(abstract))
 
 
-def _programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int):
-    """``init(keys)`` and ``update(state)``, jitted, all seeds in one program (``vmap``) and,
-    for ``n_devices > 1``, data-parallel over the devices (:mod:`textile_mjx.parallel`); and
-    ``one_copy(tree)``, the copy of a state's or metrics' pytree to read
-    (:func:`textile_mjx.parallel.first`)."""
-    if n_devices == 1:
-        return (jax.jit(jax.vmap(trainer.init)),
-                jax.jit(jax.vmap(trainer.update), donate_argnums=0),  # the state (replay buffer)
-                lambda tree: tree)
-    dp = parallel.make(exp.algorithm, env, exp.agent, n_devices)
-    return (lambda keys: dp.init(parallel.replicate(keys, n_devices)), dp.update,
-            parallel.first)
-
-
-class _Built(NamedTuple):
-    """An experiment's env, trainer and jitted programs (see :func:`_built`)."""
-
-    env: Any
-    trainer: agents.Trainer
-    init: Any
-    update: Any
-    one_copy: Any
-    evaluators: dict  # held-out episodes -> evaluate(params, keys), built when first asked for
-
-    def evaluator(self, exp: experiments.Experiment):
-        n = max(exp.run.eval_episodes, 1)
-        if n not in self.evaluators:
-            self.evaluators[n] = _evaluator(self.env, self.trainer, n)
-        return self.evaluators[n]
-
-
-_BUILT: dict[str, _Built] = {}
-_BUILT_KEEP = 4  # programs kept per process (the least recently used goes first)
-
-
-def _built(exp: experiments.Experiment, n_devices: int) -> _Built:
-    """The env, trainer and programs of ``exp``: built once per process for each program.
-
-    The key is everything the programs depend on: the algorithm, env, env overrides, agent
-    config and device count; not the budget, seeds or periods (jit traces again by itself for
-    another number of seeds)."""
-    key = json.dumps({"algorithm": exp.algorithm, "env": exp.env,
-                      "env_overrides": exp.env_overrides,
-                      "agent": dataclasses.asdict(exp.agent), "devices": n_devices},
-                     sort_keys=True, default=repr)
-    if key in _BUILT:
-        _BUILT[key] = _BUILT.pop(key)  # most recently used last
-        return _BUILT[key]
-    env = exp.make_env()
-    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
-    built = _Built(env, trainer, *_programs(exp, env, trainer, n_devices), {})
-    while len(_BUILT) >= _BUILT_KEEP:
-        _BUILT.pop(next(iter(_BUILT)))
-    _BUILT[key] = built
-    return built
-
-
 def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bool = False,
         run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
     """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
@@ -308,17 +250,6 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
                        time.time() - t0, state)
     log(summary(exp, result))
     return result
-
-
-def _evaluator(env, trainer, episodes: int):
-    """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
-    seed on the same ``episodes`` held-out spool positions, compiled once."""
-    targets = common.held_out_targets(env, episodes)
-
-    def eval_one(params, key):
-        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
-
-    return jax.jit(jax.vmap(eval_one))
 
 
 def _resume_from(manager, run_dir: Path, log) -> int:

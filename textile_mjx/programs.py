@@ -1,0 +1,88 @@
+"""The programs of a training run, built once per process for each program.
+
+:func:`built` returns an experiment's env, trainer, jitted ``init`` / ``update`` (all seeds in
+one program, ``vmap``; data-parallel through :mod:`textile_mjx.parallel` for several devices)
+and its held-out evaluators, and keeps them (the last four programs) so that another run of the
+same program in the process (a sweep over seeds or budgets, a resume) neither traces nor
+compiles again. The key is everything the programs depend on: the algorithm, env, env
+overrides, agent config and device count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any, NamedTuple
+
+import jax
+
+from textile_mjx import agents, experiments, parallel
+from textile_mjx.agents import common
+
+
+def programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int):
+    """``init(keys)`` and ``update(state)``, jitted, all seeds in one program (``vmap``) and,
+    for ``n_devices > 1``, data-parallel over the devices (:mod:`textile_mjx.parallel`); and
+    ``one_copy(tree)``, the copy of a state's or metrics' pytree to read
+    (:func:`textile_mjx.parallel.first`)."""
+    if n_devices == 1:
+        return (jax.jit(jax.vmap(trainer.init)),
+                jax.jit(jax.vmap(trainer.update), donate_argnums=0),  # the state (replay buffer)
+                lambda tree: tree)
+    dp = parallel.make(exp.algorithm, env, exp.agent, n_devices)
+    return (lambda keys: dp.init(parallel.replicate(keys, n_devices)), dp.update,
+            parallel.first)
+
+
+class Built(NamedTuple):
+    """An experiment's env, trainer and jitted programs (see :func:`built`)."""
+
+    env: Any
+    trainer: agents.Trainer
+    init: Any
+    update: Any
+    one_copy: Any
+    evaluators: dict  # held-out episodes -> evaluate(params, keys), built when first asked for
+
+    def evaluator(self, exp: experiments.Experiment):
+        n = max(exp.run.eval_episodes, 1)
+        if n not in self.evaluators:
+            self.evaluators[n] = evaluator(self.env, self.trainer, n)
+        return self.evaluators[n]
+
+
+_CACHE: dict[str, Built] = {}
+_CACHE_KEEP = 4  # programs kept per process (the least recently used goes first)
+
+
+def built(exp: experiments.Experiment, n_devices: int) -> Built:
+    """The env, trainer and programs of ``exp``: built once per process for each program.
+
+    The key is everything the programs depend on: the algorithm, env, env overrides, agent
+    config and device count; not the budget, seeds or periods (jit traces again by itself for
+    another number of seeds)."""
+    key = json.dumps({"algorithm": exp.algorithm, "env": exp.env,
+                      "env_overrides": exp.env_overrides,
+                      "agent": dataclasses.asdict(exp.agent), "devices": n_devices},
+                     sort_keys=True, default=repr)
+    if key in _CACHE:
+        _CACHE[key] = _CACHE.pop(key)  # most recently used last
+        return _CACHE[key]
+    env = exp.make_env()
+    trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
+    out = Built(env, trainer, *programs(exp, env, trainer, n_devices), {})
+    while len(_CACHE) >= _CACHE_KEEP:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = out
+    return out
+
+
+def evaluator(env, trainer, episodes: int):
+    """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
+    seed on the same ``episodes`` held-out spool positions, compiled once."""
+    targets = common.held_out_targets(env, episodes)
+
+    def eval_one(params, key):
+        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
+
+    return jax.jit(jax.vmap(eval_one))
