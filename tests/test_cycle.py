@@ -222,6 +222,57 @@ def test_report_section_and_figure(tmp_path, seg_envs):
     assert report_cycle.load(tmp_path / "none.json") is None
 
 
+def test_several_seeds_get_a_line_each_in_the_summary_and_the_report(seg_envs):
+    """A multi-seed cycle keeps the first seed's whole result and each seed's summary; the
+    report adds a table with a row per seed (complete cycles with their Wilson interval, each
+    stage's pass rate and least clearance)."""
+    from textile_mjx.evaluate.metrics import wilson
+    from textile_mjx.report import cycle as report_cycle
+
+    first = _synthetic_result(seg_envs)
+    other = _synthetic_result(seg_envs)
+    other["cycle_success"], other["cycle_time_s"] = 0.5, 30.0
+    other["stages"]["segment_2"].update(passed=0.25, d_min=-0.002)
+    first.update(seed_index=3, policies=["em_sac", "seg2_em_sac", "seg3_em_sac"],
+                 seeds=[cycle.seed_summary(first, 3), cycle.seed_summary(other, 5)])
+    assert first["seeds"][1] == {
+        "seed_index": 5, "cycle_success": 0.5, "cycle_time_s": 30.0,
+        "stages": {k: {"reached": v["reached"], "passed": v["passed"], "d_min": v["d_min"]}
+                   for k, v in other["stages"].items()}}
+    md = report_cycle.cycle_markdown(first)
+    lo, hi = wilson(2, 4)
+    assert "(seed 3)" in md and "are seed 3's" in md
+    row = [line for line in md.splitlines() if line.startswith("| 5 |")]
+    assert len(row) == 1 and f"| 2/4 [{lo:.2f}, {hi:.2f}] | 30.0 |" in row[0]
+    assert "| 0.25, -2.0 |" in row[0]
+    assert len([line for line in md.splitlines() if line.startswith("| 3 |")]) == 1
+    text = cycle.summary(first)
+    assert "(seed 3)" in text and "seed 5: 0.50 complete" in text
+    # one seed: no seeds table
+    assert "Every seed" not in report_cycle.cycle_markdown(_synthetic_result(seg_envs))
+
+
+def test_seed_indices_are_checked_before_anything_compiles(seg_envs):
+    """Seed indices out of a run's range, repeated or not integers are named errors."""
+    from types import SimpleNamespace
+
+    from textile_mjx.agents.sac import SACConfig
+
+    def loaded(env, name):
+        exp = SimpleNamespace(name=name, algorithm="sac", agent=SACConfig())
+        stacked = {"w": np.zeros((2, 3), np.float32)}
+        return SimpleNamespace(env=env, experiment=exp, params={"w": stacked["w"][0]},
+                               all_seeds=stacked)
+
+    policies = [loaded(e, f"seg{i}") for i, e in enumerate(seg_envs, start=1)]
+    for bad, match in (([2], "seed index 2 out of range: seg1 has 2 seeds"),
+                       ([-1], "out of range"), ([], "non-empty list of integers"),
+                       ([0.5], "integers"), ([True], "integers"),
+                       ([1, 1], "repeat a seed")):
+        with pytest.raises(cycle.CycleError, match=match):
+            cycle.evaluate_cycle(policies, 2, seed_indices=bad)
+
+
 def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
     """The over-the-top route through the whole cycle: every stage passes, the spool does not
     jump at the grasp (the grasp site is where the table spool is), and the placing leaves it

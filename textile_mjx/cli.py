@@ -26,10 +26,10 @@ sensing and actuation noise, obstacles moved 2-5 cm and spools outside Region 1
 (:mod:`textile_mjx.evaluate.robustness`, ``--episodes`` per level, ``--draws`` obstacle layouts)
 and writes ``--out`` (default ``runs/robustness.json``, which ``report`` then includes).
 
-``cycle RUN1 RUN2 RUN3`` chains the saved policies of segments 1, 2 and 3 (``--seed-index``)
-through the whole yarn cycle, grasp and placing included, on ``--episodes`` held-out (B, C)
-pairs (:func:`textile_mjx.cycle.evaluate_cycle`), and writes ``--out`` (default
-``runs/cycle.json``, which ``report`` then includes).
+``cycle RUN1 RUN2 RUN3`` chains the saved policies of segments 1, 2 and 3 (``--seed-index``,
+one or more: each seed on the same pairs) through the whole yarn cycle, grasp and placing
+included, on ``--episodes`` held-out (B, C) pairs (:func:`textile_mjx.cycle.evaluate_cycle`),
+and writes ``--out`` (default ``runs/cycle.json``, which ``report`` then includes).
 
 ``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
 episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
@@ -176,13 +176,12 @@ def _cycle(args: argparse.Namespace) -> int:
     try:
         if len(args.run_dirs) != 3:
             raise cycle.CycleError(f"need 3 runs (segments 1, 2, 3), got {len(args.run_dirs)}")
-        policies = [load_policy(d, args.seed_index) for d in args.run_dirs]
-        result = cycle.evaluate_cycle(policies, args.episodes)
+        policies = [load_policy(d, args.seed_index[0]) for d in args.run_dirs]
+        result = cycle.evaluate_cycle(policies, args.episodes, seed_indices=args.seed_index)
     except (cycle.CycleError, FileNotFoundError, IndexError) as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
     result["runs"] = [str(d) for d in args.run_dirs]
-    result["seed_index"] = args.seed_index
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
@@ -332,7 +331,9 @@ def _add_cycle(sub) -> None:
     cyc.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
                      help="runs/<exp>/<run-id> of segments 1, 2 and 3, in order")
     cyc.add_argument("--episodes", type=int, default=50, help="held-out (B, C) pairs")
-    cyc.add_argument("--seed-index", type=int, default=0, help="which seed of each run")
+    cyc.add_argument("--seed-index", type=int, nargs="+", default=[0],
+                     help="which seed of each run (several: each chained on the same pairs; "
+                     "the file's stage table and paths are the first's)")
     cyc.add_argument("--out", default="runs/cycle.json", help="the JSON file to write")
     cyc.set_defaults(func=_cycle)
 

@@ -50,6 +50,7 @@ __all__ = [
     "STAGES",
     "evaluate_cycle",
     "run_cycle",
+    "seed_summary",
     "straight_move",
     "summary",
 ]
@@ -236,7 +237,8 @@ def run_cycle(envs: Sequence, policies: Sequence, b, c, key: jax.Array | None = 
 
 
 def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig | None = None,
-                   seed: int = common.EVAL_SEED) -> dict:
+                   seed: int = common.EVAL_SEED,
+                   seed_indices: Sequence[int] | None = None) -> dict:
     """Run ``episodes`` whole cycles with three loaded policies (segments 1, 2, 3).
 
     Args:
@@ -247,6 +249,9 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
             env (``seed + 1``: C drawn independently of B).
         config: the scripted moves (:class:`CycleConfig`).
         seed: the held-out positions' seed.
+        seed_indices: which of the runs' seeds to chain (seed i of each run, from the loaded
+            ``all_seeds``), compiled once and run on the same pairs; None: the loaded
+            ``params``.
 
     Returns:
         A JSON-able dict: per stage the fraction of cycles that reached it and, of those, the
@@ -254,6 +259,8 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
         also the collisions, steps, path length and f1..f4 of the passed ones;
         ``cycle_success``, the complete cycles' mean time [s] (every env step and move step is
         one ``control_dt``) and ``grasp_offset`` (the spool's largest jump at the grasp [m]).
+        With ``seed_indices``, that of the first seed (``seed_index``) and under ``seeds`` every
+        seed's :func:`seed_summary`.
     """
     from textile_mjx import agents
 
@@ -273,10 +280,51 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
                 for t, pp in zip(trainers, params, strict=True)]
         return _stages(envs, pols, cfg, bb, cc, key)
 
-    out = jax.jit(run)(tuple(p.params for p in policies), b, c, jax.random.PRNGKey(seed + 2))
-    result = _summarise(jax.device_get(out), envs, np.asarray(b), np.asarray(c))
+    if seed_indices is None:
+        params = [tuple(p.params for p in policies)]
+    else:
+        params = [tuple(_seed_params(p, i) for p in policies) for i in _indices(seed_indices)]
+    run = jax.jit(run)
+    results = []
+    for pp in params:
+        out = run(pp, b, c, jax.random.PRNGKey(seed + 2))
+        results.append(_summarise(jax.device_get(out), envs, np.asarray(b), np.asarray(c)))
+    result = results[0]
     result["policies"] = [p.experiment.name for p in policies]
+    if seed_indices is not None:
+        result["seed_index"] = int(seed_indices[0])
+        result["seeds"] = [seed_summary(r, int(i))
+                           for r, i in zip(results, seed_indices, strict=True)]
     return result
+
+
+def _indices(seed_indices: Sequence[int]) -> list[int]:
+    idx = list(seed_indices)
+    if not idx or not all(isinstance(i, int | np.integer) and not isinstance(i, bool)
+                          for i in idx):
+        raise CycleError(f"seed_indices must be a non-empty list of integers, got "
+                         f"{seed_indices!r}")
+    if len(set(idx)) != len(idx):
+        raise CycleError(f"seed_indices repeat a seed: {idx}")
+    return idx
+
+
+def _seed_params(policy, i: int):
+    """Seed ``i``'s params of a loaded policy (its ``all_seeds``, stacked on axis 0)."""
+    n = jax.tree_util.tree_leaves(policy.all_seeds)[0].shape[0]
+    if not 0 <= i < n:
+        raise CycleError(f"seed index {i} out of range: {policy.experiment.name} has {n} "
+                         "seeds")
+    return jax.tree_util.tree_map(lambda x: x[i], policy.all_seeds)
+
+
+def seed_summary(result: dict, seed_index: int) -> dict:
+    """One seed's line of a multi-seed cycle: complete cycles, their time, and per stage the
+    pass rate over the cycles that reached it and the least clearance."""
+    return {"seed_index": seed_index, "cycle_success": result["cycle_success"],
+            "cycle_time_s": result["cycle_time_s"],
+            "stages": {name: {k: s[k] for k in ("reached", "passed", "d_min")}
+                       for name, s in result["stages"].items()}}
 
 
 #: Cycles whose TCP paths :func:`evaluate_cycle` keeps (for the report's figure).
@@ -369,6 +417,13 @@ def summary(result: dict) -> str:
         d = "-" if s["d_min"] is None else f"{1000 * s['d_min']:.0f} mm"
         lines.append(f"  {name:10s} reached {s['reached']:.2f}  passed {s['passed']:.2f}  "
                      f"min clearance {d}")
+    if "seeds" in result:
+        lines[0] += f" (seed {result['seed_index']})"
+        for r in result["seeds"]:
+            d = [r["stages"][name]["d_min"] for name in r["stages"]]
+            lines.append(f"  seed {r['seed_index']}: {r['cycle_success']:.2f} complete; min "
+                         "clearance per stage " + " / ".join(
+                             "-" if x is None else f"{1000 * x:.0f}" for x in d) + " mm")
     return "\n".join(lines)
 
 

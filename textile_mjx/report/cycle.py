@@ -18,6 +18,8 @@ FILE = "cycle.json"
 _LABELS = {"segment_1": "segment 1 (A -> B)", "grasp": "grasp (down, attach, lift)",
            "segment_2": "segment 2 (B -> C, spool held)",
            "place": "place (down, release, up)", "segment_3": "segment 3 (C -> A)"}
+_SHORT = {"segment_1": "segment 1", "grasp": "grasp", "segment_2": "segment 2",
+          "place": "place", "segment_3": "segment 3"}
 _COLORS = {"segment_1": "tab:blue", "grasp": "k", "segment_2": "tab:orange", "place": "k",
            "segment_3": "tab:green"}
 
@@ -29,7 +31,8 @@ def load(path: Path) -> dict | None:
 
 
 def cycle_markdown(data: dict) -> str:
-    """The stages' table: reached, passed [Wilson 95%], clearance, steps, path, f1..f4."""
+    """The stages' table: reached, passed [Wilson 95%], clearance, steps, path, f1..f4; with
+    several seeds (``seeds``) a second table, a line per seed."""
     from textile_mjx.evaluate.metrics import wilson
 
     n = data["episodes"]
@@ -58,6 +61,24 @@ def cycle_markdown(data: dict) -> str:
                  (s.get("steps"), s.get("path_length"), *f)]
         lines.append(f"| {label} | {k}/{n} | {s['passed']:.2f} [{plo:.2f}, {phi:.2f}] | {d} | "
                      + " | ".join(cells) + " |")
+    seeds = data.get("seeds") or []
+    if len(seeds) > 1:
+        lines += ["", f"Every seed on the same {n} pairs (seed i of each segment's run; the "
+                  f"table above and Figure 17 are seed {data.get('seed_index', 0)}'s):", "",
+                  "| seed | complete cycles [95% CI] | cycle time [s] | "
+                  + " | ".join(f"{_SHORT[name]} passed, min clearance [mm]" for name in _LABELS)
+                  + " |", "|---|---|---|" + "---|" * len(_LABELS)]
+        for r in seeds:
+            k = round(r["cycle_success"] * n)
+            lo, hi = wilson(k, n)
+            t = "-" if r["cycle_time_s"] is None else f"{r['cycle_time_s']:.1f}"
+            cells = []
+            for name in _LABELS:
+                st = r["stages"][name]
+                d = "-" if st["d_min"] is None else f"{1000 * st['d_min']:.1f}"
+                cells.append(f"{st['passed']:.2f}, {d}")
+            lines.append(f"| {r['seed_index']} | {k}/{n} [{lo:.2f}, {hi:.2f}] | {t} | "
+                         + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
