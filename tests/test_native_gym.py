@@ -123,3 +123,31 @@ def test_peer_evaluation_scores_scripted_policies():
            "history": [{"env_steps": 5000, "wall_s": 97.6, **still}]}
     row = peer.peer_row(rec)
     assert row[1] == "51" and row[2] == "- (not by 5,000)" and row[4] == "0.00 (5k)"
+
+
+def test_peer_trains_each_seed_in_turn_a_row_each(tmp_path, monkeypatch):
+    """``bench.peer --seed 3 4``: each seed trained with its own log file, a row per seed in
+    the BENCHMARKS block; a repeated seed is refused before anything trains."""
+    from textile_mjx.bench import peer
+
+    calls = []
+
+    def fake(exp, backend, threshold, steps, eval_every, episodes, time_limit, seed, log):
+        calls.append((seed, log))
+        hist = [{"env_steps": 5000 * (seed + 1), "wall_s": 10.0, "success": 0.95,
+                 "collision": 0.0, "length": 30}]
+        return {"exp": exp, "backend": backend, "threshold": threshold, "episodes": episodes,
+                "seed": seed, "torch_threads": 2, "steps_per_s": 500.0 * (seed + 1),
+                "reached": hist[-1], "history": hist}
+
+    monkeypatch.setattr(peer, "train_peer", fake)
+    out = tmp_path / "B.md"
+    assert peer.main(["--seed", "3", "4", "--log", str(tmp_path / "p.jsonl"),
+                      "--out", str(out)]) == 0
+    assert calls == [(3, tmp_path / "p.seed3.jsonl"), (4, tmp_path / "p.seed4.jsonl")]
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| SB3 SAC")]
+    assert len(rows) == 2 and "seed 3;" in rows[0] and "| 20,000 |" in rows[0]
+    assert "seed 4;" in rows[1] and "| 25,000 |" in rows[1] and "| 2,500 |" in rows[1]
+    with pytest.raises(SystemExit):
+        peer.main(["--seed", "1", "1", "--out", ""])
+    assert len(calls) == 2

@@ -14,8 +14,9 @@ above ``--threshold`` (or at ``--steps`` / ``--time-limit``). The env is the exp
 SAC's settings: Table 3's (learning rate 3e-4, batch 256, gamma 0.99, tau 0.005), the
 experiment's hidden sizes, SB3's defaults otherwise (one gradient step per env step after 100
 random steps, a 10^6 replay buffer, the entropy coefficient learnt). Wall-clock counts training
-only (the evaluations are timed apart); env steps/s = env steps / training wall-clock. The row is
-merged into ``--out`` (BENCHMARKS.md) under section "peer". Needs the ``peer`` extra
+only (the evaluations are timed apart); env steps/s = env steps / training wall-clock. ``--seed
+0 1 2`` trains each seed in turn; the rows, one per seed, are merged into ``--out``
+(BENCHMARKS.md) under section "peer". Needs the ``peer`` extra
 (``pip install -e .[peer]``: torch, stable-baselines3).
 """
 
@@ -163,17 +164,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-every", type=int, default=5_000)
     p.add_argument("--episodes", type=int, default=32, help="held-out spools per evaluation")
     p.add_argument("--time-limit", type=float, default=3600.0, help="training seconds at most")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--log", type=Path, help="write each evaluation as a JSON line here")
+    p.add_argument("--seed", type=int, nargs="+", default=[0],
+                   help="seeds, trained one after another (a row each)")
+    p.add_argument("--log", type=Path, help="write each evaluation as a JSON line here (with "
+                   "several seeds: NAME.seedN.jsonl beside it)")
     p.add_argument("--out", default="BENCHMARKS.md", help="markdown file to update ('' skips)")
     args = p.parse_args(argv)
-    rec = train_peer(args.exp, args.backend, args.threshold, args.steps, args.eval_every,
-                     args.episodes, args.time_limit, args.seed, args.log)
-    row = peer_row(rec)
-    print("| " + " | ".join(row) + " |")
+    if len(set(args.seed)) != len(args.seed):
+        p.error(f"--seed repeats a seed: {args.seed}")
+    rows = []
+    for seed in args.seed:
+        log_path = args.log
+        if log_path is not None and len(args.seed) > 1:
+            log_path = log_path.with_name(f"{log_path.stem}.seed{seed}{log_path.suffix}")
+        rec = train_peer(args.exp, args.backend, args.threshold, args.steps, args.eval_every,
+                         args.episodes, args.time_limit, seed, log_path)
+        rows.append(peer_row(rec))
+        print("| " + " | ".join(rows[-1]) + " |")
     if args.out:
         out = Path(args.out)
-        section = bench.Section("Peer: stable-baselines3 SAC on this CPU", HEADER, [row], [
+        section = bench.Section("Peer: stable-baselines3 SAC on this CPU", HEADER, rows, [
             "wall s: training only (SB3's learn), evaluations excluded; env steps/s over the "
             "training wall-clock; success: deterministic policy on the held-out spools."])
         name = f"peer-{args.exp}-{args.backend}"
