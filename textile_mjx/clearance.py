@@ -222,20 +222,12 @@ def _pairs(names_c, names_o, kinds, exclude):
     return [np.argwhere(keep[:, kinds == k]) for k in range(3)]
 
 
-def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> ClearanceModel:
-    """Build the clearance model of the loaded cell (once, at load time; NumPy, not jitted).
-
-    Raises:
-        ClearanceModelError: an arm collision geom is no capsule, an environment geom is neither
-            box nor plane, or the spool geoms are not one upright ring of equal radial boxes.
-        ClearanceConfigError: an ``exclude`` pattern pair matches nothing.
-    """
+def _obstacles(cell: Scene) -> tuple[list, list, np.ndarray]:
+    """The environment's obstacles: names, geom ids (the spool's ring geoms as one obstacle)
+    and kinds (0 box, 1 plane, 2 spool)."""
     model, ids = cell.model, cell.ids
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    cap_body, cap_ends, cap_radius, cap_names = _capsules(cell)
     spool_set = set(ids.spool_geoms.tolist())
-    names, geoms, kinds = [], [], []  # kind: 0 box, 1 plane, 2 spool
+    names, geoms, kinds = [], [], []
     for g in ids.env_geoms:
         if g in spool_set:
             if SPOOL_NAME not in names:
@@ -254,6 +246,22 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
     kinds = np.array(kinds)
     if (kinds == 2).sum() != 1 or np.any(model.geom_bodyid[ids.spool_geoms] != ids.spool_body):
         raise ClearanceModelError("expected one spool obstacle: the ring geoms of body 'spool'")
+    return names, geoms, kinds
+
+
+def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> ClearanceModel:
+    """Build the clearance model of the loaded cell (once, at load time; NumPy, not jitted).
+
+    Raises:
+        ClearanceModelError: an arm collision geom is no capsule, an environment geom is neither
+            box nor plane, or the spool geoms are not one upright ring of equal radial boxes.
+        ClearanceConfigError: an ``exclude`` pattern pair matches nothing.
+    """
+    model, ids = cell.model, cell.ids
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    cap_body, cap_ends, cap_radius, cap_names = _capsules(cell)
+    names, geoms, kinds = _obstacles(cell)
     first = np.array([gs[0] for gs in geoms])
     boxes, planes = first[kinds == 0], first[kinds == 1]
     box_p, plane_p, spool_p = _pairs(cap_names, names, kinds, config.exclude)

@@ -42,6 +42,8 @@ import numpy as np
 
 from textile_mjx._checks import positive_number
 from textile_mjx.agents import common
+from textile_mjx.cycle_results import STAGES, seed_summary, summary
+from textile_mjx.cycle_results import summarise as _summarise
 from textile_mjx.ik import solve as ik
 
 __all__ = [
@@ -54,11 +56,6 @@ __all__ = [
     "straight_move",
     "summary",
 ]
-
-#: Version of the result's layout (``cycle.json``).
-SCHEMA = 1
-#: The cycle's stages in order.
-STAGES = ("segment_1", "grasp", "segment_2", "place", "segment_3")
 
 
 class CycleError(ValueError):
@@ -285,10 +282,10 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
     else:
         params = [tuple(_seed_params(p, i) for p in policies) for i in _indices(seed_indices)]
     run = jax.jit(run)
-    results = []
-    for pp in params:
-        out = run(pp, b, c, jax.random.PRNGKey(seed + 2))
-        results.append(_summarise(jax.device_get(out), envs, np.asarray(b), np.asarray(c)))
+    # the paths and the native replay of the first seed only: the others give a summary line
+    results = [_summarise(jax.device_get(run(pp, b, c, jax.random.PRNGKey(seed + 2))), envs,
+                          np.asarray(b), np.asarray(c), detail=k == 0)
+               for k, pp in enumerate(params)]
     result = results[0]
     result["policies"] = [p.experiment.name for p in policies]
     if seed_indices is not None:
@@ -316,115 +313,6 @@ def _seed_params(policy, i: int):
         raise CycleError(f"seed index {i} out of range: {policy.experiment.name} has {n} "
                          "seeds")
     return jax.tree_util.tree_map(lambda x: x[i], policy.all_seeds)
-
-
-def seed_summary(result: dict, seed_index: int) -> dict:
-    """One seed's line of a multi-seed cycle: complete cycles, their time, and per stage the
-    pass rate over the cycles that reached it and the least clearance."""
-    return {"seed_index": seed_index, "cycle_success": result["cycle_success"],
-            "cycle_time_s": result["cycle_time_s"],
-            "stages": {name: {k: s[k] for k in ("reached", "passed", "d_min")}
-                       for name, s in result["stages"].items()}}
-
-
-#: Cycles whose TCP paths :func:`evaluate_cycle` keeps (for the report's figure).
-PATHS_KEPT = 6
-
-
-def _kept(out: dict, n: int, key: str) -> list:
-    """``key`` of every stage of the first cycles (the valid configurations only)."""
-    kept = []
-    for i in range(min(n, PATHS_KEPT)):
-        per = {}
-        for name in STAGES:
-            x = np.asarray(out[name][key])[i]
-            if "valid" in out[name]:
-                x = x[np.asarray(out[name]["valid"])[i]]
-            per[name] = x
-        kept.append(per)
-    return kept
-
-
-def _paths(out: dict, n: int) -> list:
-    """The TCP paths of the first cycles: per cycle, per stage, a list of [x, y, z] [m]."""
-    return [{name: np.round(x, 4).tolist() for name, x in per.items()}
-            for per in _kept(out, n, "tcp")]
-
-
-def native_clearance(cell, out: dict, n: int) -> dict:
-    """MuJoCo's least clearance [m] per stage over the first cycles' configurations: each
-    replayed by :func:`textile_mjx.evaluate.native_clearance` (``held`` where the spool is, its
-    ring geoms moved to the grasp site). The counterpart of each stage's ``d_min``."""
-    import mujoco
-
-    from textile_mjx.evaluate.replay import native_clearance as native
-
-    data = mujoco.MjData(cell.model)
-    qs, held, spool = (_kept(out, n, k) for k in ("qs", "held", "spool"))
-    return {name: float(min(native(cell, q, s, data, 1.0, held=bool(h))
-                            for per_q, per_h, per_s in zip(qs, held, spool, strict=True)
-                            for q, h, s in zip(per_q[name], per_h[name], per_s[name],
-                                               strict=True)))
-            for name in STAGES}
-
-
-def _summarise(out: dict, envs, b, c) -> dict:
-    n = len(b)
-    alive = np.ones(n, bool)
-    stages, steps = {}, np.zeros(n)
-    for name in STAGES:
-        rec = out[name]
-        ok = np.asarray(rec["ok"]).astype(bool).reshape(n)
-        reached = alive.copy()
-        entry = {"reached": float(reached.mean()),
-                 "passed": float(ok[reached].mean()) if reached.any() else 0.0,
-                 "d_min": float(np.min(np.asarray(rec["d_min"]).reshape(n)[reached]))
-                 if reached.any() else None}
-        st = np.broadcast_to(np.asarray(rec["steps"]), (n,)).astype(float)
-        steps += st
-        if name.startswith("segment"):
-            entry["collision"] = float(np.asarray(rec["collision"])[reached].mean()) \
-                if reached.any() else 0.0
-            sel = reached & ok
-            entry["steps"] = float(st[sel].mean()) if sel.any() else None
-            entry["path_length"] = float(np.asarray(rec["path_length"])[sel].mean()) \
-                if sel.any() else None
-            entry["f"] = np.asarray(rec["f"])[sel].mean(axis=0).tolist() if sel.any() else None
-        stages[name] = entry
-        alive &= ok
-    dt = envs[0].cfg.control_dt
-    return {
-        "schema": SCHEMA,
-        "episodes": n,
-        "cycle_success": float(alive.mean()),
-        "cycle_time_s": float((steps[alive] * dt).mean()) if alive.any() else None,
-        "stages": stages,
-        "grasp_offset": float(np.max(np.asarray(out["grasp_offset"]))),
-        "per_cycle_success": alive.tolist(),
-        "B": b.tolist(), "C": c.tolist(),
-        "paths": _paths(out, n) if all("tcp" in out[name] for name in STAGES) else [],
-        "native_clearance": (native_clearance(envs[0].cell, out, n)
-                             if all("qs" in out[name] for name in STAGES) else None),
-    }
-
-
-def summary(result: dict) -> str:
-    """A few lines: each stage's pass rate and clearance, and the whole cycle's."""
-    lines = [f"cycle over {result['episodes']} held-out (B, C) pairs: "
-             f"{result['cycle_success']:.2f} complete"
-             + (f", {result['cycle_time_s']:.1f} s each" if result["cycle_time_s"] else "")]
-    for name, s in result["stages"].items():
-        d = "-" if s["d_min"] is None else f"{1000 * s['d_min']:.0f} mm"
-        lines.append(f"  {name:10s} reached {s['reached']:.2f}  passed {s['passed']:.2f}  "
-                     f"min clearance {d}")
-    if "seeds" in result:
-        lines[0] += f" (seed {result['seed_index']})"
-        for r in result["seeds"]:
-            d = [r["stages"][name]["d_min"] for name in r["stages"]]
-            lines.append(f"  seed {r['seed_index']}: {r['cycle_success']:.2f} complete; min "
-                         "clearance per stage " + " / ".join(
-                             "-" if x is None else f"{1000 * x:.0f}" for x in d) + " mm")
-    return "\n".join(lines)
 
 
 def over_the_top(env, height: float = 1.75):

@@ -18,8 +18,6 @@ FILE = "cycle.json"
 _LABELS = {"segment_1": "segment 1 (A -> B)", "grasp": "grasp (down, attach, lift)",
            "segment_2": "segment 2 (B -> C, spool held)",
            "place": "place (down, release, up)", "segment_3": "segment 3 (C -> A)"}
-_SHORT = {"segment_1": "segment 1", "grasp": "grasp", "segment_2": "segment 2",
-          "place": "place", "segment_3": "segment 3"}
 _COLORS = {"segment_1": "tab:blue", "grasp": "k", "segment_2": "tab:orange", "place": "k",
            "segment_3": "tab:green"}
 
@@ -66,7 +64,8 @@ def cycle_markdown(data: dict) -> str:
         lines += ["", f"Every seed on the same {n} pairs (seed i of each segment's run; the "
                   f"table above and Figure 17 are seed {data.get('seed_index', 0)}'s):", "",
                   "| seed | complete cycles [95% CI] | cycle time [s] | "
-                  + " | ".join(f"{_SHORT[name]} passed, min clearance [mm]" for name in _LABELS)
+                  + " | ".join(f"{name.replace('_', ' ')} passed, min clearance [mm]"
+                               for name in _LABELS)
                   + " |", "|---|---|---|" + "---|" * len(_LABELS)]
         for r in seeds:
             k = round(r["cycle_success"] * n)
