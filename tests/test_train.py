@@ -88,45 +88,18 @@ def test_bad_values_are_rejected_before_compiling():
         experiments.load("em_sacc")
 
 
-# The default suite runs six of the twelve: every algorithm on the EM task with its file's
-# optimizer (K-FAC; Adam for PPO), and PPO and SAC on the base task with Adam; the other six (the
-# same trainers with Adam on the base or EA task, whose env variants tests/test_envs.py covers)
-# run under `make test-slow`.
-_SMOKE_DEFAULT = ("em_ppo", "em_sac", "em_ddpg", "em_td3", "ppo", "sac")
-
-
-@pytest.mark.parametrize("name", [
-    name if name in _SMOKE_DEFAULT else pytest.param(name, marks=pytest.mark.slow)
-    for name in experiments.EXPERIMENTS])
-def test_experiment_smoke_run_checkpoints_and_restores_bit_identically(name, tmp_path):
-    exp = _tiny(name, updates=2)
-    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
-    rows = _rows(result.run_dir)
-    assert [r["update"] for r in rows] == [1, 2]
-    losses = [k for k in rows[-1] if k.endswith("loss")]
-    assert losses and all(np.isfinite(rows[-1][k]) for k in losses)
-    manager = train._checkpointer(result.run_dir)
-    assert manager.latest_step() == 2
-    restored = train._restore(manager, 2, result.state)
-    assert _leaves_equal(restored, result.state)
-    # two seeds train different parameters
-    from textile_mjx import agents
-
-    trainer = agents.make_trainer(exp.algorithm, exp.make_env(), exp.agent)
-    params = jax.tree_util.tree_leaves(trainer.policy_params(result.state)[1])
-    assert any(not np.array_equal(np.asarray(p)[0], np.asarray(p)[1]) for p in params)
-
-
 def test_resume_continues_to_the_same_parameters_as_an_uninterrupted_run(tmp_path):
-    full = train.run(_tiny("ea_ppo", updates=4), runs_dir=tmp_path / "a", progress=False,
+    full = train.run(_tiny("ppo", updates=4), runs_dir=tmp_path / "a", progress=False,
                      log=lambda *_: None)
-    part = train.run(_tiny("ea_ppo", updates=2), runs_dir=tmp_path / "b", progress=False,
+    part = train.run(_tiny("ppo", updates=2), runs_dir=tmp_path / "b", progress=False,
                      log=lambda *_: None)
-    resumed = train.run(_tiny("ea_ppo", updates=4), runs_dir=tmp_path / "b", resume=True,
+    resumed = train.run(_tiny("ppo", updates=4), runs_dir=tmp_path / "b", resume=True,
                         progress=False, log=lambda *_: None)
     assert resumed.run_dir == part.run_dir
     assert [r["update"] for r in _rows(resumed.run_dir)] == [1, 2, 3, 4]
     assert _leaves_equal(resumed.state, full.state)
+    # the restored state has the types of a fresh one: the update program did not compile again
+    assert train._built(_tiny("ppo", updates=4), 1).update._cache_size() == 1
 
 
 def test_policy_is_saved_and_loads(tmp_path):
@@ -157,18 +130,18 @@ def test_policy_is_saved_and_loads(tmp_path):
 def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
     """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once.
 
-    The run is the resume test's tiny EA-PPO program (the subprocess loads it from the
-    session's compile cache, the resume in this process reuses it), made long enough that the
-    first committed checkpoint comes well before the end."""
+    The run is the resume test's tiny PPO program (the subprocess loads it from the session's
+    compile cache, the resume in this process reuses it), made long enough that the first
+    committed checkpoint comes well before the end."""
     overrides = [f"{k}={v}" for k, v in TINY["ppo"].items()] + [
         "run.seeds=2", "run.checkpoint_every=5", "run.eval_episodes=0", "env.episode_length=12"]
     updates, per_update = 300, TINY["ppo"]["agent.num_envs"] * TINY["ppo"]["agent.unroll_length"]
-    args = [sys.executable, "-m", "textile_mjx", "train", "ea_ppo",
+    args = [sys.executable, "-m", "textile_mjx", "train", "ppo",
             "--steps", str(updates * per_update),
             "--runs-dir", str(tmp_path), "--run-id", "r", "--no-progress"]
     for item in overrides:
         args += ["--set", item]
-    run_dir = tmp_path / "ea_ppo" / "r"
+    run_dir = tmp_path / "ppo" / "r"
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ})
     deadline = time.time() + 600
@@ -183,12 +156,42 @@ def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
     proc.wait()
     seen = [r["update"] for r in _rows(run_dir)] if (run_dir / "metrics.jsonl").exists() else []
     assert seen and seen[-1] < updates
-    exp = experiments.load("ea_ppo", {**experiments.parse_overrides(overrides),
+    exp = experiments.load("ppo", {**experiments.parse_overrides(overrides),
                                       "run.total_steps": updates * per_update})
     resumed = train.run(exp, runs_dir=tmp_path, resume=True, run_id="r", progress=False,
                         log=lambda *_: None)
     assert [r["update"] for r in _rows(run_dir)] == list(range(1, updates + 1))
     assert resumed.updates == updates
+
+
+# The default suite runs six of the twelve: every algorithm on the EM task with its file's
+# optimizer (K-FAC; Adam for PPO), and PPO and SAC on the base task with Adam; the other six (the
+# same trainers with Adam on the base or EA task, whose env variants tests/test_envs.py covers)
+# run under `make test-slow`. The tests above build the tiny PPO program first (each run keeps
+# the last four programs it built), so the PPO smoke run reuses it.
+_SMOKE_DEFAULT = ("em_ppo", "em_sac", "em_ddpg", "em_td3", "ppo", "sac")
+
+
+@pytest.mark.parametrize("name", [
+    name if name in _SMOKE_DEFAULT else pytest.param(name, marks=pytest.mark.slow)
+    for name in experiments.EXPERIMENTS])
+def test_experiment_smoke_run_checkpoints_and_restores_bit_identically(name, tmp_path):
+    exp = _tiny(name, updates=2)
+    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
+    rows = _rows(result.run_dir)
+    assert [r["update"] for r in rows] == [1, 2]
+    losses = [k for k in rows[-1] if k.endswith("loss")]
+    assert losses and all(np.isfinite(rows[-1][k]) for k in losses)
+    manager = train._checkpointer(result.run_dir)
+    assert manager.latest_step() == 2
+    restored = train._restore(manager, 2, result.state)
+    assert _leaves_equal(restored, result.state)
+    # two seeds train different parameters
+    from textile_mjx import agents
+
+    trainer = agents.make_trainer(exp.algorithm, exp.make_env(), exp.agent)
+    params = jax.tree_util.tree_leaves(trainer.policy_params(result.state)[1])
+    assert any(not np.array_equal(np.asarray(p)[0], np.asarray(p)[1]) for p in params)
 
 
 def test_metric_rows_keep_every_metric_per_seed():

@@ -26,7 +26,11 @@ def programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_device
     ``one_copy(tree)``, the copy of a state's or metrics' pytree to read
     (:func:`textile_mjx.parallel.first`)."""
     if n_devices == 1:
-        return (jax.jit(jax.vmap(trainer.init)),
+        init = jax.jit(jax.vmap(trainer.init))
+        device = jax.devices()[0]
+        # committed to the device, as a state restored from a checkpoint is: one compiled
+        # update program serves both (an uncommitted argument compiles another)
+        return (lambda keys: jax.device_put(init(keys), device),
                 jax.jit(jax.vmap(trainer.update), donate_argnums=0),  # the state (replay buffer)
                 lambda tree: tree)
     dp = parallel.make(exp.algorithm, env, exp.agent, n_devices)

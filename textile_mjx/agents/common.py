@@ -153,8 +153,13 @@ def make_optimizer(name: str, learning_rate: float, max_grad_norm: float | None 
 
 # ----------------------------------------------------------------------------- normaliser
 def init_normalizer(obs_size: int):
-    """Running mean/std state of the observations (brax's ``running_statistics``)."""
-    return running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
+    """Running mean/std state of the observations (brax's ``running_statistics``).
+
+    Its ``std_eps`` (a Python float there) is made a float32 array: a weakly typed leaf comes
+    back from a checkpoint strongly typed, and the update program would compile again on
+    resume."""
+    state = running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
+    return state.replace(std_eps=jnp.asarray(state.std_eps, jnp.float32))
 
 
 def update_normalizer(norm_state, obs: jax.Array, enabled: bool = True,
