@@ -141,22 +141,12 @@ class DataParallel(NamedTuple):
     update: Callable  # state -> (state, metrics), both (N, seeds, ...); donates the state
 
 
-def _init_share(trainer: agents.Trainer, key: jax.Array):
-    """One device's initial state of one seed: the networks and optimizer states of ``key``,
-    the same on every device, and its own envs and key stream (``key`` folded with the device
-    index)."""
-    state = trainer.init(key)
-    k_env, k_run = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(AXIS)))
-    return state._replace(env_state=common.reset_pool(trainer.env, k_env, trainer.cfg.num_envs),
-                          key=k_run)
-
-
 def make(algorithm: str, env, cfg: Any, n: int) -> DataParallel:
     """The data-parallel ``init`` and ``update`` of ``algorithm`` with agent config ``cfg``
     over the first ``n`` devices; ``init`` takes the seeds' keys with a device axis
     (:func:`replicate`)."""
     mesh = make_mesh(n)
     trainer = agents.make_trainer(algorithm, env, local_config(cfg, n), axis_name=AXIS)
-    init = jax.jit(over_devices(jax.vmap(lambda key: _init_share(trainer, key)), mesh))
+    init = jax.jit(over_devices(jax.vmap(trainer.init), mesh))
     update = jax.jit(over_devices(jax.vmap(trainer.update), mesh), donate_argnums=0)
     return DataParallel(mesh, trainer, init, update)

@@ -122,6 +122,17 @@ def psum(tree: Any, axis_name: str | None) -> Any:
     return tree if axis_name is None else jax.lax.psum(tree, axis_name)
 
 
+def init_keys(key: jax.Array, axis_name: str | None) -> tuple[jax.Array, ...]:
+    """The four keys of a trainer's ``init``: ``(networks, networks, envs, run)``. The first
+    two (the networks' initial weights) depend on ``key`` alone, so every device along
+    ``axis_name`` starts from the same parameters; the env pool's key and the run's key
+    stream are then ``key`` folded with the device index, one pool and one stream per device."""
+    k_a, k_b, k_env, k_run = jax.random.split(key, 4)
+    if axis_name is not None:
+        k_env, k_run = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(axis_name)))
+    return k_a, k_b, k_env, k_run
+
+
 def axis_size(axis_name: str | None) -> int:
     """The number of devices along ``axis_name`` (1 when None)."""
     return 1 if axis_name is None else jax.lax.axis_size(axis_name)

@@ -161,7 +161,7 @@ class PPO:
 
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> PPOState:
-        k_pol, k_val, k_env, key = jax.random.split(key, 4)
+        k_pol, k_val, k_env, key = common.init_keys(key, self.axis_name)
         params = ppo_losses.PPONetworkParams(
             policy=self.networks.policy_network.init(k_pol),
             value=self.networks.value_network.init(k_val))

@@ -209,7 +209,7 @@ class SAC:
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> SACState:
         cfg = self.cfg
-        k_pol, k_q, k_env, key = jax.random.split(key, 4)
+        k_pol, k_q, k_env, key = common.init_keys(key, self.axis_name)
         policy = self.networks.policy_network.init(k_pol)
         q = self.networks.q_network.init(k_q)
         log_alpha = jnp.asarray(np.log(cfg.init_alpha), jnp.float32)

@@ -166,7 +166,7 @@ class TD3:
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> TD3State:
         cfg = self.cfg
-        k_pol, k_q, k_env, key = jax.random.split(key, 4)
+        k_pol, k_q, k_env, key = common.init_keys(key, self.axis_name)
         policy = self.policy_network.init(k_pol)
         q = self.q_network.init(k_q)
         params = TD3Params(policy, q, policy, q)
