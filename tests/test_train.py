@@ -116,6 +116,9 @@ def test_policy_is_saved_and_loads(tmp_path):
     np.testing.assert_allclose(batch[0], action, atol=1e-6)
     with pytest.raises(FileNotFoundError):
         load_policy(tmp_path)
+    for bad in (2, -1):
+        with pytest.raises(IndexError, match=f"seed_index {bad} out of range: the run has 2"):
+            load_policy(result.run_dir, seed_index=bad)
 
     # a policy saved on a GPU records cuda:0 as its arrays' device: it loads here all the same
     sharding = result.run_dir / "policy" / "params" / "_sharding"

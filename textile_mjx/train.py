@@ -346,6 +346,8 @@ def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
     run_cfg = experiments.RunConfig(**spec["run"])
     exp = experiments.Experiment(spec["name"], spec["description"], spec["algorithm"],
                                  spec["env"], spec["env_overrides"], agent_cfg, run_cfg)
+    if not 0 <= seed_index < run_cfg.seeds:
+        raise IndexError(f"seed_index {seed_index} out of range: the run has {run_cfg.seeds} seeds")
     env = exp.make_env()
     trainer = agents.make_trainer(exp.algorithm, env, agent_cfg)
     like = jax.eval_shape(jax.vmap(trainer.init),
@@ -358,8 +360,6 @@ def load_policy(path: str | Path, seed_index: int = 0) -> LoadedPolicy:
         trainer.policy_params(like))
     with ocp.StandardCheckpointer() as ckpt:
         stacked = ckpt.restore(path / "params", abstract)
-    if not 0 <= seed_index < run_cfg.seeds:
-        raise IndexError(f"seed_index {seed_index} out of range: the run has {run_cfg.seeds}")
     params = jax.tree_util.tree_map(lambda x: x[seed_index], stacked)
     policy = trainer.make_policy(params, deterministic=True)
     key = jax.random.PRNGKey(0)
