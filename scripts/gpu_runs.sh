@@ -16,7 +16,8 @@ OUT=${OUT:-gpu-out}; PHYS=${PHYS:-0}; LIMIT=${LIMIT:-270}; RUNS=${RUNS_DIR:-runs
 LOGS="$RUNS/_logs"
 mkdir -p "$OUT" "$LOGS"
 SITE=${SITE:-/tmp/textile-site}
-[ -n "${NO_INSTALL:-}" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" .whl/*.whl 2>&1 | grep -v WARNING
+# (a warm machine keeps the last call's install)
+[ -n "${NO_INSTALL:-}" ] || [ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" .whl/*.whl 2>&1 | grep -v WARNING
 export PYTHONPATH="$SITE:$PWD" XLA_PYTHON_CLIENT_PREALLOCATE=false
 python3 -c 'import jax, mujoco, brax, flax, optax, orbax.checkpoint; print(jax.devices(), "jax", jax.__version__, "mujoco", mujoco.__version__, "flax", flax.__version__, "optax", optax.__version__)' || exit 1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
@@ -49,8 +50,13 @@ kill "$SNAP" 2>/dev/null
 snapshot
 du -sh "$RUNS"/*/gpu 2>/dev/null
 for f in "$LOGS"/*.log; do echo "== $f"; grep -v -i warp "$f" | tail -6; done
+if [ $# -gt 1 ]; then
+  note="$# runs trained side by side on the one card (textile_mjx train EXP --seeds N, the seeds vmapped in one program per run, run.time_limit_s=$LIMIT), so the wall-clock and env steps/s of each are those of a shared GPU."
+else
+  note="one run alone on the card (textile_mjx train EXP --seeds N, the seeds vmapped in one program, run.time_limit_s=$LIMIT)."
+fi
 ls -d "$RUNS"/*/gpu >/dev/null 2>&1 && python3 -m textile_mjx.bench.training "$RUNS"/*/gpu \
-  --out "$OUT/BENCHMARKS.md" --note "$# runs trained side by side on the one card (textile_mjx train EXP --seeds N, the seeds vmapped in one program per run, run.time_limit_s=$LIMIT), so the wall-clock and env steps/s of each are those of a shared GPU."
+  --out "$OUT/BENCHMARKS.md" --note "$note"
 
 # the profile runs last, alone on the card (a call cut short loses it first)
 if [ "${PROFILE:-0}" -gt 0 ]; then
