@@ -73,7 +73,6 @@ __all__ = [
 OPTIMIZERS = ("adam", "kfac")
 
 
-
 class AgentConfigError(ValueError):
     """An agent configuration value is invalid (raised before anything compiles)."""
 

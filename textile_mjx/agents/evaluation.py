@@ -55,24 +55,20 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
         step's increments of Eqs 14-21). Per episode: ``spool_pos``
         (n, 3) [m].
     """
-    n = targets.shape[0]
-
-    def act(obs, t, k):
-        return jax.vmap(policy)(obs, jax.random.split(k, n))
-
-    return _episodes(env, act, targets, key)
+    return _episodes(env, _policy_act(policy, targets.shape[0]), targets, key)
 
 
 def rollout_steps_from(env, policy: Callable, state, key: jax.Array) -> dict[str, jax.Array]:
     """:func:`rollout_steps` from given start states: ``state`` a batched env ``State`` (e.g.
     ``jax.vmap(env.reset_from)(...)``, the next segment of a chained cycle) instead of
     ``reset_at`` on targets; ``key`` drives the policy only."""
-    n = state.obs.shape[0]
+    return _scan_episodes(env, _policy_act(policy, state.obs.shape[0]), state, key)
 
-    def act(obs, t, k):
-        return jax.vmap(policy)(obs, jax.random.split(k, n))
 
-    return _scan_episodes(env, act, state, key)
+def _policy_act(policy: Callable, n: int) -> Callable:
+    """``act(obs, t, key)`` of :func:`_scan_episodes` for ``policy(obs, key)`` over ``n`` envs,
+    each with its own key."""
+    return lambda obs, t, k: jax.vmap(policy)(obs, jax.random.split(k, n))
 
 
 def actions_steps(env, actions: jax.Array, targets: jax.Array,
