@@ -496,6 +496,10 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     assert "| straight-line IK | 0 [0.00, 0.49] | 1 |" in base
     row = next(line for line in base.splitlines() if line.startswith("| EM-SAC (policy)"))
     assert "0.667 ± 0 (n=3)" in row and row.endswith("| 3 |")  # 3 ms per query, from "policies"
+    # where the policies lose: RRT-Connect's success (3 of 4) beats the seeds' 2/3; its path
+    # (1.2 m) is longer than EM-SAC's (1.11 m) and slower per query (12.5 ms against 3 ms)
+    assert ("- **EM-SAC** (policy): success, 0.667: RRT-Connect (OMPL) 0.75; it trained for "
+            "12,000 env steps (3 seeds) before its first query.") in base
     page = (out / "index.md").read_text()
     assert "![Figure 15 (beyond the paper): baselines against EM-SAC](fig15_baseline_paths.png)" \
         in page

@@ -5,8 +5,10 @@ textile_mjx baselines --out RUNS_DIR/baselines.json``), scored on the first ``ep
 positions of the same held-out set as the policies. The table puts each planner (one row, the
 means over its episodes, with the Wilson 95% interval of its success rate) beside each
 evaluated experiment (mean +- 95% CI across seeds, as in ``metrics.md``); metrics over the
-successful episodes only carry the ``_success`` suffix. The figure draws the TCP path of one
-held-out episode (the first) for every planner and for EM-SAC's best seed.
+successful episodes only carry the ``_success`` suffix. Under the table, one line per policy
+names every column where some planner does better than the policy's seed mean, and the training
+the policy needed before its first query (a planner needs none). The figure draws the TCP path
+of one held-out episode (the first) for every planner and for EM-SAC's best seed.
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from textile_mjx.report.figures import FigureOut, _save
 from textile_mjx.report.runs import RunFormatError
 from textile_mjx.report.tables import display
 
-__all__ = ["COLUMNS", "FILE", "PLANNER_NAMES", "comparison_markdown", "fig15_baseline_paths",
-           "load"]
+__all__ = ["BETTER", "COLUMNS", "FILE", "PLANNER_NAMES", "comparison_markdown",
+           "fig15_baseline_paths", "load", "where_policies_lose"]
 
 FILE = "baselines.json"
 PLANNER_NAMES = {"straight_line": "straight-line IK", "via_point": "via-point route",
@@ -41,6 +43,10 @@ COLUMNS = (
     ("f2_success", "energy f2 [rad]", 3),
     ("f4_success", "smoothness f4 [m²]", 3),
 )
+#: +1 where a higher value is better, -1 where a lower one is; one entry per column
+BETTER = {"success": 1, "collision": -1, "native_collision": -1,
+          "min_clearance_obstacles_success": 1, "path_length_success": -1, "f1_success": -1,
+          "f2_success": -1, "f4_success": -1}
 EXPERIMENTS = ("em_sac", "em_ppo", "ea_sac", "sac", "em_ddpg", "ddpg")
 
 
@@ -102,7 +108,61 @@ def comparison_markdown(data: dict, groups: dict) -> str:
         if nat.get("checked") and nat.get("count"):
             notes.append(f"- {PLANNER_NAMES.get(name, name)}: {nat['count']} episode(s) where the "
                          "native replay disagrees with the JAX verdict or clearance.")
+    losses = where_policies_lose(data, groups)
+    if losses:
+        notes += ["", "Where the policies lose: every column where a planner does better than "
+                  "the policy's mean over seeds (a planner's success rate is named where it is "
+                  "below the policy's, as its other columns are means over fewer episodes), and "
+                  "the training a policy needs before its first query; no planner needs any.",
+                  "", *losses]
     return "\n".join(lines + notes) + "\n"
+
+
+def where_policies_lose(data: dict, groups: dict) -> list[str]:
+    """One markdown bullet per evaluated policy: the columns where a planner beats it, and the
+    training it took (env steps over all seeds, wall time from its ``metrics.jsonl``)."""
+    heads = {key: (head, d) for key, head, d in COLUMNS}
+    planners = {PLANNER_NAMES.get(name, name): rec for name, rec in data["planners"].items()}
+    timing = data.get("policies", {})
+    out = []
+    for name in EXPERIMENTS:
+        er = groups.get(name)
+        if er is None or not er.evaluated:
+            continue
+        pol_success = stats.mean_ci(evals.values(er, "success")).mean
+        parts = []
+        for key, sign in BETTER.items():
+            pol = stats.mean_ci(evals.values(er, key))
+            if pol.n == 0 or not math.isfinite(pol.mean):
+                continue
+            head, d = heads[key]
+            better = []
+            for label, rec in planners.items():
+                v, s = rec["metrics"].get(key), rec["metrics"].get("success", 0.0)
+                if v is None or not math.isfinite(v) or sign * (v - pol.mean) <= 0:
+                    continue
+                note = f" (success {s:.2g})" if s < pol_success and key != "success" else ""
+                better.append(f"{label} {_fmt(v, d)}{note}")
+            if better:
+                parts.append(f"{head}, {_fmt(pol.mean, d)}: " + ", ".join(better))
+        t = timing.get(name)
+        if t is not None:
+            faster = [f"{label} {1e3 * rec['seconds_per_query']:.3g}"
+                      for label, rec in planners.items()
+                      if rec["seconds_per_query"] < t["seconds_per_query"]]
+            if faster:
+                parts.append(f"time per query [ms], {1e3 * t['seconds_per_query']:.3g}: "
+                             + ", ".join(faster))
+        runs = er.evaluated
+        steps = sum(r.seeds * r.env_steps for r in runs)
+        wall = sum(float(r.rows[-1].get("wall_s", math.nan)) for r in runs if r.rows)
+        seeds = sum(r.seeds for r in runs)
+        train = (f"it trained for {steps:,} env steps ({seeds} seeds"
+                 + (f", {wall:,.0f} s wall time" if math.isfinite(wall) and wall > 0 else "")
+                 + ") before its first query")
+        lost = "; ".join(parts) if parts else "no planner does better on any column"
+        out.append(f"- **{display(name)}** (policy): {lost}; {train}.")
+    return out
 
 
 def fig15_baseline_paths(data: dict, groups: dict, out: Path, cell=None,
