@@ -275,6 +275,17 @@ def result(run_dir):
     return evaluate.evaluate_run(run_dir, episodes=EPISODES)
 
 
+def test_time_policies_times_each_run_on_the_held_out_spools(run_dir):
+    """The baselines' policy timing: one entry per run, named by its experiment."""
+    from textile_mjx.baselines import compare
+
+    out = compare.time_policies([run_dir], episodes=EPISODES)
+    assert list(out) == ["ea_ppo"] and out["ea_ppo"]["run_dir"] == str(run_dir)
+    assert out["ea_ppo"]["seconds_per_query"] > 0 and out["ea_ppo"]["compile_seconds"] > 0
+    with pytest.raises(compare.BaselineInputError, match="episodes must be >= 1"):
+        compare.time_policies([run_dir], episodes=0)
+
+
 def _check_eval(res: dict, episodes: int, seeds: int, native_checked: bool) -> None:
     """Schema and internal consistency of an eval.json dict."""
     assert res["schema"] == evaluate.SCHEMA_VERSION and res["episodes"] == episodes

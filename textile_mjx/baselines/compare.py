@@ -271,6 +271,8 @@ def time_policies(run_dirs: Sequence, episodes: int = 100,
     from textile_mjx.evaluate.rollouts import _default_key, _loaded_rollout_fn
     from textile_mjx.evaluate.runner import run_paths
 
+    if int(episodes) < 1:
+        raise BaselineInputError(f"episodes must be >= 1, got {episodes}")
     key = _default_key() if key is None else key
     out = {}
     for run_dir in run_dirs:
@@ -278,7 +280,7 @@ def time_policies(run_dirs: Sequence, episodes: int = 100,
         loaded = train.load_policy(policy_path, 0)
         env, exp = loaded.env, loaded.experiment
         if env.cfg.segment != 1:
-            raise ValueError(f"the baselines plan segment 1 (A -> B); {exp.name} is a "
+            raise BaselineInputError(f"the baselines plan segment 1 (A -> B); {exp.name} is a "
                              f"segment-{env.cfg.segment} policy")
         targets = common.held_out_targets(env, int(episodes))
         fn = _loaded_rollout_fn(env, exp)
