@@ -500,6 +500,15 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     # (1.2 m) is longer than EM-SAC's (1.11 m) and slower per query (12.5 ms against 3 ms)
     assert ("- **EM-SAC** (policy): success, 0.667: RRT-Connect (OMPL) 0.75; it trained for "
             "12,000 env steps (3 seeds) before its first query.") in base
+    # a faster planner is named with its success rate where that is below the policy's
+    slow = _synthetic_baselines(rng)
+    slow["policies"]["em_sac"]["seconds_per_query"] = 0.02
+    from textile_mjx.report import baselines
+
+    line = next(x for x in baselines.where_policies_lose(slow, runs.discover(tmp_path / "runs"))
+                if x.startswith("- **EM-SAC**"))
+    assert ("time per query [ms], 20: straight-line IK 12.5 (success 0), RRT-Connect (OMPL) "
+            "12.5;") in line
     page = (out / "index.md").read_text()
     assert "![Figure 15 (beyond the paper): baselines against EM-SAC](fig15_baseline_paths.png)" \
         in page

@@ -147,7 +147,9 @@ def where_policies_lose(data: dict, groups: dict) -> list[str]:
                 parts.append(f"{head}, {_fmt(pol.mean, d)}: " + ", ".join(better))
         t = timing.get(name)
         if t is not None:
-            faster = [f"{label} {1e3 * rec['seconds_per_query']:.3g}"
+            faster = [f"{label} {1e3 * rec['seconds_per_query']:.3g}" + (
+                          f" (success {s:.2g})" if (s := rec["metrics"].get("success", 0.0))
+                          < pol_success else "")
                       for label, rec in planners.items()
                       if rec["seconds_per_query"] < t["seconds_per_query"]]
             if faster:
