@@ -12,7 +12,9 @@
 # copied to $OUT/runs.tgz, so a call that is cut short keeps what it had. At the end:
 # $OUT/BENCHMARKS.md holds the `bench.training` table of the runs. $OUT stays under 8 files.
 set -u
-OUT=${OUT:-gpu-out}; PHYS=${PHYS:-0}; LIMIT=${LIMIT:-270}; RUNS=${RUNS_DIR:-runs/gpu}
+# (RUNS_DIR: where the runs go; by default a new folder per call, so a second call on a warm
+# machine trains afresh instead of finding the last call's finished runs)
+OUT=${OUT:-gpu-out}; PHYS=${PHYS:-0}; LIMIT=${LIMIT:-270}; RUNS=${RUNS_DIR:-runs/gpu-$(date -u +%Y%m%d-%H%M%S)}
 LOGS="$RUNS/_logs"
 mkdir -p "$OUT" "$LOGS"
 SITE=${SITE:-/tmp/textile-site}
