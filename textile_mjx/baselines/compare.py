@@ -280,8 +280,8 @@ def time_policies(run_dirs: Sequence, episodes: int = 100,
         loaded = train.load_policy(policy_path, 0)
         env, exp = loaded.env, loaded.experiment
         if env.cfg.segment != 1:
-            raise BaselineInputError(f"the baselines plan segment 1 (A -> B); {exp.name} is a "
-                             f"segment-{env.cfg.segment} policy")
+            raise BaselineInputError(f"the baselines plan segment 1 (A -> B); {exp.name} is "
+                                     f"a segment-{env.cfg.segment} policy")
         targets = common.held_out_targets(env, int(episodes))
         fn = _loaded_rollout_fn(env, exp)
         params = jax.tree_util.tree_map(lambda x: x[0], loaded.all_seeds)

@@ -287,6 +287,28 @@ def _simplified(ss, path, raw: np.ndarray, validator) -> tuple[np.ndarray, bool]
     return raw, False
 
 
+def _solve(space, ss, validator, q_start: np.ndarray, q_goal: np.ndarray, time_limit: float,
+           simplify: bool):
+    """Run the set-up planner ``ss`` from ``q_start`` to ``q_goal``: ``(status, solved, raw
+    states, waypoints, simplified, solve time [s], planning time [s])``, the planning time
+    counting the simplification and the final edge check."""
+    start, goal = _state(space, q_start), _state(space, q_goal)  # held while planning
+    ss.setStartAndGoalStates(start, goal)
+    t0 = time.perf_counter()
+    status = ss.solve(time_limit)
+    solve_time = time.perf_counter() - t0
+    solved = bool(ss.haveExactSolutionPath())
+    path = ss.getSolutionPath() if ss.haveSolutionPath() else None
+    raw = _states(path) if path is not None else q_start[None]
+    waypoints, simplified = raw, False
+    if solved and simplify and len(raw) > 2:
+        waypoints, simplified = _simplified(ss, path, raw, validator)
+    if solved and not simplified and not validator.path_valid(raw):
+        # cannot happen (every tree edge was checked as the path runs), but is cheap to see
+        solved, status = False, f"{status} (rejected by the final edge check)"
+    return status, solved, raw, waypoints, simplified, solve_time, time.perf_counter() - t0
+
+
 def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: float = 1.0,
                      range_: float | None = None, resolution: float = DEFAULT_RESOLUTION,
                      max_step=None, simplify: bool = True, seed: int = 0,
@@ -335,21 +357,8 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
         with _ompl_log_level(ou.LOG_NONE):  # "changing the seed now ..." (module docstring)
             ou.RNG.setSeed(seed + 1)
         space, ss, validator = _setup(cell, validity, max_step, resolution, range_)
-        start, goal = _state(space, q_start), _state(space, q_goal)  # held while planning
-        ss.setStartAndGoalStates(start, goal)
-        t0 = time.perf_counter()
-        status = ss.solve(time_limit)
-        solve_time = time.perf_counter() - t0
-        solved = bool(ss.haveExactSolutionPath())
-        path = ss.getSolutionPath() if ss.haveSolutionPath() else None
-        raw = _states(path) if path is not None else q_start[None]
-        waypoints, simplified = raw, False
-        if solved and simplify and len(raw) > 2:
-            waypoints, simplified = _simplified(ss, path, raw, validator)
-        if solved and not simplified and not validator.path_valid(raw):
-            # cannot happen (every tree edge was checked as the path runs), but is cheap to see
-            solved, status = False, f"{status} (rejected by the final edge check)"
-        planning_time = time.perf_counter() - t0
+        (status, solved, raw, waypoints, simplified, solve_time,
+         planning_time) = _solve(space, ss, validator, q_start, q_goal, time_limit, simplify)
     q = _rows(waypoints, max_step)
     return RRTPlan(q=q, waypoints=waypoints, solved=solved, simplified=simplified,
                    planning_time=planning_time, solve_time=solve_time, raw_states=len(raw),

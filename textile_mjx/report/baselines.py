@@ -118,9 +118,27 @@ def comparison_markdown(data: dict, groups: dict) -> str:
     return "\n".join(lines + notes) + "\n"
 
 
+def _named(label: str, text: str, rec: dict, pol_success: float) -> str:
+    """``"label text"``, with the planner's success rate where it is below the policy's."""
+    s = rec["metrics"].get("success", 0.0)
+    return f"{label} {text}" + (f" (success {s:.2g})" if s < pol_success else "")
+
+
+def _training(er) -> str:
+    """The training an experiment's evaluated runs took: env steps over all seeds, wall time
+    from their ``metrics.jsonl``."""
+    runs = er.evaluated
+    steps = sum(r.seeds * r.env_steps for r in runs)
+    wall = sum(float(r.rows[-1].get("wall_s", math.nan)) for r in runs if r.rows)
+    seeds = sum(r.seeds for r in runs)
+    return (f"it trained for {steps:,} env steps ({seeds} seeds"
+            + (f", {wall:,.0f} s wall time" if math.isfinite(wall) and wall > 0 else "")
+            + ") before its first query")
+
+
 def where_policies_lose(data: dict, groups: dict) -> list[str]:
     """One markdown bullet per evaluated policy: the columns where a planner beats it, and the
-    training it took (env steps over all seeds, wall time from its ``metrics.jsonl``)."""
+    training it took (:func:`_training`)."""
     heads = {key: (head, d) for key, head, d in COLUMNS}
     planners = {PLANNER_NAMES.get(name, name): rec for name, rec in data["planners"].items()}
     timing = data.get("policies", {})
@@ -136,34 +154,22 @@ def where_policies_lose(data: dict, groups: dict) -> list[str]:
             if pol.n == 0 or not math.isfinite(pol.mean):
                 continue
             head, d = heads[key]
-            better = []
-            for label, rec in planners.items():
-                v, s = rec["metrics"].get(key), rec["metrics"].get("success", 0.0)
-                if v is None or not math.isfinite(v) or sign * (v - pol.mean) <= 0:
-                    continue
-                note = f" (success {s:.2g})" if s < pol_success and key != "success" else ""
-                better.append(f"{label} {_fmt(v, d)}{note}")
+            floor = -math.inf if key == "success" else pol_success  # no note on success itself
+            better = [_named(label, _fmt(v, d), rec, floor) for label, rec in planners.items()
+                      if (v := rec["metrics"].get(key)) is not None and math.isfinite(v)
+                      and sign * (v - pol.mean) > 0]
             if better:
                 parts.append(f"{head}, {_fmt(pol.mean, d)}: " + ", ".join(better))
         t = timing.get(name)
         if t is not None:
-            faster = [f"{label} {1e3 * rec['seconds_per_query']:.3g}" + (
-                          f" (success {s:.2g})" if (s := rec["metrics"].get("success", 0.0))
-                          < pol_success else "")
+            faster = [_named(label, f"{1e3 * rec['seconds_per_query']:.3g}", rec, pol_success)
                       for label, rec in planners.items()
                       if rec["seconds_per_query"] < t["seconds_per_query"]]
             if faster:
                 parts.append(f"time per query [ms], {1e3 * t['seconds_per_query']:.3g}: "
                              + ", ".join(faster))
-        runs = er.evaluated
-        steps = sum(r.seeds * r.env_steps for r in runs)
-        wall = sum(float(r.rows[-1].get("wall_s", math.nan)) for r in runs if r.rows)
-        seeds = sum(r.seeds for r in runs)
-        train = (f"it trained for {steps:,} env steps ({seeds} seeds"
-                 + (f", {wall:,.0f} s wall time" if math.isfinite(wall) and wall > 0 else "")
-                 + ") before its first query")
         lost = "; ".join(parts) if parts else "no planner does better on any column"
-        out.append(f"- **{display(name)}** (policy): {lost}; {train}.")
+        out.append(f"- **{display(name)}** (policy): {lost}; {_training(er)}.")
     return out
 
 
