@@ -159,16 +159,16 @@ def qp_all_steps():
 
 def box_inside_all():
     """The clearance searches the interior of every capsule-box pair (not the 16 deepest)."""
-    from textile_mjx import clearance
+    from textile_mjx.collision import arm, sdf
 
-    few = clearance.segment_box_distances
-    return patched(clearance, "segment_box_distances",
+    few = sdf.segment_box_distances
+    return patched(arm, "segment_box_distances",
                    lambda a, b, half, inside: few(a, b, half, a.shape[0]))
 
 
 def spool_unrolled():
-    """The spool pairs' search loops (``textile_mjx.sdf``) are unrolled."""
-    from textile_mjx import sdf
+    """The spool pairs' search loops (``textile_mjx.collision.sdf``) are unrolled."""
+    from textile_mjx.collision import sdf
 
     return patched(sdf, "_UNROLL_SEARCH", True)
 

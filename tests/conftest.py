@@ -5,7 +5,7 @@ subprocess of the kill -9 test) load it from the cache instead of recompiling.
 
 The tests compile at XLA's default optimisation level. ``--xla_backend_optimization_level=0``
 compiles faster (the whole suite on two cores: 2092 s -> 1461 s), but at that level the CPU
-backend gives NaN for the vmapped gradient of ``clearance.clearance`` on about a third of random
+backend gives NaN for the vmapped gradient of ``collision.clearance`` on about a third of random
 arm configurations (its unbatched gradient, and the vmapped one at the default level, are
 finite), and test_clearance.py fails.
 """

@@ -1,4 +1,4 @@
-"""textile_mjx.clearance and textile_mjx.sdf against native MuJoCo and float64 NumPy references.
+"""textile_mjx.collision against native MuJoCo and float64 NumPy references.
 
 References: ``mujoco.mj_geomDistance`` on the actual geoms (the spool: min over its 12 ring
 boxes), ``native.arm_contacts`` for the collision flag, and SDF minimisations written here in
@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from textile_mjx import clearance, native, sdf
+from textile_mjx import collision, native
+from textile_mjx.collision import arm, sdf
 
 DIST_MAX = 10.0  # mj_geomDistance returns real distances below this
 N_RANDOM = 240
@@ -70,7 +71,7 @@ def ref_capsule_box(model, data, g_arm, g_box):
 
 @pytest.fixture(scope="module")
 def cm(cell):
-    return clearance.build(cell)
+    return collision.build(cell)
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +119,7 @@ def reference(cell, cm, configs):
 
 
 def batch_pairs(cm, xpos, xmat, spool):
-    f = jax.jit(jax.vmap(lambda p, r, s: clearance.pair_distances(cm, p, r, s)))
+    f = jax.jit(jax.vmap(lambda p, r, s: collision.pair_distances(cm, p, r, s)))
     return np.asarray(f(jnp.asarray(xpos), jnp.asarray(xmat), jnp.asarray(spool)))
 
 
@@ -176,7 +177,7 @@ def test_model_catches_a_thin_box_crossing_that_mujoco_misses(cell, cm):
     ref = ref_capsule_box(cell.model, data, finger, top)
     with jax.enable_x64(True):
         bodies = np.asarray(cell.ids.arm_bodies)
-        pairs = clearance.pair_distances(cm, data.xpos[bodies], data.xmat[bodies].reshape(-1, 3, 3),
+        pairs = collision.pair_distances(cm, data.xpos[bodies], data.xmat[bodies].reshape(-1, 3, 3),
                                          data.xpos[cell.ids.spool_body])
     got = pairs[cm.capsule_geoms.index(finger), cm.obstacle_names.index("table_top")]
     assert ref < -0.02 and abs(float(got) - ref) < 1e-9
@@ -397,7 +398,7 @@ def test_d_min_gradient_through_joint_angles(cell, cm, configs, model64):
     xmat = np.array([d.xmat[bodies].reshape(-1, 3, 3) for d in data])
 
     def d_min(p, r, sp):
-        return clearance.clearance(cm, p, r, sp).d_min
+        return collision.clearance(cm, p, r, sp).d_min
 
     with jax.enable_x64(True):
         f = jax.jit(jax.vmap(jax.value_and_grad(d_min, argnums=(0, 1))))
@@ -421,7 +422,7 @@ def test_spool_position_gradient(cm, configs, reference, model64):
     assert len(ok) >= 3
 
     def fn(spool, xpos, xmat):
-        return clearance.clearance(cm, xpos, xmat, spool).per_obstacle[j]
+        return collision.clearance(cm, xpos, xmat, spool).per_obstacle[j]
 
     with jax.enable_x64(True):
         g = fd_check(fn, configs[1][ok], reference[0][ok], reference[1][ok])
@@ -435,7 +436,7 @@ def test_spool_position_gradient(cm, configs, reference, model64):
 def test_vmap_equals_per_element(cm, configs, reference):
     idx = np.arange(0, len(configs[0]), 37)
     xpos, xmat, spool = reference[0][idx], reference[1][idx], configs[1][idx]
-    f = jax.jit(lambda p, r, s: clearance.clearance(cm, p, r, s))
+    f = jax.jit(lambda p, r, s: collision.clearance(cm, p, r, s))
     batched = jax.vmap(f)(jnp.asarray(xpos), jnp.asarray(xmat), jnp.asarray(spool))
     for k in range(len(idx)):
         one = f(jnp.asarray(xpos[k]), jnp.asarray(xmat[k]), jnp.asarray(spool[k]))
@@ -454,7 +455,7 @@ def test_default_interior_search_equals_every_pair(cell, cm, configs, reference)
     # the default searches the interior of 16 box pairs per configuration; on the test's
     # configurations (a quarter of them colliding) no more segments meet boxes, so the pair
     # matrix is that of the search on all 154 pairs, bit for bit
-    every = clearance.build(cell, clearance.ClearanceConfig(box_inside=len(cm.box_pairs)))
+    every = collision.build(cell, collision.ClearanceConfig(box_inside=len(cm.box_pairs)))
     xpos, xmat = (jnp.asarray(x, jnp.float32) for x in reference[:2])
     spool = jnp.asarray(configs[1], jnp.float32)
     got, ref = batch_pairs(cm, xpos, xmat, spool), batch_pairs(every, xpos, xmat, spool)
@@ -467,50 +468,50 @@ def test_default_interior_search_equals_every_pair(cell, cm, configs, reference)
 def test_include_spool_flag_and_names(cm, configs, reference):
     n = len(configs[0]) - 1  # tool at the spool
     xpos, xmat, spool = reference[0][n], reference[1][n], configs[1][n]
-    c = clearance.clearance(cm, xpos, xmat, spool)
-    off = clearance.clearance(cm, xpos, xmat, spool, include_spool=False)
+    c = collision.clearance(cm, xpos, xmat, spool)
+    off = collision.clearance(cm, xpos, xmat, spool, include_spool=False)
     assert np.isinf(off.per_obstacle[cm.spool_obstacle])
     np.testing.assert_array_equal(np.delete(off.per_obstacle, cm.spool_obstacle),
                                   np.delete(c.per_obstacle, cm.spool_obstacle))
-    names = clearance.pair_names(cm, c)
+    names = collision.pair_names(cm, c)
     assert names[0] in cm.capsule_names and names[1] in cm.obstacle_names
     assert float(c.d_min) == float(c.per_obstacle[int(c.obstacle)])
-    assert float(c.d_min) == float(clearance.pair_distances(cm, xpos, xmat, spool).min())
+    assert float(c.d_min) == float(collision.pair_distances(cm, xpos, xmat, spool).min())
 
 
 def test_config_excludes_pairs(cell, cm, reference, configs):
-    cfg = clearance.ClearanceConfig(exclude=(("er10_link1_*", "*"), ("*", "table_leg_*")))
-    small = clearance.build(cell, cfg)
+    cfg = collision.ClearanceConfig(exclude=(("er10_link1_*", "*"), ("*", "table_leg_*")))
+    small = collision.build(cell, cfg)
     assert len(small.box_pairs) == len(cm.box_pairs) - 2 * 14 - 4 * 9
-    full = clearance.pair_distances(cm, reference[0][0], reference[1][0], configs[1][0])
-    part = clearance.pair_distances(small, reference[0][0], reference[1][0], configs[1][0])
+    full = collision.pair_distances(cm, reference[0][0], reference[1][0], configs[1][0])
+    part = collision.pair_distances(small, reference[0][0], reference[1][0], configs[1][0])
     kept = np.isfinite(np.asarray(part))
     assert kept.sum() == len(small.box_pairs) + len(small.plane_pairs) + len(small.spool_pairs)
     np.testing.assert_array_equal(np.asarray(part)[kept], np.asarray(full)[kept])
-    with pytest.raises(clearance.ClearanceConfigError):
-        clearance.build(cell, clearance.ClearanceConfig(exclude=(("no_such_geom", "*"),)))
-    with pytest.raises(clearance.ClearanceConfigError):
-        clearance.ClearanceConfig(spool_samples=2)
-    with pytest.raises(clearance.ClearanceConfigError, match="box_inside"):
-        clearance.ClearanceConfig(box_inside=0)
+    with pytest.raises(collision.ClearanceConfigError):
+        collision.build(cell, collision.ClearanceConfig(exclude=(("no_such_geom", "*"),)))
+    with pytest.raises(collision.ClearanceConfigError):
+        collision.ClearanceConfig(spool_samples=2)
+    with pytest.raises(collision.ClearanceConfigError, match="box_inside"):
+        collision.ClearanceConfig(box_inside=0)
 
 
 def test_bad_inputs_and_geometry_raise(cell, cm):
-    with pytest.raises(clearance.ClearanceInputError, match="xpos"):
-        clearance.clearance(cm, jnp.zeros((6, 3)), jnp.zeros((7, 3, 3)), jnp.zeros(3))
-    with pytest.raises(clearance.ClearanceInputError, match="spool_pos"):
-        clearance.clearance(cm, jnp.zeros((7, 3)), jnp.zeros((7, 3, 3)), jnp.zeros(2))
+    with pytest.raises(collision.ClearanceInputError, match="xpos"):
+        collision.clearance(cm, jnp.zeros((6, 3)), jnp.zeros((7, 3, 3)), jnp.zeros(3))
+    with pytest.raises(collision.ClearanceInputError, match="spool_pos"):
+        collision.clearance(cm, jnp.zeros((7, 3)), jnp.zeros((7, 3, 3)), jnp.zeros(2))
     model = mujoco.MjModel.from_xml_path(str(cell.path))
     model.geom_type[cell.model.geom("pedestal").id] = mujoco.mjtGeom.mjGEOM_SPHERE
-    with pytest.raises(clearance.ClearanceModelError, match="pedestal"):
-        clearance.build(dataclasses.replace(cell, model=model))
+    with pytest.raises(collision.ClearanceModelError, match="pedestal"):
+        collision.build(dataclasses.replace(cell, model=model))
     model = mujoco.MjModel.from_xml_path(str(cell.path))
     model.geom_size[cell.ids.spool_geoms[3], 0] *= 1.5
-    with pytest.raises(clearance.ClearanceModelError, match="ring"):
-        clearance.build(dataclasses.replace(cell, model=model))
+    with pytest.raises(collision.ClearanceModelError, match="ring"):
+        collision.build(dataclasses.replace(cell, model=model))
 
 
 def test_docstring_examples_run():
-    for module in (clearance, sdf):
+    for module in (arm, sdf):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted > 0

@@ -7,8 +7,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import clearance, clearance_held, cycle, envs, evaluate
+from textile_mjx import collision, cycle, envs, evaluate
 from textile_mjx.agents import common
+from textile_mjx.collision import spool_ring
 from textile_mjx.envs.reach import mjx_data
 
 
@@ -27,10 +28,10 @@ def seg_envs(cell):
 def test_held_spool_distance_bounds_mujoco(cell):
     """The held-spool model never exceeds MuJoCo's distance between the ring geoms and each
     obstacle, and stays within the ring's error plus the tilt bound of it."""
-    cm = clearance.build(cell)
+    cm = collision.build(cell)
     data = mujoco.MjData(cell.model)
     rng = np.random.default_rng(3)
-    fn = jax.jit(lambda p, r: clearance_held.held_spool_distances(cm, p, r))
+    fn = jax.jit(lambda p, r: collision.held_spool_distances(cm, p, r))
     rows = []
     for _ in range(60):
         pos = rng.uniform([0.2, -1.8, 0.85], [1.4, 1.6, 1.8])
@@ -66,7 +67,7 @@ def test_held_spool_against_the_arm_bounds_mujoco(cell, seg_envs):
     segment-2 env and for the native replay's clearance; the gripper is left out."""
     env = seg_envs[1]
     cm, ids = env.clearance_model, cell.ids
-    links = clearance.held_spool_capsules(cell)
+    links = spool_ring.held_spool_capsules(cell)
     names = {cell.model.geom(int(g)).name for g in links}
     assert names == {n for n in cm.capsule_names if "gripper" not in n}
     data = mujoco.MjData(cell.model)
@@ -85,7 +86,7 @@ def test_held_spool_against_the_arm_bounds_mujoco(cell, seg_envs):
     def model(qi):
         xpos, xmat = env.arm.body_poses(qi)[:2]
         pos, rot = env.held_spool_pose(qi)
-        return (clearance_held.held_spool_arm_distances(cm, xpos, xmat, pos, rot),
+        return (collision.held_spool_arm_distances(cm, xpos, xmat, pos, rot),
                 env.clearance_at(qi, pos))
 
     arm_d, clear = jax.jit(jax.vmap(model))(qj)
@@ -124,7 +125,7 @@ def test_held_spool_follows_the_grasp_site(cell, seg_envs):
     np.testing.assert_allclose(state.info["tcp"] - pos, [0, 0, drop], atol=1e-4)
     # its clearance is the env's: the table below it is the closest obstacle, > 0
     c = env.clearance_at(state.info["qpos"], state.info["spool_pos"])
-    assert clearance.pair_names(env.clearance_model, c)[0] == "spool (held)"
+    assert collision.pair_names(env.clearance_model, c)[0] == "spool (held)"
 
 
 def test_segment_3_starts_at_c_with_the_spool_on_the_platform(cell, seg_envs):

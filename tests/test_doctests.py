@@ -9,7 +9,8 @@ import pytest
 import textile_mjx
 
 # doctested by their own test modules (test_scene, test_costs_api, test_clearance)
-COVERED = {"textile_mjx.scene", "textile_mjx.native", "textile_mjx.clearance", "textile_mjx.sdf"}
+COVERED = {"textile_mjx.scene", "textile_mjx.native", "textile_mjx.collision.arm",
+           "textile_mjx.collision.sdf"}
 MODULES = sorted(
     m.name for m in pkgutil.walk_packages(textile_mjx.__path__, "textile_mjx.")
     if m.name not in COVERED and not m.name.startswith("textile_mjx.costs")

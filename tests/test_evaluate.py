@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from textile_mjx import clearance, cli, costs, evaluate, experiments, native, train, trajectory
+from textile_mjx import cli, collision, costs, evaluate, experiments, native, train, trajectory
 from textile_mjx.agents import common
 
 VMAX = np.deg2rad([170.0, 150.0, 146.0, 360.0, 360.0, 550.0])  # Table 2 [rad/s]
@@ -172,12 +172,12 @@ def test_native_replay_flags_a_path_through_an_obstacle_and_passes_a_safe_one(ce
 
 
 def test_native_clearance_agrees_with_the_jax_clearance(cell):
-    cm = clearance.build(cell)
+    cm = collision.build(cell)
     spool = cell.make_data().xpos[cell.ids.spool_body]
     for q in _through_floor(cell):
         data = cell.make_data(q)
-        xpos, xmat = clearance.arm_poses(cm, data.xpos, data.xmat)
-        d_jax = float(clearance.clearance(cm, xpos, xmat, jnp.asarray(spool)).d_min)
+        xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
+        d_jax = float(collision.clearance(cm, xpos, xmat, jnp.asarray(spool)).d_min)
         assert evaluate.native_clearance(cell, q, spool) == pytest.approx(d_jax, abs=1e-4)
     assert d_jax >= 0 and evaluate.native_clearance(cell, _through_floor(cell)[1]) < -0.02
 
@@ -223,7 +223,7 @@ def test_disagreements_between_the_jax_flags_and_native_mujoco_are_reported(cell
     assert found[0]["native_d_min"] == pytest.approx(d_home, abs=1e-6)
     # agreement: nothing reported, also for the clearance to the obstacles to avoid
     ro = _one_episode(home, [d_home, d_home], collision=False)
-    geoms = evaluate._obstacle_geoms(clearance.build(cell))
+    geoms = evaluate._obstacle_geoms(collision.build(cell))
     assert len(geoms) == len(cell.ids.env_geoms) - 1 - 12  # no pedestal, no spool ring
     d_obst = evaluate.native_clearance(cell, home[0], ro.spool_pos[0], data, geoms=geoms)
     assert d_obst > d_home + 0.05  # the pedestal is what is closest at home

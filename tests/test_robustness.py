@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import clearance, envs, evaluate, experiments, train
+from textile_mjx import collision, envs, evaluate, experiments, train
 from textile_mjx.agents import common
 from textile_mjx.evaluate import robustness
 
@@ -94,9 +94,9 @@ def test_moved_obstacles_match_native_mujoco_with_the_geoms_moved():
             q = cell.task.home_qpos + rng.uniform(-0.6, 0.6, 6)
             data.qpos[cell.ids.arm_qpos] = q
             mujoco.mj_kinematics(model, data)
-            xpos, xmat = clearance.arm_poses(cm, data.xpos, data.xmat)
+            xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
             spool = jnp.asarray(data.xpos[cell.ids.spool_body])
-            per = np.asarray(clearance.clearance(moved, xpos, xmat, spool).per_obstacle)
+            per = np.asarray(collision.clearance(moved, xpos, xmat, spool).per_obstacle)
             for i in idx:
                 o = int(cm.box_obstacle[i])
                 g = cm.obstacle_geoms[o][0]

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx import clearance, costs
+from textile_mjx import collision, costs
 from textile_mjx.agents import common
 from textile_mjx.baselines.straight import (
     BaselineInputError,
@@ -104,7 +104,7 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     def geometry(q, spool):
         def one(qi, s):
             xpos, xmat, tcp, rot = env.arm.body_poses(qi)
-            return tcp, tool_tilt(rot), clearance.clearance(cm, xpos, xmat, s).d_min
+            return tcp, tool_tilt(rot), collision.clearance(cm, xpos, xmat, s).d_min
 
         tcp, tilt, d_min = jax.vmap(jax.vmap(one, in_axes=(0, None)))(q, spool)
         d_obst, closest = _obstacle_clearance(env, q, spool)
@@ -115,17 +115,17 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     tcp, tilt, d_min, d_obst, closest, stab = (np.asarray(x) for x in geometry(q, spool))
     lower = np.asarray(env._lower) + cfg.joint_limit_margin
     upper = np.asarray(env._upper) - cfg.joint_limit_margin
-    collision = np.any(valid & (d_min < 0), axis=1)
-    at_limit = ~collision & np.any(valid[..., None] & ((q <= lower) | (q >= upper)), axis=(1, 2))
+    collided = np.any(valid & (d_min < 0), axis=1)
+    at_limit = ~collided & np.any(valid[..., None] & ((q <= lower) | (q >= upper)), axis=(1, 2))
     last = steps
     dist = np.linalg.norm(tcp[np.arange(len(q)), last] - targets, axis=1)
     reached = (dist <= cfg.success_tolerance) & (
         tilt[np.arange(len(q)), last] <= np.deg2rad(cfg.success_angle_deg))
-    success = np.asarray(solved, bool) & reached & ~collision & ~at_limit
+    success = np.asarray(solved, bool) & reached & ~collided & ~at_limit
     zeros = np.zeros((len(q), t), np.float32)
     stab = np.where(valid[:, 1:], stab, 0.0)
     return Rollouts(targets, spool, q, tcp, d_min, d_obst, closest, tilt, valid, steps, success,
-                    collision, at_limit, zeros, stab, zeros, np.zeros((len(q), t, 4), np.float32))
+                    collided, at_limit, zeros, stab, zeros, np.zeros((len(q), t, 4), np.float32))
 
 
 def _plan_straight(env, targets, key, **_):

@@ -4,7 +4,7 @@ The decision variables are the env's actions over a fixed horizon, ``u`` ``(H, 3
 translations in units of ``max_step``). A path is the env's own kinematic rollout of ``u``: each
 step's target TCP goes through the differentiable QP IK (:mod:`textile_mjx.ik`, tool held
 vertical-down), the configuration through the chain kinematics and the analytic clearance
-(:mod:`textile_mjx.clearance`), so X, theta and d_min are smooth functions of ``u`` and
+(:mod:`textile_mjx.collision`), so X, theta and d_min are smooth functions of ``u`` and
 ``jax.grad`` differentiates the whole path. The objective per path is
 
     J(u) = F(X) + goal_weight * sum_t D_t + terminal_weight * D_H

@@ -2,7 +2,7 @@
 
 The kinematic step is also split into its parts, each timed alone at the same batch: the IK
 (``ik_steps`` differential steps, :mod:`textile_mjx.ik`), the kinematics of the 7 arm bodies
-(chain FK) and the clearance d_min (:mod:`textile_mjx.clearance`), so the next bottleneck is
+(chain FK) and the clearance d_min (:mod:`textile_mjx.collision`), so the next bottleneck is
 visible. The EA variant is timed (its step is the base step plus the stability term); XLA
 compile time is reported separately.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from textile_mjx import clearance, envs
+from textile_mjx import collision, envs
 from textile_mjx.bench import Section, register, time_compiled
 from textile_mjx.ik import solve as ik
 
@@ -41,7 +41,7 @@ def _parts(env, states, actions):
 
     def clear_part(q, spool):
         xpos, xmat, _, _ = arm.body_poses(q)
-        return clearance.clearance(cm, xpos, xmat, spool).d_min
+        return collision.clearance(cm, xpos, xmat, spool).d_min
 
     return {
         "IK": (jax.vmap(ik_part), (q, states.info["tcp"], actions)),

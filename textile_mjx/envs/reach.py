@@ -3,7 +3,7 @@
 Segment 1 is the paper's task, A -> B (``ReachConfig.segment``): B is sampled in Region 1 with
 the spool on the table below it. Segment 2 carries the spool from B to C (Region 2): it is held
 at the gripper's grasp site (the MJCF's ``grasp``; the spool, a mocap body, follows it), and
-collides with the cell itself (:func:`textile_mjx.clearance_held.clearance_holding`). Segment 3
+collides with the cell itself (:func:`textile_mjx.collision.held.clearance_holding`). Segment 3
 returns from C to A with the spool placed on the platform below C. The grasp and the placing
 between them are the straight vertical moves of :mod:`textile_mjx.cycle`.
 
@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from textile_mjx import clearance, clearance_held, costs, scene
+from textile_mjx import collision, costs, scene
 from textile_mjx.costs._util import safe_norm
 from textile_mjx.envs import reward
 from textile_mjx.envs.config import ReachConfig, default_config
@@ -115,7 +115,7 @@ class _Frame(NamedTuple):
     tcp: jax.Array  # (3,)
     spool: jax.Array  # (3,) the spool's origin (moves with the gripper while held)
     tilt: jax.Array  # ()
-    clear: clearance.Clearance  # every obstacle, the spool included: the collision test
+    clear: collision.Clearance  # every obstacle, the spool included: the collision test
     d_cost: jax.Array  # () the clearance the safety cost sees (no spool while inserting)
 
 
@@ -126,7 +126,7 @@ class ReachEnv(EpisodeStarts, Env):
         self.cfg = cfg = default_config() if cfg is None else cfg
         self.cell = cell = scene.load_scene() if cell is None else cell
         self.arm = ArmKinematics(cell)
-        self.clearance_model = clearance.build(cell)
+        self.clearance_model = collision.build(cell)
         self.ik_spec = ik.default_spec(cell, posture_cost=cfg.ik_posture_cost,
                                        lm_damping=cfg.ik_lm_damping)
         t = cell.task
@@ -248,7 +248,7 @@ class ReachEnv(EpisodeStarts, Env):
                 f"{jnp.shape(q)}, {jnp.shape(tcp)}, {jnp.shape(tcp_rot)}, "
                 f"{jnp.shape(per_obstacle)}")
         k = jnp.argmin(per_obstacle)
-        clear = clearance.Clearance(per_obstacle[k], per_obstacle, jnp.asarray(-1), k)
+        clear = collision.Clearance(per_obstacle[k], per_obstacle, jnp.asarray(-1), k)
         frame = self._frame_of(tcp, tcp_rot, clear, state.info["spool_pos"])
         pipeline = ArmState(q, state.pipeline_state.mocap_pos)
         return self._transition(state, pipeline, q, frame, jnp.zeros((), bool))
@@ -258,7 +258,7 @@ class ReachEnv(EpisodeStarts, Env):
         yaw = jnp.arctan2(pos[1], pos[0]) - self._yaw0
         return ik.tool_down_pose(pos, self.cell, yaw)
 
-    def clearance_at(self, q: jax.Array, spool_pos: jax.Array) -> clearance.Clearance:
+    def clearance_at(self, q: jax.Array, spool_pos: jax.Array) -> collision.Clearance:
         """The collision clearance at joint angles ``q`` (6,) with the spool at ``spool_pos``
         (3,) (ignored while held: the grasp site places it, and it collides too)."""
         return self._clearance(*self.arm.body_poses(q)[:2], spool_pos)[0]
@@ -266,16 +266,16 @@ class ReachEnv(EpisodeStarts, Env):
     def _clearance(self, xpos, xmat, spool):
         if self.holding:
             spool, spool_rot = self._held_pose(xpos, xmat)
-            return clearance_held.clearance_holding(self.clearance_model, xpos, xmat, spool,
+            return collision.clearance_holding(self.clearance_model, xpos, xmat, spool,
                                                     spool_rot), spool
-        return clearance.clearance(self.clearance_model, xpos, xmat, spool), spool
+        return collision.clearance(self.clearance_model, xpos, xmat, spool), spool
 
     def _frame(self, q, spool) -> _Frame:
         xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
         clear, spool = self._clearance(xpos, xmat, spool)
         return self._frame_of(tcp, tcp_rot, clear, spool)
 
-    def _frame_of(self, tcp, tcp_rot, clear: clearance.Clearance, spool) -> _Frame:
+    def _frame_of(self, tcp, tcp_rot, clear: collision.Clearance, spool) -> _Frame:
         # over the hole (the spool's axis), the safety cost leaves the spool out; a held spool
         # hangs under the tool, and its column is the arm's links against it: kept
         if self.holding:

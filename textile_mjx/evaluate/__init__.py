@@ -37,7 +37,7 @@ Metrics of one episode (``path_metrics`` plus the rollout's flags; units in ``ME
                      summed f3 can be smaller near B)
     f4               smoothness, Eq. 21 [m^2]
     min_clearance    minimum over the path of the arm-obstacle clearance d_min
-                     (:mod:`textile_mjx.clearance`, negative = penetration) [m]; every obstacle
+                     (:mod:`textile_mjx.collision`, negative = penetration) [m]; every obstacle
                      counts, so it is mostly link 1 over its pedestal (a constant 0.09 m) or the
                      fingers over the spool at B
     min_clearance_obstacles   the same without the pedestal and the spool
@@ -118,7 +118,7 @@ native contact lies between the env's step configurations, which the env never c
 obstacle, or without ``CLEARANCE_EXCLUDE``) differs from MuJoCo's ``mj_geomDistance`` (minimum
 over the arm's capsules and the same geoms, at the same configuration) by more than
 ``clearance_tol`` (the clearance model's spool-annulus error + 0.1 mm; see
-:mod:`textile_mjx.clearance`). Both carry the numbers (depths, distances) to judge them.
+:mod:`textile_mjx.collision`). Both carry the numbers (depths, distances) to judge them.
 
 Trajectory export lives in :mod:`textile_mjx.trajectory`: the joint paths of ``eval.json``
 time-parameterised within Table 2's joint speed limits, as CSV and JSON.

@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 
 from textile_mjx import native
+from textile_mjx.collision.spool_ring import held_spool_capsules
 from textile_mjx.evaluate.base import (
     CLEARANCE_EXCLUDE,
     DEFAULT_RESOLUTION,
@@ -18,7 +19,6 @@ from textile_mjx.evaluate.base import (
 )
 from textile_mjx.evaluate.rollouts import Rollouts
 from textile_mjx.scene import Scene
-from textile_mjx.spool_ring import held_spool_capsules
 
 
 class NativeReplay(NamedTuple):
@@ -83,9 +83,9 @@ def native_clearance(cell: Scene, q, spool_pos=None, data: mujoco.MjData | None 
     ``held``: the spool held at the gripper's ``grasp`` site instead (``spool_pos`` ignored),
     its ring geoms colliding with ``geoms`` as the arm's do (not with the ring itself) and with
     the arm's capsules that move relative to the gripper (with ``geoms`` left at its default;
-    :func:`textile_mjx.clearance.held_spool_capsules`).
-    The native counterpart of :func:`textile_mjx.clearance.clearance`'s ``d_min`` (held:
-    :func:`textile_mjx.clearance_held.clearance_holding`'s).
+    :func:`textile_mjx.collision.spool_ring.held_spool_capsules`).
+    The native counterpart of :func:`textile_mjx.collision.clearance`'s ``d_min`` (held:
+    :func:`textile_mjx.collision.held.clearance_holding`'s).
     """
     model, ids = cell.model, cell.ids
     data = mujoco.MjData(model) if data is None else data

@@ -1,10 +1,10 @@
 """The clearance model: the arm's collision capsules, the cell's obstacles and the pairs between
 them, read once from the compiled MJCF (:func:`build`; NumPy, not jitted) into a
-:class:`ClearanceModel` pytree that :mod:`textile_mjx.clearance` evaluates.
+:class:`ClearanceModel` pytree that :mod:`textile_mjx.collision` evaluates.
 
 The arm's collision geoms (contype 1) must be capsules; the environment's geoms boxes or planes,
 except the spool's ring of radial boxes, which becomes one hollow-cylinder obstacle named
-``"spool"`` (:mod:`textile_mjx.spool_ring` derives its radii and height and the error of the
+``"spool"`` (:mod:`.spool_ring` derives its radii and height and the error of the
 annulus against the ring).
 """
 
@@ -17,14 +17,14 @@ import jax
 import mujoco
 import numpy as np
 
-from textile_mjx.scene import Scene
-from textile_mjx.spool_ring import (
+from textile_mjx.collision.spool_ring import (
     RingGeometryError,
     held_spool_capsules,
     quat_mat,
     ring_dims,
     ring_envelope,
 )
+from textile_mjx.scene import Scene
 
 __all__ = [
     "ClearanceConfig",
@@ -67,7 +67,7 @@ class ClearanceConfig:
         spool_samples: samples K >= 3 along each capsule axis for the spool pairs.
         spool_iters: golden-section and bisection steps >= 0 of the spool pairs.
         box_inside: capsule-box pairs >= 1 per configuration that get the interior search
-            (:func:`textile_mjx.sdf.segment_box_distances`): the box distances are exact while
+            (:func:`.sdf.segment_box_distances`): the box distances are exact while
             at most this many capsule axes meet a box (at most 9 did over 4,000 random
             configurations of the cell); 154 (every pair) is always exact.
     """

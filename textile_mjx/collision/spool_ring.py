@@ -1,6 +1,6 @@
 """The spool's ring geoms and the links a held spool can touch, read from the compiled MJCF.
 
-NumPy, run once when :func:`textile_mjx.clearance.build` builds its model: the ring's annulus
+NumPy, run once when :func:`textile_mjx.collision.build` builds its model: the ring's annulus
 (radii, height, and how far the 12 boxes stray from it), the upright cylinder through the
 boxes' corners (a held spool's envelope), and the arm's collision geoms that move relative to
 the grasp site.

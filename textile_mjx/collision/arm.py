@@ -3,13 +3,13 @@
 MJX reports no distance for separated capsule-box pairs (a 1.0 sentinel with zero gradient), so
 this module computes real signed distances [m] (negative = penetration) analytically in JAX, from
 a :class:`ClearanceModel` built once from the compiled MJCF (never from hand-typed numbers;
-:mod:`textile_mjx.clearance_model`, whose names this module re-exports):
+:mod:`textile_mjx.collision.model`, whose names this module re-exports):
 
 * arm: every collision capsule (contype 1) as a segment in its body frame plus a radius;
 * environment: every box (world centre, rotation, half sizes), every plane (the floor), and the
   spool as ONE hollow cylinder whose radii and height come from its ring of box geoms.
 
-Methods (:mod:`textile_mjx.sdf`): capsule-box is exact (a closed-form minimiser along the segment;
+Methods (:mod:`.sdf`): capsule-box is exact (a closed-form minimiser along the segment;
 the search for the deepest point inside a box runs on the 16 pairs deepest at it,
 ``ClearanceConfig.box_inside``, which covers every configuration where at most 16 capsule axes meet
 boxes; 4,000 random ones had at most 9); capsule-plane is exact (the lower end point);
@@ -22,7 +22,7 @@ MuJoCo's depth is not the segment's deepest point, and its capsule-box misses so
 crossing a thin box obliquely (the tests pin one, checked against a float64 reference).
 
 A held spool (segment 2 of the cycle) collides with the cell too:
-:mod:`textile_mjx.clearance_held` adds its distances (``ClearanceModel.held_dims``).
+:mod:`textile_mjx.collision.held` adds its distances (``ClearanceModel.held_dims``).
 
 Cost per configuration of the cell (11 capsules, 16 obstacles = 14 boxes + floor + spool):
 154 capsule-box pairs (~0.5 kFLOP each for the exterior minimiser, ~0.65 kFLOP more for each of
@@ -33,14 +33,14 @@ drops pairs (``exclude``), sets the spool pairs' samples and steps and the inter
 
 Example:
     >>> import jax.numpy as jnp
-    >>> from textile_mjx import clearance, scene
+    >>> from textile_mjx import collision, scene
     >>> cell = scene.load_scene()
-    >>> cm = clearance.build(cell)
+    >>> cm = collision.build(cell)
     >>> data = cell.make_data()                       # home: the TCP at A
-    >>> xpos, xmat = clearance.arm_poses(cm, data.xpos, data.xmat)
+    >>> xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
     >>> spool = jnp.asarray(data.xpos[cell.ids.spool_body])
-    >>> c = clearance.clearance(cm, xpos, xmat, spool)
-    >>> round(float(c.d_min), 3), clearance.pair_names(cm, c)
+    >>> c = collision.clearance(cm, xpos, xmat, spool)
+    >>> round(float(c.d_min), 3), collision.pair_names(cm, c)
     (0.09, ('er10_link1_collision', 'pedestal'))
 """
 
@@ -54,36 +54,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx.clearance_model import (
-    SPOOL_NAME,
-    ClearanceConfig,
-    ClearanceConfigError,
-    ClearanceError,
-    ClearanceInputError,
-    ClearanceModel,
-    ClearanceModelError,
-    build,
-)
+from textile_mjx.collision.model import ClearanceInputError, ClearanceModel
+from textile_mjx.collision.sdf import segment_annulus_distance, segment_box_distances
 from textile_mjx.precision import highest
-from textile_mjx.sdf import segment_annulus_distance, segment_box_distances
-from textile_mjx.spool_ring import held_spool_capsules
 
-__all__ = [
-    "SPOOL_NAME",
-    "Clearance",
-    "ClearanceConfig",
-    "ClearanceConfigError",
-    "ClearanceError",
-    "ClearanceInputError",
-    "ClearanceModel",
-    "ClearanceModelError",
-    "arm_poses",
-    "build",
-    "clearance",
-    "held_spool_capsules",
-    "pair_distances",
-    "pair_names",
-]
+__all__ = ["Clearance", "arm_poses", "clearance", "pair_distances", "pair_names"]
 
 
 class Clearance(NamedTuple):
@@ -196,11 +171,11 @@ def clearance(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> 
 
     Example:
         >>> import jax
-        >>> from textile_mjx import clearance, scene
-        >>> cell = scene.load_scene(); cm = clearance.build(cell)
-        >>> xpos, xmat = clearance.arm_poses(cm, *(lambda d: (d.xpos, d.xmat))(cell.make_data()))
+        >>> from textile_mjx import collision, scene
+        >>> cell = scene.load_scene(); cm = collision.build(cell)
+        >>> xpos, xmat = collision.arm_poses(cm, *(lambda d: (d.xpos, d.xmat))(cell.make_data()))
         >>> spool = cell.task.B - cell.task.spool_to_B
-        >>> g = jax.grad(lambda x: clearance.clearance(cm, x, xmat, spool).d_min)(xpos)
+        >>> g = jax.grad(lambda x: collision.clearance(cm, x, xmat, spool).d_min)(xpos)
         >>> g.shape, bool(abs(g[0, 2] - 1.0) < 1e-6)       # link1 lifts off the pedestal
         ((7, 3), True)
     """

@@ -2,12 +2,12 @@
 
 A held spool moves with the gripper and collides with the environment and with the arm's own links:
 :func:`clearance_holding` adds its distances to every box and plane of
-:mod:`textile_mjx.clearance`'s model and to the capsules of the links that move relative to the
+:mod:`textile_mjx.collision`'s model and to the capsules of the links that move relative to the
 gripper (link1 to link5; :func:`held_spool_arm_distances`), with the spool as the solid upright
 cylinder through the ring geoms' outer corners (``ClearanceModel.held_dims``; so never closer than
 the ring: a lower bound, at most ``spool_ring_error`` below MuJoCo's distance for an upright
 spool). Cylinder-box is exact for upright cylinders and boxes yawed about the vertical
-(:func:`textile_mjx.sdf.cylinder_box_distance`); a spool tilted by phi is bounded by the upright
+(:func:`.sdf.cylinder_box_distance`); a spool tilted by phi is bounded by the upright
 cylinder of radius r + h sin(phi) and half height h cos(phi) + r sin(phi) (h its half height), so
 the bound stays a bound.
 """
@@ -17,18 +17,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from textile_mjx.clearance import (
-    Clearance,
-    ClearanceInputError,
-    ClearanceModel,
-    ClearanceModelError,
-    _arrays,
-    _capsule_ends,
-    _check,
-    pair_distances,
-)
+from textile_mjx.collision.arm import Clearance, _arrays, _capsule_ends, _check, pair_distances
+from textile_mjx.collision.model import ClearanceInputError, ClearanceModel, ClearanceModelError
+from textile_mjx.collision.sdf import cylinder_box_distance, segment_cylinder_distance
 from textile_mjx.precision import highest
-from textile_mjx.sdf import cylinder_box_distance, segment_cylinder_distance
 
 __all__ = ["clearance_holding", "held_spool_arm_distances", "held_spool_distances"]
 
@@ -89,12 +81,12 @@ def held_spool_arm_distances(cm: ClearanceModel, xpos, xmat, spool_pos, spool_ro
 
     The spool is the solid cylinder of ``ClearanceModel.held_dims`` in its own frame (a lower
     bound of the distance to its ring geoms, at most ``spool_ring_error`` below it), each
-    capsule against it by :func:`textile_mjx.sdf.segment_cylinder_distance`. Only the capsules
+    capsule against it by :func:`.sdf.segment_cylinder_distance`. Only the capsules
     of ``ClearanceModel.held_pairs`` are evaluated: those rigidly attached to the grasp (the
     gripper holding the spool) never move relative to it
-    (:func:`textile_mjx.clearance.held_spool_capsules`).
+    (:func:`textile_mjx.collision.spool_ring.held_spool_capsules`).
 
-    Args: ``xpos``, ``xmat`` as :func:`textile_mjx.clearance.pair_distances`; ``spool_pos``
+    Args: ``xpos``, ``xmat`` as :func:`textile_mjx.collision.pair_distances`; ``spool_pos``
     (3,), ``spool_rot`` (3, 3) the held spool's pose.
 
     Returns:

@@ -1,6 +1,6 @@
 """Signed distances [m] from line segments to boxes and hollow cylinders, in pure JAX.
 
-The building blocks of :mod:`textile_mjx.clearance` (capsule = segment + radius). Both functions
+The building blocks of :mod:`textile_mjx.collision` (capsule = segment + radius). Both functions
 find the closest segment parameter t* in [0, 1] under ``stop_gradient`` and re-evaluate the SDF
 at t*, so gradients follow the envelope theorem (exact where the SDF is smooth in t at t*, i.e.
 outside the obstacle); norms are NaN-safe at zero. Inside a box the minimum sits at a kink, where
@@ -21,7 +21,7 @@ is that of the SDF piece active at t*, a one-sided derivative.
 
 Example:
     >>> import jax.numpy as jnp
-    >>> from textile_mjx import sdf
+    >>> from textile_mjx.collision import sdf
     >>> a, b = jnp.array([2.0, -1.0, 0.0]), jnp.array([2.0, 1.0, 0.0])
     >>> float(sdf.segment_box_distance(a, b, jnp.ones(3)))
     1.0
