@@ -1,7 +1,9 @@
-"""Fixtures shared by the test modules, and a session-wide on-disk cache of compiled programs.
+"""Fixtures shared by the test modules; the persistent compile cache switched on.
 
-Runs that rebuild a program already compiled in this session (a resumed training run, the
-subprocess of the kill -9 test) load it from the cache instead of recompiling.
+The suite uses the per-user compile cache of every entry point (:mod:`textile_mjx.compile_cache`;
+``JAX_COMPILATION_CACHE_DIR`` or ``TEXTILE_MJX_COMPILE_CACHE=0`` as anywhere else), one folder
+for all the workers and the subprocesses they start: a program compiled once (a resumed training
+run, the subprocess of the kill -9 test, another worker's env step) is loaded, not compiled again.
 
 The tests compile at XLA's default optimisation level. ``--xla_backend_optimization_level=0``
 compiles faster (the whole suite on two cores: 2092 s -> 1461 s), but at that level the CPU
@@ -11,18 +13,15 @@ finite), and test_clearance.py fails.
 """
 
 import os
-import tempfile
 
-import jax
 import pytest
 
-_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
-                               tempfile.mkdtemp(prefix="textile_mjx_xla_"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+from textile_mjx import scene
+from textile_mjx.compile_cache import enable_compile_cache
 
-from textile_mjx import scene  # noqa: E402  (after the cache is configured)
+_FOLDER = enable_compile_cache()  # before any test compiles
+if _FOLDER is not None:  # the subprocesses that tests start (scripts too) share it
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(_FOLDER)
 
 
 @pytest.fixture(scope="session")

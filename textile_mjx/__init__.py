@@ -7,7 +7,9 @@ Public modules:
     envs, ik, costs, clearance   the batched environment and its pieces
     agents, optim, experiments, train   trainers, optimizers, the twelve experiments, the runner
 
-``textile_mjx.load_policy(path)`` loads a trained policy (:func:`textile_mjx.train.load_policy`).
+``textile_mjx.load_policy(path)`` loads a trained policy (:func:`textile_mjx.train.load_policy`);
+``textile_mjx.enable_compile_cache()`` keeps compiled programs on disk for the next process
+(:mod:`textile_mjx.compile_cache`; the command line and the tests switch it on themselves).
 """
 
 import os as _os
@@ -26,4 +28,8 @@ def __getattr__(name):
         from textile_mjx.train import load_policy
 
         return load_policy
+    if name == "enable_compile_cache":
+        from textile_mjx.compile_cache import enable_compile_cache
+
+        return enable_compile_cache
     raise AttributeError(f"module 'textile_mjx' has no attribute {name!r}")

@@ -49,6 +49,8 @@ from textile_mjx.experiments import EXPERIMENTS
 __all__ = ["EXPERIMENTS", "main"]
 
 BAD_INPUT = 1
+#: commands that compile nothing (no compile cache, no JAX backend started for them)
+NO_JAX = ("picture", "view")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -386,6 +388,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unrecognized argument(s) {' '.join(extra)} for {args.command!r}; "
               f"valid options: {', '.join(valid)}", file=sys.stderr)
         return BAD_INPUT
+    if args.command not in NO_JAX:
+        from textile_mjx.compile_cache import enable_compile_cache
+
+        where = enable_compile_cache()
+        print(f"compile cache: {where if where else 'off'}", file=sys.stderr)
     return args.func(args)
 
 

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx import agents, experiments, parallel
+from textile_mjx import agents, compile_cache, experiments, parallel
 from textile_mjx.programs import built as _built
 
 __all__ = ["LoadedPolicy", "RunResult", "load_policy", "run"]
@@ -57,6 +57,7 @@ class RunResult(NamedTuple):
     final_eval: dict  # eval metric -> list over seeds
     wall_s: float
     state: Any = None  # the final training state (all seeds; data-parallel: per device)
+    cache: compile_cache.CacheStats | None = None  # this run's compilations and cache hits
 
 
 def _new_run_id(exp_dir: Path) -> str:
@@ -195,6 +196,9 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
     """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
     t0 = time.time()
+    where = compile_cache.folder()
+    log(f"{exp.name}: compile cache {where if where else 'off'}")
+    cache_before = compile_cache.stats()
     cfg = exp.run
     n_devices = parallel.check_devices(exp.agent, cfg.devices)
     built = _built(exp, n_devices)
@@ -247,9 +251,15 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     metrics_log.close()
     save_policy(run_dir / "policy", exp, one_copy(trainer.policy_params(state)))
     result = RunResult(run_dir, u, u * steps_per_update, last_eval,
-                       time.time() - t0, state)
+                       time.time() - t0, state,
+                       _cache_delta(cache_before, compile_cache.stats()))
     log(summary(exp, result))
     return result
+
+
+def _cache_delta(before: compile_cache.CacheStats,
+                 after: compile_cache.CacheStats) -> compile_cache.CacheStats:
+    return compile_cache.CacheStats(*(a - b for a, b in zip(after, before, strict=True)))
 
 
 def _resume_from(manager, run_dir: Path, log) -> int:
@@ -289,6 +299,10 @@ def summary(exp: experiments.Experiment, result: RunResult) -> str:
         lines.append(f"  held-out success per seed: {succ} (mean {np.mean(ev['success']):.2f}); "
                      f"collision: {coll}")
         lines.append(f"  path length of successful episodes [m]: {path}")
+    c = result.cache
+    if c is not None and c.requests:
+        lines.append(f"  compiled programs: {c.requests}, {c.hits} of them loaded from the "
+                     f"compile cache, {c.misses} compiled")
     lines.append(f"  files: {result.run_dir} (metrics.jsonl, TensorBoard events, checkpoints/, "
                  "policy/)")
     return "\n".join(lines)

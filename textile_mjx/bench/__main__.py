@@ -11,6 +11,7 @@ from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "a
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
 from textile_mjx.bench import training as _training  # noqa: F401  (registers "training")
+from textile_mjx.compile_cache import enable_compile_cache
 
 #: benchmarks that run only when named with --only (full training runs take long)
 OPT_IN = ("training",)
@@ -27,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in names if n not in bench.REGISTRY]
     if unknown:
         parser.error(f"unknown benchmark(s) {unknown}; registered: {sorted(bench.REGISTRY)}")
+    print(f"compile cache: {enable_compile_cache() or 'off'}", file=sys.stderr)
     out = Path(args.out)
     doc = out.read_text() if out.exists() else ""
     kind = bench.device_kind()

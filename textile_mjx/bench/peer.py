@@ -23,6 +23,7 @@ only (the evaluations are timed apart); env steps/s = env steps / training wall-
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -154,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from textile_mjx import bench
+    from textile_mjx.compile_cache import enable_compile_cache
 
+    print(f"compile cache: {enable_compile_cache() or 'off'}", file=sys.stderr)
     p = argparse.ArgumentParser(prog="python -m textile_mjx.bench.peer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--exp", default="sac", help="a SAC experiment (sac, ea_sac, em_sac)")
