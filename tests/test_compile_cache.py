@@ -47,8 +47,8 @@ def test_a_second_process_loads_what_the_first_compiled(tmp_path):
     first, second = _process(env), _process(env)
     assert first["folder"] == second["folder"]
     assert first["folder"].startswith(str(tmp_path / "xdg" / "textile_mjx" / "xla"))
-    assert first["hits"] == 0 and first["misses"] >= 1
-    assert second["hits"] >= 1 and second["misses"] < first["misses"]
+    assert first["hits"] == 0 and first["written"] >= 1
+    assert second["hits"] >= first["written"] and second["written"] == 0
 
 
 def test_jax_folder_overrides_and_the_off_switch_disables(tmp_path):
@@ -58,7 +58,7 @@ def test_jax_folder_overrides_and_the_off_switch_disables(tmp_path):
     assert any(own.iterdir())  # the entry went where JAX's variable said
     assert not (tmp_path / "xdg").exists()
     off = _process({**env, compile_cache.OFF_VARIABLE: "0"})
-    assert off == {"folder": None, "requests": 0, "hits": 0, "misses": 0}
+    assert off == {"folder": None, "requests": 0, "hits": 0, "written": 0}
 
 
 def test_default_folder_follows_xdg_and_names_the_stack(tmp_path, monkeypatch):
@@ -82,8 +82,8 @@ def test_run_summary_counts_the_programs_loaded_from_the_cache():
     exp = experiments.load("em_sac")
     result = train.RunResult(run_dir="runs/em_sac/x", updates=2, env_steps=12_800,
                              final_eval={}, wall_s=9.0,
-                             cache=compile_cache.CacheStats(requests=7, hits=5, misses=2))
+                             cache=compile_cache.CacheStats(requests=7, hits=5, written=1))
     text = train.summary(exp, result)
-    assert "compiled programs: 7, 5 of them loaded from the compile cache, 2 compiled" in text
+    assert "programs: 7, 5 of them loaded from the compile cache, 2 compiled (1 written" in text
     bare = train.summary(exp, result._replace(cache=None))
     assert "compile cache" not in bare

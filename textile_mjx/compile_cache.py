@@ -13,7 +13,7 @@ Where it lives, first match wins:
 ``TEXTILE_MJX_COMPILE_CACHE=0`` (or ``off``/``false``/``no``) switches it off. Processes share
 the folder safely: reads and writes go through a file lock (JAX's LRU cache with a size cap,
 :data:`MAX_BYTES`; the least recently used entries go first). Clearing it is deleting the
-folder. :func:`stats` counts this process's requests, hits and misses (JAX's monitoring events).
+folder. :func:`stats` counts this process's requests, hits and writes (JAX's monitoring events).
 
 Example:
     >>> from textile_mjx import compile_cache
@@ -21,7 +21,7 @@ Example:
     >>> folder is None or folder.is_dir()
     True
     >>> compile_cache.stats()._fields
-    ('requests', 'hits', 'misses')
+    ('requests', 'hits', 'written')
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ MIN_COMPILE_S = 0.2
 
 _EVENTS = {"/jax/compilation_cache/compile_requests_use_cache": "requests",
            "/jax/compilation_cache/cache_hits": "hits",
-           "/jax/compilation_cache/cache_misses": "misses"}
+           "/jax/compilation_cache/cache_misses": "written"}
 _lock = threading.Lock()
 _counts = dict.fromkeys(_EVENTS.values(), 0)
 _state: dict = {"listening": False, "folder": None}
@@ -56,9 +56,9 @@ _state: dict = {"listening": False, "folder": None}
 class CacheStats(NamedTuple):
     """This process's compilations that used the persistent cache."""
 
-    requests: int  # programs looked up in the cache
+    requests: int  # programs looked up in the cache (every program compiled or loaded)
     hits: int  # loaded from the cache instead of compiled
-    misses: int  # compiled (and written, if they took at least MIN_COMPILE_S)
+    written: int  # compiled and written to it (those that took at least MIN_COMPILE_S)
 
 
 def _off() -> bool:
@@ -120,6 +120,6 @@ def folder() -> Path | None:
 
 
 def stats() -> CacheStats:
-    """Requests, hits and misses of this process since the cache was enabled."""
+    """Requests, hits and writes of this process since the cache was enabled."""
     with _lock:
-        return CacheStats(_counts["requests"], _counts["hits"], _counts["misses"])
+        return CacheStats(_counts["requests"], _counts["hits"], _counts["written"])

@@ -5,7 +5,8 @@ one program, ``vmap``; data-parallel through :mod:`textile_mjx.parallel` for sev
 and its held-out evaluators, and keeps them (the last four programs) so that another run of the
 same program in the process (a sweep over seeds or budgets, a resume) neither traces nor
 compiles again. The key is everything the programs depend on: the algorithm, env, env
-overrides, agent config and device count.
+overrides, agent config and device count. With the compile cache on, the traced programs are
+also kept on disk (:mod:`textile_mjx.saved_programs`), so another process skips tracing too.
 """
 
 from __future__ import annotations
@@ -18,20 +19,24 @@ import jax
 
 from textile_mjx import agents, experiments, parallel
 from textile_mjx.agents import common
+from textile_mjx.saved_programs import SavedProgram
 
 
-def programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int):
-    """``init(keys)`` and ``update(state)``, jitted, all seeds in one program (``vmap``) and,
-    for ``n_devices > 1``, data-parallel over the devices (:mod:`textile_mjx.parallel`); and
-    ``one_copy(tree)``, the copy of a state's or metrics' pytree to read
-    (:func:`textile_mjx.parallel.first`)."""
+def programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int,
+             key: str | None = None):
+    """``init(keys)`` and ``update(state)``, all seeds in one program (``vmap``), saved and
+    compiled once (:class:`~textile_mjx.saved_programs.SavedProgram`, ``key`` naming what they
+    depend on; ``None``: not saved) and, for ``n_devices > 1``, data-parallel over the devices
+    (:mod:`textile_mjx.parallel`, jitted); and ``one_copy(tree)``, the copy of a state's or
+    metrics' pytree to read (:func:`textile_mjx.parallel.first`)."""
     if n_devices == 1:
-        init = jax.jit(jax.vmap(trainer.init))
+        init = SavedProgram(jax.vmap(trainer.init), "init", key)
         device = jax.devices()[0]
         # committed to the device, as a state restored from a checkpoint is: one compiled
         # update program serves both (an uncommitted argument compiles another)
         return (lambda keys: jax.device_put(init(keys), device),
-                jax.jit(jax.vmap(trainer.update), donate_argnums=0),  # the state (replay buffer)
+                SavedProgram(jax.vmap(trainer.update), "update", key,
+                             donate_argnums=(0,)),  # the state (replay buffer)
                 lambda tree: tree)
     dp = parallel.make(exp.algorithm, env, exp.agent, n_devices)
     return (lambda keys: dp.init(parallel.replicate(keys, n_devices)), dp.update,
@@ -47,11 +52,12 @@ class Built(NamedTuple):
     update: Any
     one_copy: Any
     evaluators: dict  # held-out episodes -> evaluate(params, keys), built when first asked for
+    key: str | None = None  # what the programs depend on (see :func:`built`)
 
     def evaluator(self, exp: experiments.Experiment):
         n = max(exp.run.eval_episodes, 1)
         if n not in self.evaluators:
-            self.evaluators[n] = evaluator(self.env, self.trainer, n)
+            self.evaluators[n] = evaluator(self.env, self.trainer, n, self.key)
         return self.evaluators[n]
 
 
@@ -74,19 +80,21 @@ def built(exp: experiments.Experiment, n_devices: int) -> Built:
         return _CACHE[key]
     env = exp.make_env()
     trainer = agents.make_trainer(exp.algorithm, env, exp.agent)
-    out = Built(env, trainer, *programs(exp, env, trainer, n_devices), {})
+    out = Built(env, trainer, *programs(exp, env, trainer, n_devices, key), {}, key)
     while len(_CACHE) >= _CACHE_KEEP:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = out
     return out
 
 
-def evaluator(env, trainer, episodes: int):
+def evaluator(env, trainer, episodes: int, key: str | None = None):
     """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
-    seed on the same ``episodes`` held-out spool positions, compiled once."""
+    seed on the same ``episodes`` held-out spool positions, compiled once (and saved when
+    ``key``, the program key of :func:`built`, is given)."""
     targets = common.held_out_targets(env, episodes)
 
     def eval_one(params, key):
         return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
 
-    return jax.jit(jax.vmap(eval_one))
+    return SavedProgram(jax.vmap(eval_one), "eval_one",
+                        None if key is None else f"{key}\nepisodes={episodes}")

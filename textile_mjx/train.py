@@ -301,8 +301,8 @@ def summary(exp: experiments.Experiment, result: RunResult) -> str:
         lines.append(f"  path length of successful episodes [m]: {path}")
     c = result.cache
     if c is not None and c.requests:
-        lines.append(f"  compiled programs: {c.requests}, {c.hits} of them loaded from the "
-                     f"compile cache, {c.misses} compiled")
+        lines.append(f"  programs: {c.requests}, {c.hits} of them loaded from the compile "
+                     f"cache, {c.requests - c.hits} compiled ({c.written} written to it)")
     lines.append(f"  files: {result.run_dir} (metrics.jsonl, TensorBoard events, checkpoints/, "
                  "policy/)")
     return "\n".join(lines)

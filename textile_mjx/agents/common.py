@@ -16,7 +16,8 @@ Auto-reset: every env that finishes during a collection is replaced by a fresh r
 *pool* drawn once per ``update`` (``vmap(env.reset)`` over new keys), so each episode gets its own
 spool position without paying a reset per env step. An env that finishes twice within one
 ``update`` restarts from the same pool state the second time (harmless: the pool is redrawn at the
-next call).
+next call). ``init`` holds placeholders (:func:`unstarted_envs`, so it compiles no env code); the
+first ``update`` starts every env from its pool (:func:`start_envs`).
 
 Transitions follow :class:`brax.training.types.Transition`: ``discount = 1 - done`` and
 ``extras["state_extras"]["truncation"]`` (1 on a time-limit end), so bootstrapping treats a time
@@ -65,6 +66,8 @@ __all__ = [
     "pmean",
     "psum",
     "reset_pool",
+    "start_envs",
+    "unstarted_envs",
     "rollout_steps",
     "rollout_steps_from",
 ]
@@ -132,14 +135,14 @@ def psum(tree: Any, axis_name: str | None) -> Any:
 
 
 def init_keys(key: jax.Array, axis_name: str | None) -> tuple[jax.Array, ...]:
-    """The four keys of a trainer's ``init``: ``(networks, networks, envs, run)``. The first
-    two (the networks' initial weights) depend on ``key`` alone, so every device along
-    ``axis_name`` starts from the same parameters; the env pool's key and the run's key
-    stream are then ``key`` folded with the device index, one pool and one stream per device."""
-    k_a, k_b, k_env, k_run = jax.random.split(key, 4)
+    """The three keys of a trainer's ``init``: ``(networks, networks, run)``. The first two (the
+    networks' initial weights) depend on ``key`` alone, so every device along ``axis_name``
+    starts from the same parameters; the run's key stream (the env pools, exploration, batches)
+    is then ``key`` folded with the device index, one stream per device."""
+    k_a, k_b, _, k_run = jax.random.split(key, 4)
     if axis_name is not None:
-        k_env, k_run = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(axis_name)))
-    return k_a, k_b, k_env, k_run
+        _, k_run = jax.random.split(jax.random.fold_in(key, jax.lax.axis_index(axis_name)))
+    return k_a, k_b, k_run
 
 
 def axis_size(axis_name: str | None) -> int:
@@ -218,6 +221,22 @@ class EndedEpisodes(NamedTuple):
 def reset_pool(env, key: jax.Array, num_envs: int):
     """``num_envs`` fresh reset states (new spool positions) for auto-reset."""
     return jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+
+def unstarted_envs(env, num_envs: int):
+    """Zeros with the layout of :func:`reset_pool`'s ``num_envs`` states, computed by no env
+    code: what a trainer's ``init`` holds until its first ``update`` starts the envs
+    (:func:`start_envs`), so that ``init`` compiles without the env."""
+    shapes = jax.eval_shape(lambda k: reset_pool(env, k, num_envs), jax.random.PRNGKey(0))
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
+def start_envs(env_state, pool, started: jax.Array):
+    """``env_state`` once ``started``; before the first collection (``init``'s
+    :func:`unstarted_envs`) the update's reset ``pool`` rolled by one env, so that an env's
+    first episode and its auto-reset from the same pool start apart."""
+    first = jax.tree_util.tree_map(lambda x: jnp.roll(x, 1, axis=0), pool)
+    return jax.tree_util.tree_map(lambda f, e: jnp.where(started, e, f), first, env_state)
 
 
 def auto_reset_step(env, state, action: jax.Array, pool, stats: EpisodeStats):

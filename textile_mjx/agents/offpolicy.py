@@ -225,6 +225,8 @@ def offpolicy_update(trainer, state):
     """
     k_pool, key = jax.random.split(state.key)
     pool = common.reset_pool(trainer.env, k_pool, trainer.cfg.num_envs)
+    state = state._replace(env_state=common.start_envs(state.env_state, pool,
+                                                       state.env_steps > 0))
 
     def one(state, _):
         k_collect, k_train, key = jax.random.split(state.key, 3)

@@ -161,11 +161,11 @@ class PPO:
 
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> PPOState:
-        k_pol, k_val, k_env, key = common.init_keys(key, self.axis_name)
+        k_pol, k_val, key = common.init_keys(key, self.axis_name)
         params = ppo_losses.PPONetworkParams(
             policy=self.networks.policy_network.init(k_pol),
             value=self.networks.value_network.init(k_val))
-        env_state = common.reset_pool(self.env, k_env, self.cfg.num_envs)
+        env_state = common.unstarted_envs(self.env, self.cfg.num_envs)
         return PPOState(params, self.optimizer.init(params),
                         common.init_normalizer(self.env.observation_size), env_state,
                         common.EpisodeStats.zeros(self.cfg.num_envs), key,
@@ -327,6 +327,8 @@ def _iteration(trainer: PPO, state: PPOState):
     cfg, env = trainer.cfg, trainer.env
     k_pool, k_collect, k_sgd, key = jax.random.split(state.key, 4)
     pool = common.reset_pool(env, k_pool, cfg.num_envs)
+    state = state._replace(env_state=common.start_envs(state.env_state, pool,
+                                                       state.env_steps > 0))
     env_state, stats, data, ended = collect(trainer, state, pool, k_collect)
     normalizer = common.update_normalizer(state.normalizer, data.observation,
                                           cfg.normalize_observations, trainer.axis_name)

@@ -209,7 +209,7 @@ class SAC:
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> SACState:
         cfg = self.cfg
-        k_pol, k_q, k_env, key = common.init_keys(key, self.axis_name)
+        k_pol, k_q, key = common.init_keys(key, self.axis_name)
         policy = self.networks.policy_network.init(k_pol)
         q = self.networks.q_network.init(k_q)
         log_alpha = jnp.asarray(np.log(cfg.init_alpha), jnp.float32)
@@ -218,7 +218,7 @@ class SAC:
                                 self.alpha_optimizer.init(log_alpha))
         return SACState(params, opt_state, common.init_normalizer(self.env.observation_size),
                         replay_init(dummy_transition(self.env), cfg.replay_size),
-                        common.reset_pool(self.env, k_env, cfg.num_envs),
+                        common.unstarted_envs(self.env, cfg.num_envs),
                         common.EpisodeStats.zeros(cfg.num_envs), key,
                         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 

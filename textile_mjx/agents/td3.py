@@ -166,7 +166,7 @@ class TD3:
     # -------------------------------------------------------------------- Trainer protocol
     def init(self, key: jax.Array) -> TD3State:
         cfg = self.cfg
-        k_pol, k_q, k_env, key = common.init_keys(key, self.axis_name)
+        k_pol, k_q, key = common.init_keys(key, self.axis_name)
         policy = self.policy_network.init(k_pol)
         q = self.q_network.init(k_q)
         params = TD3Params(policy, q, policy, q)
@@ -174,7 +174,7 @@ class TD3:
         return TD3State(params, opt_state, common.init_normalizer(self.env.observation_size),
                         offpolicy.replay_init(offpolicy.dummy_transition(self.env),
                                               cfg.replay_size),
-                        common.reset_pool(self.env, k_env, cfg.num_envs),
+                        common.unstarted_envs(self.env, cfg.num_envs),
                         common.EpisodeStats.zeros(cfg.num_envs), key,
                         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 

@@ -8,13 +8,14 @@ from pathlib import Path
 
 from textile_mjx import bench
 from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "accuracy")
+from textile_mjx.bench import compile as _compile  # noqa: F401  (registers "compile")
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
 from textile_mjx.bench import training as _training  # noqa: F401  (registers "training")
 from textile_mjx.compile_cache import enable_compile_cache
 
 #: benchmarks that run only when named with --only (full training runs take long)
-OPT_IN = ("training",)
+OPT_IN = ("training", "compile")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,139 @@
+"""Compile profile: per compiled program of a run's first update, trace, lower and compile
+time and the program's size, cold (empty compile cache) and warm (the same command again).
+
+Each measurement is a fresh process (``python -m textile_mjx.bench.compile probe EXP``) that
+trains ``EXP`` for one update and one held-out evaluation (``train.run``, one seed, the
+experiment file's settings) and records JAX's monitoring events per program: Python tracing
+(``jaxpr_trace``), lowering to StableHLO (``jaxpr_to_mlir_module``) and the backend compile
+(``backend_compile``: XLA's compile, or the load of a cached executable). The two processes
+of an experiment share a new compile cache folder; the second finds what the first wrote.
+Size: the StableHLO text of ``init``, ``update`` and the evaluator, lowered again after the
+run (operations = lines).
+
+Example (the opt-in ``compile`` section of ``python -m textile_mjx.bench --only compile``)::
+
+    python -m textile_mjx.bench.compile probe em_sac   # one JSON line: programs, times
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from textile_mjx.bench import Section, register
+
+EXPERIMENTS = ("em_sac", "em_ppo", "em_td3")
+HEADER = ["experiment", "cache", "first update s", "programs (compiled / loaded)", "program",
+          "trace s", "lower s", "compile s", "StableHLO ops"]
+_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+           "/jax/core/compile/backend_compile_duration": "compile"}
+_MAIN = ("init", "update", "eval_one")  # the programs a run is made of; the rest are small
+
+
+def _record():
+    """Start recording the compile events; returns the per-program dict it fills."""
+    import jax
+
+    times: dict = collections.defaultdict(lambda: dict.fromkeys(_EVENTS.values(), 0.0))
+
+    def listen(event, seconds, fun_name="?", **_):
+        if event in _EVENTS:
+            name = fun_name[4:-1] if fun_name.startswith("jit(") else fun_name
+            times[name][_EVENTS[event]] += seconds
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    return times
+
+
+def _sizes(built, exp, state) -> dict:
+    """StableHLO operations (text lines) of the run's three main programs."""
+    import jax
+
+    keys = jax.random.split(jax.random.PRNGKey(0), exp.run.seeds)
+    params = built.trainer.policy_params(state)
+    lowered = {"init": jax.jit(jax.vmap(built.trainer.init)).lower(keys),
+               "update": jax.jit(jax.vmap(built.trainer.update)).lower(state),
+               "eval_one": built.evaluator(exp).lower(params, keys)}
+    return {k: v.as_text().count("\n") for k, v in lowered.items()}
+
+
+def probe(name: str) -> dict:
+    """One process: one update and one evaluation of ``name``; its compile record."""
+    t0 = time.time()
+    from textile_mjx import compile_cache, experiments, train
+
+    compile_cache.enable_compile_cache()
+    times = _record()
+    exp = experiments.load(name, {"run.seeds": 1})
+    from textile_mjx.programs import built as _built
+
+    per_update = _built(exp, 1).trainer.env_steps_per_update
+    exp = experiments.load(name, {"run.seeds": 1, "run.total_steps": per_update})
+    with tempfile.TemporaryDirectory() as runs:
+        result = train.run(exp, runs_dir=runs, progress=False, log=lambda *_: None)
+    first = time.time() - t0
+    stats, seen = compile_cache.stats(), {k: dict(v) for k, v in times.items()}
+    sizes = _sizes(_built(exp, 1), exp, result.state)  # (traces again: after the snapshot)
+    return {"experiment": name, "first_update_s": first, "hits": stats.hits,
+            "compiled": stats.requests - stats.hits, "programs": seen, "ops": sizes}
+
+
+def _run_probe(name: str, cache: str) -> dict:
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache}
+    out = subprocess.run([sys.executable, "-m", "textile_mjx.bench.compile", "probe", name],
+                         capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def rows_of(rec: dict, label: str) -> list[list[str]]:
+    """The table rows of one probe: the main programs, then the rest summed."""
+    progs = rec["programs"]
+    rest = [p for p in progs if p not in _MAIN]
+    head = [rec["experiment"], label, f"{rec['first_update_s']:.1f}",
+            f"{rec['compiled']} / {rec['hits']}"]
+    rows = []
+    for name in [*[p for p in _MAIN if p in progs], "other"]:
+        t = progs[name] if name != "other" else {
+            k: sum(progs[p][k] for p in rest) for k in _EVENTS.values()}
+        ops = str(rec["ops"].get(name, "")) if name != "other" else f"({len(rest)} programs)"
+        rows.append((head if not rows else [""] * 4) + [
+            name, f"{t['trace']:.2f}", f"{t['lower']:.2f}", f"{t['compile']:.2f}", ops])
+    return rows
+
+
+@register("compile")
+def compile_bench(quick: bool = False) -> Section:
+    """Cold and warm first update of em_sac, em_ppo and em_td3, per program."""
+    rows = []
+    for name in EXPERIMENTS[:1] if quick else EXPERIMENTS:
+        with tempfile.TemporaryDirectory() as cache:
+            for label in ("cold", "warm"):
+                rows += rows_of(_run_probe(name, cache), label)
+                print(" | ".join(rows[-1]), flush=True)
+    return Section("Compile profile (first update: compile + one update + one evaluation)",
+                   HEADER, rows, [
+                       "Each row set is one fresh process (`python -m textile_mjx.bench."
+                       "compile probe EXP`, one seed, the experiment file's settings); warm = "
+                       "the same command again with the first's compile cache. compile s of a "
+                       "warm program is the load of its cached executable. programs: compiled / "
+                       "loaded from the cache. StableHLO ops: lines of the lowered "
+                       "program."])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 2 or argv[0] != "probe":
+        print("usage: python -m textile_mjx.bench.compile probe EXP", file=sys.stderr)
+        return 2
+    print(json.dumps(probe(argv[1])))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
