@@ -62,9 +62,10 @@ def test_donated_state_and_unsaved_modes(folder, monkeypatch):
     prog = SavedProgram(step, "step", "k1", donate_argnums=(0,))
     state, scale = jax.device_put(_args(), jax.devices()[0])  # committed, as its outputs are
     out, _ = prog(state, scale)
-    out2, _ = prog(out, scale)  # the compiled program runs again on its own output
-    assert prog._cache_size() == 1
-    np.testing.assert_allclose(out2.b, np.asarray(out.a) * 2 + np.sin(out.b), rtol=1e-6)
+    a, b = np.asarray(out.a), np.asarray(out.b)
+    out2, _ = prog(out, scale)  # the compiled program runs again on its own (donated) output
+    assert prog._cache_size() == 1 and state.a.is_deleted()
+    np.testing.assert_allclose(out2.b, a * 2 + np.sin(b), rtol=1e-6)
     TRACES.clear()
     SavedProgram(step, "step", None)(*_args())  # no key: plain jit, nothing written
     monkeypatch.setattr(compile_cache, "folder", lambda: None)
