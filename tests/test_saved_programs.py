@@ -66,12 +66,13 @@ def test_donated_state_and_unsaved_modes(folder, monkeypatch):
     out2, _ = prog(out, scale)  # the compiled program runs again on its own (donated) output
     assert prog._cache_size() == 1 and state.a.is_deleted()
     np.testing.assert_allclose(out2.b, a * 2 + np.sin(b), rtol=1e-6)
-    TRACES.clear()
-    SavedProgram(step, "step", None)(*_args())  # no key: plain jit, nothing written
+    want = jax.jit(step)(*_args())
+    got = [SavedProgram(step, "step", None)(*_args())]  # no key: plain jit, nothing written
     monkeypatch.setattr(compile_cache, "folder", lambda: None)
-    SavedProgram(step, "step", "k9")(*_args())  # cache off: plain jit
-    assert len(TRACES) == 2 and not list((folder / "programs").glob("*k9*"))
+    got.append(SavedProgram(step, "step", "k9")(*_args()))  # cache off: plain jit
     assert len(list((folder / "programs").glob("step-*.jaxexport"))) == 1
+    for g in got:
+        jax.tree_util.tree_map(np.testing.assert_array_equal, g, want)
 
 
 def test_an_unreadable_file_is_a_named_error(folder):
