@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from textile_mjx.bench import Section, register
 
@@ -37,18 +38,27 @@ _MAIN = ("init", "update", "eval_one")  # the programs a run is made of; the res
 
 
 def _record():
-    """Start recording the compile events; returns the per-program dict it fills."""
+    """Start recording the compile events; returns the per-program times and the counts of
+    programs looked up in and loaded from the compile cache that it fills."""
     import jax
 
     times: dict = collections.defaultdict(lambda: dict.fromkeys(_EVENTS.values(), 0.0))
+    counts = {"requests": 0, "hits": 0}
 
     def listen(event, seconds, fun_name="?", **_):
         if event in _EVENTS:
             name = fun_name[4:-1] if fun_name.startswith("jit(") else fun_name
             times[name][_EVENTS[event]] += seconds
 
+    def count(event, **_):
+        for name in counts:
+            if event.endswith({"requests": "compile_requests_use_cache",
+                               "hits": "cache_hits"}[name]):
+                counts[name] += 1
+
     jax.monitoring.register_event_duration_secs_listener(listen)
-    return times
+    jax.monitoring.register_event_listener(count)
+    return times, counts
 
 
 def _sizes(built, exp, state) -> dict:
@@ -64,12 +74,19 @@ def _sizes(built, exp, state) -> dict:
 
 
 def probe(name: str) -> dict:
-    """One process: one update and one evaluation of ``name``; its compile record."""
+    """One process: one update and one evaluation of ``name``; its compile record. (Also runs
+    on a checkout without :mod:`textile_mjx.compile_cache`: JAX's own variables then set the
+    cache.)"""
     t0 = time.time()
-    from textile_mjx import compile_cache, experiments, train
+    from textile_mjx import experiments, train
 
-    compile_cache.enable_compile_cache()
-    times = _record()
+    try:
+        from textile_mjx.compile_cache import enable_compile_cache
+    except ImportError:  # a checkout from before the cache was on by default
+        enable_compile_cache = None
+    if enable_compile_cache is not None:
+        enable_compile_cache()
+    times, counts = _record()
     exp = experiments.load(name, {"run.seeds": 1})
     from textile_mjx.programs import built as _built
 
@@ -78,16 +95,26 @@ def probe(name: str) -> dict:
     with tempfile.TemporaryDirectory() as runs:
         result = train.run(exp, runs_dir=runs, progress=False, log=lambda *_: None)
     first = time.time() - t0
-    stats, seen = compile_cache.stats(), {k: dict(v) for k, v in times.items()}
+    seen, hits = {k: dict(v) for k, v in times.items()}, counts["hits"]
+    compiled = counts["requests"] - hits if counts["requests"] else len(seen)
     sizes = _sizes(_built(exp, 1), exp, result.state)  # (traces again: after the snapshot)
-    return {"experiment": name, "first_update_s": first, "hits": stats.hits,
-            "compiled": stats.requests - stats.hits, "programs": seen, "ops": sizes}
+    import textile_mjx
+
+    return {"experiment": name, "first_update_s": first, "hits": hits, "compiled": compiled,
+            "programs": seen, "ops": sizes, "package": str(Path(textile_mjx.__file__).parent)}
 
 
-def _run_probe(name: str, cache: str) -> dict:
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache}
-    out = subprocess.run([sys.executable, "-m", "textile_mjx.bench.compile", "probe", name],
-                         capture_output=True, text=True, env=env, check=True)
+def _run_probe(name: str, cache: str, checkout: str | None = None) -> dict:
+    """:func:`probe` in a new process, on this package or on the one in ``checkout``."""
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache,
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.2"}  # the same for both
+    if checkout:
+        env["PYTHONPATH"] = os.pathsep.join([checkout, env.get("PYTHONPATH", "")])
+    load = ("import importlib.util as u, sys; s = u.spec_from_file_location('probe', sys.argv[1]);"
+            " m = u.module_from_spec(s); s.loader.exec_module(m); sys.exit(m.main(sys.argv[2:]))")
+    out = subprocess.run([sys.executable, "-c", load, __file__, "probe", name],
+                         capture_output=True, text=True, env=env, check=True,
+                         cwd=checkout or os.getcwd())
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -109,21 +136,27 @@ def rows_of(rec: dict, label: str) -> list[list[str]]:
 
 @register("compile")
 def compile_bench(quick: bool = False) -> Section:
-    """Cold and warm first update of em_sac, em_ppo and em_td3, per program."""
+    """Cold and warm first update of em_sac, em_ppo and em_td3, per program; with
+    ``TEXTILE_COMPILE_BENCH_BEFORE=<checkout>`` the same of that checkout, in the same run."""
+    before = os.environ.get("TEXTILE_COMPILE_BENCH_BEFORE")
     rows = []
     for name in EXPERIMENTS[:1] if quick else EXPERIMENTS:
-        with tempfile.TemporaryDirectory() as cache:
-            for label in ("cold", "warm"):
-                rows += rows_of(_run_probe(name, cache), label)
-                print(" | ".join(rows[-1]), flush=True)
+        for tag, checkout in ([("before", before)] if before else []) + [("", None)]:
+            with tempfile.TemporaryDirectory() as cache:
+                for label in ("cold", "warm"):
+                    rec = _run_probe(name, cache, checkout)
+                    rows += rows_of(rec, f"{tag} {label}".strip())
+                    print(" | ".join(rows[-1]), flush=True)
     return Section("Compile profile (first update: compile + one update + one evaluation)",
                    HEADER, rows, [
                        "Each row set is one fresh process (`python -m textile_mjx.bench."
                        "compile probe EXP`, one seed, the experiment file's settings); warm = "
-                       "the same command again with the first's compile cache. compile s of a "
-                       "warm program is the load of its cached executable. programs: compiled / "
-                       "loaded from the cache. StableHLO ops: lines of the lowered "
-                       "program."])
+                       "the same command again with the first's compile cache (a new folder "
+                       "per experiment; programs under 0.2 s of compile are not written). "
+                       "compile s of a warm program is the load of its cached executable. "
+                       "programs: compiled / loaded from the cache. StableHLO ops: lines of the "
+                       "lowered program. before: the checkout named by "
+                       "TEXTILE_COMPILE_BENCH_BEFORE, in the same run."])
 
 
 def main(argv: list[str] | None = None) -> int:
