@@ -18,7 +18,15 @@ from brax.envs.base import State
 from brax.training import types
 
 from textile_mjx import envs
-from textile_mjx.agents import AgentConfigError, common, config_class, make_trainer, sac, td3
+from textile_mjx.agents import (
+    AgentConfigError,
+    common,
+    config_class,
+    make_trainer,
+    offpolicy,
+    sac,
+    td3,
+)
 
 ALGOS = ("sac", "ddpg", "td3")
 TINY = dict(num_envs=4, batch_size=16, hidden_sizes=(16, 16), replay_size=64, min_replay_size=8,
@@ -157,25 +165,25 @@ def test_network_layouts(point_env):
 
 # ----------------------------------------------------------------------------- replay buffer
 def test_ring_buffer_wraps_and_samples_valid_slots():
-    buf = sac.replay_init({"x": jnp.zeros(()), "y": jnp.zeros(2)}, 5)
-    buf = sac.replay_insert(buf, {"x": jnp.arange(1.0, 4.0), "y": jnp.ones((3, 2))})
+    buf = offpolicy.replay_init({"x": jnp.zeros(()), "y": jnp.zeros(2)}, 5)
+    buf = offpolicy.replay_insert(buf, {"x": jnp.arange(1.0, 4.0), "y": jnp.ones((3, 2))})
     assert int(buf.size) == 3 and int(buf.position) == 3
     # only the 3 valid slots are drawn
-    got = sac.replay_sample(buf, jax.random.PRNGKey(0), 200)["x"]
+    got = offpolicy.replay_sample(buf, jax.random.PRNGKey(0), 200)["x"]
     assert set(np.unique(got).tolist()) == {1.0, 2.0, 3.0}
-    buf = sac.replay_insert(buf, {"x": jnp.arange(4.0, 8.0), "y": jnp.ones((4, 2))})
+    buf = offpolicy.replay_insert(buf, {"x": jnp.arange(4.0, 8.0), "y": jnp.ones((4, 2))})
     # 7 inserted into 5 slots: 1 and 2 overwritten by 6 and 7
     np.testing.assert_array_equal(buf.data["x"], [6.0, 7.0, 3.0, 4.0, 5.0])
     assert int(buf.size) == 5 and int(buf.position) == 2
-    got = sac.replay_sample(buf, jax.random.PRNGKey(1), 500)["x"]
+    got = offpolicy.replay_sample(buf, jax.random.PRNGKey(1), 500)["x"]
     assert set(np.unique(got).tolist()) == {3.0, 4.0, 5.0, 6.0, 7.0}
 
 
 def test_ring_buffer_vmaps():
-    bufs = jax.vmap(lambda _: sac.replay_init(jnp.zeros(()), 4))(jnp.arange(2))
+    bufs = jax.vmap(lambda _: offpolicy.replay_init(jnp.zeros(()), 4))(jnp.arange(2))
     batch = jnp.array([[1.0, 2.0, 3.0], [10.0, 20.0, 30.0]])
-    bufs = jax.vmap(sac.replay_insert)(bufs, batch)
-    bufs = jax.vmap(sac.replay_insert)(bufs, batch + 1.0)
+    bufs = jax.vmap(offpolicy.replay_insert)(bufs, batch)
+    bufs = jax.vmap(offpolicy.replay_insert)(bufs, batch + 1.0)
     # second insert writes slots 3, 0, 1
     np.testing.assert_array_equal(bufs.data, [[3.0, 4.0, 3.0, 2.0], [21.0, 31.0, 30.0, 11.0]])
     np.testing.assert_array_equal(bufs.size, [4, 4])
@@ -226,9 +234,9 @@ def test_bootstrap_mask_and_td_target_by_hand(point_env):
     # rows: running, terminal (collision/success), time-limit truncation
     b = _batch(point_env, 3, jax.random.PRNGKey(0), discount=[1.0, 0.0, 0.0],
                truncation=[0.0, 0.0, 1.0], reward=[1.0, 2.0, 3.0])
-    np.testing.assert_array_equal(sac.bootstrap_mask(b), [1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(offpolicy.bootstrap_mask(b), [1.0, 0.0, 1.0])
     v = jnp.array([10.0, 20.0, 30.0])
-    got = sac.td_target(b, v, gamma=0.9, reward_scaling=2.0)
+    got = offpolicy.td_target(b, v, gamma=0.9, reward_scaling=2.0)
     np.testing.assert_allclose(got, [2.0 + 0.9 * 10.0, 4.0, 6.0 + 0.9 * 30.0], rtol=1e-6)
 
 
@@ -287,7 +295,7 @@ def test_sac_target_uses_next_state_only_when_not_terminal(point_env):
 def test_polyak_by_hand():
     target = {"a": jnp.array([0.0, 1.0]), "b": jnp.array(4.0)}
     online = {"a": jnp.array([10.0, -1.0]), "b": jnp.array(0.0)}
-    got = sac.polyak(target, online, 0.1)
+    got = offpolicy.polyak(target, online, 0.1)
     np.testing.assert_allclose(got["a"], [1.0, 0.8], rtol=1e-6)
     np.testing.assert_allclose(got["b"], 3.6, rtol=1e-6)
 

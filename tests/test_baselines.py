@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import envs, evaluate
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.baselines import compare, straight, trajopt
 
 N = 4  # held-out episodes (the first N of the evaluator's set)
@@ -19,7 +19,7 @@ def env():
 
 @pytest.fixture(scope="module")
 def targets(env):
-    return common.held_out_targets(env, N)
+    return evaluation.held_out_targets(env, N)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def straight_ro(env, targets):
 
 @pytest.fixture(scope="module")
 def via_ro(env, targets):
-    key = jax.random.PRNGKey(common.EVAL_SEED + 1)
+    key = jax.random.PRNGKey(evaluation.EVAL_SEED + 1)
     tcp0 = np.asarray(straight.start_states(env, targets, key).info["tcp"])
     plans = straight.via_point_plans(tcp0, np.asarray(targets), (0.15,), env.cfg.episode_length,
                                      env.cfg.max_step)[:, 0]
@@ -104,9 +104,9 @@ def test_trajopt_objective_gradient_matches_finite_differences(env, targets):
     """jax.grad of the path objective J(u) (through IK, kinematics and clearance) against a
     central difference along random directions, on a short path near the gantry."""
     cfg = trajopt.TrajOptConfig(horizon=4)
-    key = jax.random.PRNGKey(common.EVAL_SEED + 1)
+    key = jax.random.PRNGKey(evaluation.EVAL_SEED + 1)
     k_reset, _ = jax.random.split(key)
-    s0 = jax.jit(env.reset_at)(common.episode_keys(k_reset, 1)[0], targets[0])
+    s0 = jax.jit(env.reset_at)(evaluation.episode_keys(k_reset, 1)[0], targets[0])
     # a plan up and over: clearance, f1..f4 and the goal terms all vary with u
     u = jnp.asarray(straight.via_point_plan(np.asarray(s0.info["tcp"]), np.asarray(targets[0]),
                                             0.15, cfg.horizon, env.cfg.max_step), jnp.float32)

@@ -7,12 +7,12 @@ import sys
 import numpy as np
 import pytest
 
-from textile_mjx import cli, render, scene
+from textile_mjx import cli, experiments, render, scene
 
 
 def test_twelve_experiments_are_named():
-    assert len(cli.EXPERIMENTS) == 12
-    assert {"ppo", "ea_sac", "em_sac", "em_td3"} <= set(cli.EXPERIMENTS)
+    assert len(experiments.EXPERIMENTS) == 12
+    assert {"ppo", "ea_sac", "em_sac", "em_td3"} <= set(experiments.EXPERIMENTS)
 
 
 @pytest.mark.parametrize("argv, names", [
@@ -38,7 +38,7 @@ def test_unknown_flag_lists_the_valid_ones(capsys):
 def test_unknown_experiment_lists_the_valid_ones(capsys):
     assert cli.main(["train", "em_sacc"]) == 1
     err = capsys.readouterr().err
-    assert "em_sacc" in err and all(name in err for name in cli.EXPERIMENTS)
+    assert "em_sacc" in err and all(name in err for name in experiments.EXPERIMENTS)
 
 
 def test_view_without_display_says_how(monkeypatch, capsys):

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from textile_mjx import collision, cycle, envs, evaluate
-from textile_mjx.agents import common
+from textile_mjx import collision, cycle, cycle_results, envs, evaluate
+from textile_mjx.agents import evaluation
 from textile_mjx.collision import spool_ring
 from textile_mjx.envs.reach import mjx_data
 
@@ -183,7 +183,7 @@ def _synthetic_result(seg_envs) -> dict:
            "place": move([1, 1, 1, 1]),
            "segment_3": seg([1, 1, 1, 1], [60, 60, 60, 60]),
            "grasp_offset": np.zeros(n)}
-    return cycle._summarise(out, seg_envs, np.zeros((n, 3)), np.zeros((n, 3)))
+    return cycle_results.summarise(out, seg_envs, np.zeros((n, 3)), np.zeros((n, 3)))
 
 
 def test_stage_logic_counts_each_stage_on_the_cycles_that_reached_it(seg_envs):
@@ -235,7 +235,7 @@ def test_several_seeds_get_a_line_each_in_the_summary_and_the_report(seg_envs):
     other["cycle_success"], other["cycle_time_s"] = 0.5, 30.0
     other["stages"]["segment_2"].update(passed=0.25, d_min=-0.002)
     first.update(seed_index=3, policies=["em_sac", "seg2_em_sac", "seg3_em_sac"],
-                 seeds=[cycle.seed_summary(first, 3), cycle.seed_summary(other, 5)])
+                 seeds=[cycle_results.seed_summary(first, 3), cycle_results.seed_summary(other, 5)])
     assert first["seeds"][1] == {
         "seed_index": 5, "cycle_success": 0.5, "cycle_time_s": 30.0,
         "stages": {k: {"reached": v["reached"], "passed": v["passed"], "d_min": v["d_min"]}
@@ -247,7 +247,7 @@ def test_several_seeds_get_a_line_each_in_the_summary_and_the_report(seg_envs):
     assert len(row) == 1 and f"| 2/4 [{lo:.2f}, {hi:.2f}] | 30.0 |" in row[0]
     assert "| 0.25, -2.0 |" in row[0]
     assert len([line for line in md.splitlines() if line.startswith("| 3 |")]) == 1
-    text = cycle.summary(first)
+    text = cycle_results.summary(first)
     assert "(seed 3)" in text and "seed 5: 0.50 complete" in text
     # one seed: no seeds table
     assert "Every seed" not in report_cycle.cycle_markdown(_synthetic_result(seg_envs))
@@ -280,12 +280,12 @@ def test_scripted_cycle_completes_and_places_the_spool_at_c(cell, seg_envs):
     at C on the platform."""
     policies = [cycle.over_the_top(e) for e in seg_envs]
     n = 3
-    b = common.held_out_targets(seg_envs[0], n)
-    c = common.held_out_targets(seg_envs[1], n)
+    b = evaluation.held_out_targets(seg_envs[0], n)
+    c = evaluation.held_out_targets(seg_envs[1], n)
     r = cycle.run_cycle(seg_envs, policies, b, c)
-    assert r["cycle_success"] == 1.0, cycle.summary(r)
+    assert r["cycle_success"] == 1.0, cycle_results.summary(r)
     assert r["grasp_offset"] < 1e-4
-    for name in cycle.STAGES:
+    for name in cycle_results.STAGES:
         assert r["stages"][name]["d_min"] > 0
     # the placing's last move leaves the fingers 2 mm above the platform contact: the
     # held spool's bottom at release_height over the platform's top

@@ -20,7 +20,8 @@ import pytest
 from scipy import stats
 
 from textile_mjx import cli, collision, costs, evaluate, experiments, native, train, trajectory
-from textile_mjx.agents import common
+from textile_mjx.agents import common, evaluation
+from textile_mjx.evaluate import base, replay, rollouts
 
 VMAX = np.deg2rad([170.0, 150.0, 146.0, 360.0, 360.0, 550.0])  # Table 2 [rad/s]
 TINY_PPO = {"agent.num_envs": 2, "agent.unroll_length": 2, "agent.batch_size": 4,
@@ -203,7 +204,7 @@ def test_disagreements_between_the_jax_flags_and_native_mujoco_are_reported(cell
     a, _, b = _through_floor(cell)
     # the env checked only the two step configurations and saw clearance: native finds the floor
     ro = _one_episode(np.stack([a, b]), [0.2, 0.2], collision=False)
-    rec, found = evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data,
+    rec, found = replay._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data,
                                           seed_index=3)
     assert rec["collision"] and rec["contacts"] and 0 < rec["first_step"] < 1
     flag = [d for d in found if d["kind"] == "collision_flag"]
@@ -216,23 +217,23 @@ def test_disagreements_between_the_jax_flags_and_native_mujoco_are_reported(cell
     home = np.stack([cell.task.home_qpos] * 2)
     d_home = evaluate.native_clearance(cell, home[0], ro.spool_pos[0], data)
     ro = _one_episode(home, [d_home, -0.01], collision=True)
-    rec, found = evaluate._native_episode(cell, {"collision": True}, ro, 0, 0.005, 0.004, data, 0)
+    rec, found = replay._native_episode(cell, {"collision": True}, ro, 0, 0.005, 0.004, data, 0)
     assert not rec["collision"] and rec["first_step"] is None
     assert [d["kind"] for d in found] == ["collision_flag", "clearance"]
     assert found[0]["jax_collision"] and found[0]["jax_d_min"] == -0.01
     assert found[0]["native_d_min"] == pytest.approx(d_home, abs=1e-6)
     # agreement: nothing reported, also for the clearance to the obstacles to avoid
     ro = _one_episode(home, [d_home, d_home], collision=False)
-    geoms = evaluate._obstacle_geoms(collision.build(cell))
+    geoms = replay._obstacle_geoms(collision.build(cell))
     assert len(geoms) == len(cell.ids.env_geoms) - 1 - 12  # no pedestal, no spool ring
     d_obst = evaluate.native_clearance(cell, home[0], ro.spool_pos[0], data, geoms=geoms)
     assert d_obst > d_home + 0.05  # the pedestal is what is closest at home
     ro.d_obstacles[:] = d_obst
-    rec, found = evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data,
+    rec, found = replay._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data,
                                           0, geoms)
     assert found == [] and rec["min_clearance_obstacles"] == pytest.approx(d_obst)
     ro.d_obstacles[:] = d_obst + 0.01
-    found = evaluate._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data, 0,
+    found = replay._native_episode(cell, {"collision": False}, ro, 0, 0.005, 0.004, data, 0,
                                      geoms)[1]
     assert [(d["kind"], d["which"]) for d in found] == [("clearance", "obstacles")]
 
@@ -244,10 +245,10 @@ def test_a_non_finite_rollout_is_a_named_error():
     raw.update(alive=np.ones((n, T)), spool_pos=np.zeros((n, 3)), q=np.zeros((n, T + 1, 6)),
                tcp=np.zeros((n, T + 1, 3)), d_min=np.ones((n, T + 1)), tilt=np.zeros((n, T + 1)),
                d_obstacles=np.ones((n, T + 1)), closest=np.zeros((n, T + 1), int))
-    assert evaluate._to_rollouts(raw, np.zeros((n, 3))).steps.tolist() == [T] * n
+    assert rollouts._to_rollouts(raw, np.zeros((n, 3))).steps.tolist() == [T] * n
     raw["q"][2, 3, 1] = np.nan
     with pytest.raises(evaluate.NonFiniteError, match=r"q .*episode\(s\) \[2\]"):
-        evaluate._to_rollouts(raw, np.zeros((n, 3)))
+        rollouts._to_rollouts(raw, np.zeros((n, 3)))
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -277,12 +278,12 @@ def result(run_dir):
 
 def test_time_policies_times_each_run_on_the_held_out_spools(run_dir):
     """The baselines' policy timing: one entry per run, named by its experiment."""
-    from textile_mjx.baselines import compare
+    from textile_mjx.baselines import compare, straight
 
     out = compare.time_policies([run_dir], episodes=EPISODES)
     assert list(out) == ["ea_ppo"] and out["ea_ppo"]["run_dir"] == str(run_dir)
     assert out["ea_ppo"]["seconds_per_query"] > 0 and out["ea_ppo"]["compile_seconds"] > 0
-    with pytest.raises(compare.BaselineInputError, match="episodes must be >= 1"):
+    with pytest.raises(straight.BaselineInputError, match="episodes must be >= 1"):
         compare.time_policies([run_dir], episodes=0)
 
 
@@ -304,7 +305,7 @@ def _check_eval(res: dict, episodes: int, seeds: int, native_checked: bool) -> N
             assert ep["collision"] == (ep["d_min"][-1] < 0)
             assert ep["min_clearance"] == pytest.approx(min(ep["d_min"]), abs=1e-7)
             assert ep["min_clearance_obstacles"] >= ep["min_clearance"]
-            assert ep["closest_obstacle"] not in evaluate.CLEARANCE_EXCLUDE
+            assert ep["closest_obstacle"] not in base.CLEARANCE_EXCLUDE
             assert len(ep["joint_speed_mean"]) == 6
             assert (ep["native"] is not None) == native_checked
         m = sd["metrics"]
@@ -358,18 +359,19 @@ def test_held_out_spools_and_starts_are_nested(run_dir):
     """Episode i of a held-out set is the same spool (and start key) whatever the set's size,
     so the evaluations during training are a prefix of a later, larger one."""
     env = train.load_policy(run_dir).env
-    few, many = common.held_out_targets(env, 3), common.held_out_targets(env, 7)
+    few, many = evaluation.held_out_targets(env, 3), evaluation.held_out_targets(env, 7)
     np.testing.assert_array_equal(few, many[:3])
     assert len({tuple(p) for p in np.asarray(many).tolist()}) == 7
     assert env.cell.task.region_1.contains(np.asarray(many), tol=1e-6).all()  # float32
     key = jax.random.PRNGKey(3)
-    np.testing.assert_array_equal(common.episode_keys(key, 2), common.episode_keys(key, 5)[:2])
+    np.testing.assert_array_equal(evaluation.episode_keys(key, 2),
+                                  evaluation.episode_keys(key, 5)[:2])
 
 
 def test_rollout_of_a_loaded_policy_reproduces_eval_json_and_the_env_costs(result, run_dir):
     policy = train.load_policy(run_dir, seed_index=1)
     env = policy.env
-    targets = common.held_out_targets(env, EPISODES)
+    targets = evaluation.held_out_targets(env, EPISODES)
     ro = evaluate.rollout(env, policy, targets)
     T = env.cfg.episode_length
     assert ro.q.shape == (EPISODES, T + 1, 6) and ro.valid.shape == (EPISODES, T + 1)

@@ -108,11 +108,11 @@ class _Scripted:
 
 def test_peer_evaluation_scores_scripted_policies():
     """bench.peer's held-out evaluation: straight at B collides, standing still times out."""
-    from textile_mjx.agents import common
+    from textile_mjx.agents import evaluation
     from textile_mjx.bench import peer
 
     _, g = _pair()
-    targets = np.asarray(common.held_out_targets(g.env, 2))
+    targets = np.asarray(evaluation.held_out_targets(g.env, 2))
     delta = slice(9, 12)  # EM obs: TCP, theta, delta, Done, goal direction
     straight = peer.evaluate_policy(_Scripted(lambda o: o[delta] / g.env.cfg.max_step), g, targets)
     assert straight["collision"] == 1.0 and straight["success"] == 0.0

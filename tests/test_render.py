@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import cli, render
+from textile_mjx.render import paths
 
 SIZE = (48, 64)
 DT = 0.1
@@ -68,7 +69,7 @@ def test_episode_files_read_back_with_the_frame_count_and_size(cell, gl, path, t
     import matplotlib.image
 
     strip = matplotlib.image.imread(files.filmstrip)
-    pad = render.FILMSTRIP_PAD
+    pad = paths.FILMSTRIP_PAD
     assert strip.shape[:2] == (2 * SIZE[0] + pad, 2 * SIZE[1] + pad)  # 3 panels in 2 x 2
     # the fourth panel is blank white, the first shows the arm at the start of the path
     assert strip[SIZE[0] + pad:, SIZE[1] + pad:, :3].min() == 1.0
@@ -117,7 +118,7 @@ def test_filmstrip_shape_and_panel_order():
     strip = render.filmstrip(frames, k=4, cols=3, pad=1)
     assert strip.shape == (2 * 4 + 1, 3 * 6 + 2, 3)
     assert [strip[0, 0, 0], strip[0, 7, 0], strip[0, 14, 0], strip[5, 0, 0]] == [0, 3, 6, 9]
-    assert render.filmstrip(frames[:2], k=8).shape == (4, 2 * 6 + render.FILMSTRIP_PAD, 3)
+    assert render.filmstrip(frames[:2], k=8).shape == (4, 2 * 6 + paths.FILMSTRIP_PAD, 3)
 
 
 @pytest.mark.parametrize("q, match", [

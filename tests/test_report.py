@@ -14,7 +14,7 @@ import pytest
 from scipy import stats as sp_stats
 
 from textile_mjx import cli
-from textile_mjx.report import build_report, claims, evals, runs, stats, tables
+from textile_mjx.report import build_report, claims, evals, rules, runs, stats, tables
 from textile_mjx.report.runs import ExperimentRuns, Run
 
 # t quantiles t_{0.975, df} from a printed table
@@ -135,53 +135,53 @@ def test_greater_claim_is_decided_by_the_welch_interval():
     longer = _groups(_metric("ea_sac", path_length_success=[1.30, 1.25, 1.28]),
                      _metric("sac", path_length_success=[1.00, 1.03, 0.98]))
     v = _verdict(longer, "C12-sac")
-    assert v.status == claims.REPRODUCED
+    assert v.status == rules.REPRODUCED
     assert "EA-SAC 1.28" in v.numbers and "SAC 1" in v.numbers and "n=3" in v.numbers
     shorter = _groups(_metric("ea_sac", path_length_success=[1.00, 1.03, 0.98]),
                       _metric("sac", path_length_success=[1.30, 1.25, 1.28]))
     v = _verdict(shorter, "C12-sac")
-    assert v.status == claims.NOT_REPRODUCED and "other way" in v.numbers
+    assert v.status == rules.NOT_REPRODUCED and "other way" in v.numbers
     overlap = _groups(_metric("ea_sac", path_length_success=[1.0, 1.3, 1.1]),
                       _metric("sac", path_length_success=[1.1, 1.0, 1.2]))
     v = _verdict(overlap, "C12-sac")
-    assert v.status == claims.NOT_REPRODUCED and "not significant" in v.numbers
+    assert v.status == rules.NOT_REPRODUCED and "not significant" in v.numbers
 
 
 def test_claims_without_enough_seeds_or_runs_or_metric_say_so():
     one_seed = _groups(_metric("ea_sac", path_length_success=[1.3]),
                        _metric("sac", path_length_success=[1.0, 1.1]))
     v = _verdict(one_seed, "C12-sac")
-    assert v.status == claims.NOT_ENOUGH and "n=1" in v.numbers
+    assert v.status == rules.NOT_ENOUGH and "n=1" in v.numbers
     missing = _groups(_metric("sac", path_length_success=[1.0, 1.1]))
     v = _verdict(missing, "C12-sac")
-    assert v.status == claims.NOT_ENOUGH and "ea_sac" in v.numbers
+    assert v.status == rules.NOT_ENOUGH and "ea_sac" in v.numbers
     no_dmin = _groups(_metric("em_sac", success=[1.0, 1.0]), _metric("sac", success=[1.0, 0.0]))
-    assert _verdict(no_dmin, "C18-sac").status == claims.NOT_MEASURED
+    assert _verdict(no_dmin, "C18-sac").status == rules.NOT_MEASURED
     # recorded, but null for seeds without a success (left out of the seed metrics)
     no_success = _groups(_run("em_sac", [{"success": 0.0}, {"success": 0.0}]),
                          _metric("sac", success=[1.0, 1.0], min_clearance_success=[0.1, 0.2]))
     no_success["em_sac"].used[0].eval["seeds"][0]["metrics"]["min_clearance_success"] = None
     v = _verdict(no_success, "C18-sac")
-    assert v.status == claims.NOT_ENOUGH and "without a successful episode" in v.numbers
+    assert v.status == rules.NOT_ENOUGH and "without a successful episode" in v.numbers
     unevaluated = _groups(_run("em_sac"), _metric("sac", min_clearance_success=[0.1, 0.2]))
     v = _verdict(unevaluated, "C18-sac")
-    assert v.status == claims.NOT_ENOUGH and "not evaluated" in v.numbers
+    assert v.status == rules.NOT_ENOUGH and "not evaluated" in v.numbers
 
 
 def test_less_similar_at_least_and_not_lower_claims():
     g = _groups(_metric("ea_ddpg", joint_speed_success=[0.40, 0.42, 0.41]),
                 _metric("ddpg", joint_speed_success=[0.60, 0.62, 0.61]))
-    assert _verdict(g, "C15-ddpg").status == claims.REPRODUCED
+    assert _verdict(g, "C15-ddpg").status == rules.REPRODUCED
     g = _groups(_metric("ea_ppo", joint_speed_success=[0.40, 0.42, 0.41],
                         success=[0.9, 0.92, 0.91]),
                 _metric("ppo", joint_speed_success=[0.60, 0.62, 0.61], success=[0.88, 0.9, 0.89]))
     # the paper's exception says EA-PPO's joints are not slower; here they are, significantly
-    assert _verdict(g, "C15-ppo").status == claims.NOT_REPRODUCED
-    assert _verdict(g, "C2").status == claims.REPRODUCED  # within +-0.1
-    assert _verdict(g, "C1").status == claims.REPRODUCED
+    assert _verdict(g, "C15-ppo").status == rules.NOT_REPRODUCED
+    assert _verdict(g, "C2").status == rules.REPRODUCED  # within +-0.1
+    assert _verdict(g, "C1").status == rules.REPRODUCED
     g = _groups(_metric("ea_ppo", success=[0.2, 0.3, 0.25]), _metric("ppo", success=[0.9, 0.9]))
-    assert _verdict(g, "C2").status == claims.NOT_REPRODUCED
-    assert _verdict(g, "C1").status == claims.NOT_REPRODUCED
+    assert _verdict(g, "C2").status == rules.NOT_REPRODUCED
+    assert _verdict(g, "C1").status == rules.NOT_REPRODUCED
 
 
 def _success_rows(per_seed_levels: list[list[float]], stability: list[float] | None = None,
@@ -205,9 +205,9 @@ def test_convergence_claims_read_the_per_seed_training_curves():
     fast = _run("sac", rows=_success_rows([learns_at(3), learns_at(4), learns_at(5)]))
     slow = _run("ea_sac", rows=_success_rows([learns_at(12), learns_at(14), learns_at(13)]))
     v = _verdict(_groups(fast, slow), "C5")
-    assert v.status == claims.REPRODUCED
+    assert v.status == rules.REPRODUCED
     # one point per update: steps to 50% = (k + 1) * 100 with the trailing window of 1
-    assert claims.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
+    assert rules.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
                                                                                    600]
     # a run with exploring starts logs its episodes from A apart: those are what count
     rows = _success_rows([learns_at(3), learns_at(4), learns_at(5)])
@@ -215,14 +215,14 @@ def test_convergence_claims_read_the_per_seed_training_curves():
         r.update(success_from_a=r["success"], success_from_a_per_seed=r["success_per_seed"],
                  episodes_from_a=2.0, success=1.0, success_per_seed=[1.0] * 3)
     explored = ExperimentRuns("sac", [_run("sac", rows=rows)], [])
-    assert claims.steps_to_learn(explored).v.tolist() == [400, 500, 600]
+    assert rules.steps_to_learn(explored).v.tolist() == [400, 500, 600]
     never = _run("ea_sac", rows=_success_rows([[0.0] * 30] * 3))
-    got = claims.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
+    got = rules.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
     assert got.v.tolist() == [3000] * 3 and "3 censored" in got.note
     v = _verdict(_groups(fast, never), "C5")
-    assert v.status == claims.REPRODUCED and "censored" in v.numbers
+    assert v.status == rules.REPRODUCED and "censored" in v.numbers
     assert _verdict(_groups(never, _run("sac", rows=_success_rows([[0.0] * 30] * 3))),
-                    "C5").status == claims.NOT_REPRODUCED
+                    "C5").status == rules.NOT_REPRODUCED
 
 
 def test_error_band_and_stability_trend_claims():
@@ -232,23 +232,23 @@ def test_error_band_and_stability_trend_claims():
     wild = [list(np.clip(np.linspace(0, 1, 40) + rng.normal(0, 0.3, 40), 0, 1))
             for _ in range(3)]
     g = _groups(_run("ddpg", rows=_success_rows(calm)), _run("ea_ddpg", rows=_success_rows(wild)))
-    assert _verdict(g, "C7").status == claims.REPRODUCED
+    assert _verdict(g, "C7").status == rules.REPRODUCED
     g = _groups(_run("ddpg", rows=_success_rows(wild)), _run("ea_ddpg", rows=_success_rows(calm)))
-    assert _verdict(g, "C7").status == claims.NOT_REPRODUCED
+    assert _verdict(g, "C7").status == rules.NOT_REPRODUCED
     two = _groups(_run("ddpg", rows=_success_rows(calm[:2])),
                   _run("ea_ddpg", rows=_success_rows(wild[:2])))
-    assert _verdict(two, "C7").status == claims.NOT_ENOUGH
+    assert _verdict(two, "C7").status == rules.NOT_ENOUGH
 
     down = [[0.3 - 0.01 * t + 0.001 * s for s in range(3)] for t in range(20)]
     up = [[0.1 + 0.01 * t + 0.002 * s for s in range(3)] for t in range(20)]
     rows = _success_rows(calm, stability=down + down, per_seed_stability=True)
-    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == claims.REPRODUCED
+    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == rules.REPRODUCED
     rows = _success_rows(calm, stability=up + up, per_seed_stability=True)
     v = _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3")
-    assert v.status == claims.NOT_REPRODUCED and "S rose" in v.numbers
+    assert v.status == rules.NOT_REPRODUCED and "S rose" in v.numbers
     # the seeds' mean only (one curve per run): not enough
     rows = _success_rows(calm, stability=[float(np.mean(r)) for r in down + down])
-    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == claims.NOT_ENOUGH
+    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == rules.NOT_ENOUGH
 
 
 def test_joint_jitter_and_episode_choice():
@@ -272,7 +272,7 @@ def test_joint_jitter_and_episode_choice():
     assert picks["sac"].seed_index == 0  # first of equals
     assert picks["em_sac"].episode_index == picks["sac"].episode_index == 1  # both succeeded
     g = _groups(em, base)
-    assert _verdict(g, "C20-sac").status == claims.REPRODUCED
+    assert _verdict(g, "C20-sac").status == rules.REPRODUCED
     with pytest.raises(runs.RunFormatError, match=r"\(T, 6\)"):
         evals.joint_path({"q": [[0.0, 1.0]]})
 

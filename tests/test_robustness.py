@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import collision, envs, evaluate, experiments, train
-from textile_mjx.agents import common
+from textile_mjx.agents import common, evaluation
 from textile_mjx.evaluate import robustness
 
 TINY_PPO = {"agent.num_envs": 2, "agent.unroll_length": 2, "agent.batch_size": 4,
@@ -40,7 +40,7 @@ def policy(tmp_path_factory):
 
 
 def test_level_zero_is_the_evaluators_rollout(policy):
-    targets = common.held_out_targets(policy.env, EPISODES)
+    targets = evaluation.held_out_targets(policy.env, EPISODES)
     ref = evaluate.rollout(policy.env, policy, targets)
     got = robustness.perturbed_rollout(policy, targets)
     np.testing.assert_array_equal(got["success"], ref.success)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import envs, native
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.baselines import joint_space, rrt
 from textile_mjx.evaluate.replay import native_replay
 
@@ -16,7 +16,7 @@ SEED = 0
 @pytest.fixture(scope="module")
 def targets():
     """The first held-out B targets of the evaluation (the env's ``held_out_targets``)."""
-    return np.asarray(common.held_out_targets(envs.make("reach_ea"), N_QUERIES), dtype=float)
+    return np.asarray(evaluation.held_out_targets(envs.make("reach_ea"), N_QUERIES), dtype=float)
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,8 @@ def data(cell):
 def queries(cell, targets, data):
     """(b, spool_pos, q_goal) per target, the goal from home (the env's start at A)."""
     home = cell.task.home_qpos
-    return [(b, rrt.spool_position(cell, b), rrt.goal_configuration(cell, b, home, data=data))
-            for b in targets]
+    return [(b, joint_space.spool_position(cell, b),
+             joint_space.goal_configuration(cell, b, home, data=data)) for b in targets]
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +47,8 @@ def _tcp(cell, data, q):
 
 def test_spool_sits_below_b_as_in_the_env(cell, targets):
     b = targets[0]
-    np.testing.assert_allclose(rrt.spool_position(cell, b), b - cell.task.spool_to_B)
-    np.testing.assert_allclose(rrt.spool_position(cell, cell.task.B),
+    np.testing.assert_allclose(joint_space.spool_position(cell, b), b - cell.task.spool_to_B)
+    np.testing.assert_allclose(joint_space.spool_position(cell, cell.task.B),
                                cell.model.body_pos[cell.ids.spool_body], atol=1e-9)
 
 
@@ -65,7 +65,7 @@ def test_goal_configuration_reaches_b_tool_down(cell, queries, data):
 
 def test_plans_are_solved_and_collision_free(cell, queries, plans, data):
     t = cell.task
-    step = rrt.default_max_step(cell)
+    step = joint_space.default_max_step(cell)
     for (_, spool, q_goal), plan in zip(queries, plans, strict=True):
         assert plan.solved and plan.status == "Exact solution"
         assert np.array_equal(plan.q[0], t.home_qpos) and np.array_equal(plan.q[-1], q_goal)
@@ -76,7 +76,7 @@ def test_plans_are_solved_and_collision_free(cell, queries, plans, data):
         assert plan.planning_time >= plan.solve_time > 0
         assert plan.collision_checks >= replay.configs - 1  # every checked one, and more
         assert plan.raw_states >= 2 and plan.length == pytest.approx(
-            rrt.joint_path_length(plan.q))
+            joint_space.joint_path_length(plan.q))
 
 
 def test_same_seed_same_path(cell, queries, plans, data):
@@ -107,25 +107,26 @@ def test_endpoint_in_collision_or_outside_limits_raises(cell, queries, data):
     lo, hi = cell.task.joint_lower, cell.task.joint_upper
     q_lo = np.clip(q_goal, lo, hi)
     q_lo[1] = lo[1] - 0.01
-    with pytest.raises(rrt.InvalidEndpointError, match="q_goal is outside the joint range"):
+    with pytest.raises(joint_space.InvalidEndpointError, match="q_goal is outside the joint range"):
         rrt.plan_rrt_connect(cell, home, q_lo, spool, data=data)
     # a valid IK solution of B on the other side of the arm: the arm lies in the cell's beams
     branches, valid = joint_space._ik_branches(cell, b, native.tool_down_rotation(b), home)
     colliding = [q for q, ok in zip(branches, valid, strict=True)
                  if ok and native.arm_contacts(cell, q, spool, data)]
     assert colliding
-    with pytest.raises(rrt.InvalidEndpointError, match="q_goal is in collision"):
+    with pytest.raises(joint_space.InvalidEndpointError, match="q_goal is in collision"):
         rrt.plan_rrt_connect(cell, home, colliding[0], spool, data=data)
-    with pytest.raises(rrt.InvalidEndpointError, match="q_start is in collision"):
+    with pytest.raises(joint_space.InvalidEndpointError, match="q_start is in collision"):
         rrt.plan_rrt_connect(cell, colliding[0], q_goal, spool, data=data)
 
 
 def test_unreachable_goal_raises(cell, data):
-    with pytest.raises(rrt.GoalConfigurationError, match="no collision-free"):
-        rrt.goal_configuration(cell, [4.0, 0.0, 1.0], data=data)
-    with pytest.raises(rrt.GoalConfigurationError):  # B inside the spool: every branch collides
-        rrt.goal_configuration(cell, cell.task.B - [0.0, 0.0, 0.25], data=data,
-                               spool_pos=rrt.spool_position(cell, cell.task.B))
+    with pytest.raises(joint_space.GoalConfigurationError, match="no collision-free"):
+        joint_space.goal_configuration(cell, [4.0, 0.0, 1.0], data=data)
+    # B inside the spool: every branch collides
+    with pytest.raises(joint_space.GoalConfigurationError):
+        joint_space.goal_configuration(cell, cell.task.B - [0.0, 0.0, 0.25], data=data,
+                                       spool_pos=joint_space.spool_position(cell, cell.task.B))
 
 
 @pytest.mark.parametrize("kwargs", [
@@ -136,19 +137,19 @@ def test_unreachable_goal_raises(cell, data):
 def test_bad_input_raises_before_planning(cell, queries, kwargs):
     _, spool, q_goal = queries[0]
     args = {"q_start": cell.task.home_qpos, "q_goal": q_goal, "spool_pos": spool, **kwargs}
-    with pytest.raises(rrt.PlanningInputError):
+    with pytest.raises(joint_space.PlanningInputError):
         rrt.plan_rrt_connect(cell, args.pop("q_start"), args.pop("q_goal"),
                              args.pop("spool_pos"), **args)
-    assert issubclass(rrt.PlanningInputError, ValueError)
+    assert issubclass(joint_space.PlanningInputError, ValueError)
 
 
 @pytest.mark.slow
 def test_many_held_out_queries(cell, data):
     """Ten held-out targets x two seeds: every plan solved and natively collision-free."""
-    targets = np.asarray(common.held_out_targets(envs.make("reach_ea"), 10), dtype=float)
+    targets = np.asarray(evaluation.held_out_targets(envs.make("reach_ea"), 10), dtype=float)
     for b in targets:
-        spool = rrt.spool_position(cell, b)
-        q_goal = rrt.goal_configuration(cell, b, cell.task.home_qpos, data=data)
+        spool = joint_space.spool_position(cell, b)
+        q_goal = joint_space.goal_configuration(cell, b, cell.task.home_qpos, data=data)
         for seed in (1, 2):
             plan = rrt.plan_rrt_connect(cell, cell.task.home_qpos, q_goal, spool, seed=seed,
                                         time_limit=5.0, data=data)

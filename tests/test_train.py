@@ -20,7 +20,7 @@ import jax
 import numpy as np
 import pytest
 
-from textile_mjx import experiments, train
+from textile_mjx import experiments, programs, train
 
 _OFF_POLICY = {"agent.num_envs": 4, "agent.batch_size": 8, "agent.grad_updates_per_step": 2,
                "agent.replay_size": 256, "agent.min_replay_size": 8,
@@ -99,7 +99,7 @@ def test_resume_continues_to_the_same_parameters_as_an_uninterrupted_run(tmp_pat
     assert [r["update"] for r in _rows(resumed.run_dir)] == [1, 2, 3, 4]
     assert _leaves_equal(resumed.state, full.state)
     # the restored state has the types of a fresh one: the update program did not compile again
-    assert train._built(_tiny("ppo", updates=4), 1).update._cache_size() == 1
+    assert programs.built(_tiny("ppo", updates=4), 1).update._cache_size() == 1
 
 
 def test_policy_is_saved_and_loads(tmp_path):
@@ -244,9 +244,9 @@ def test_runs_of_one_program_share_its_build():
     a = experiments.load("sac", {"run.seeds": 2, "run.total_steps": 64})
     b = experiments.load("sac", {"run.seeds": 3, "run.eval_episodes": 5, "run.time_limit_s": 9})
     c = experiments.load("sac", {"agent.learning_rate": 1e-3})
-    built = train._built(a, 1)
-    assert train._built(b, 1) is built and train._built(c, 1) is not built
+    built = programs.built(a, 1)
+    assert programs.built(b, 1) is built and programs.built(c, 1) is not built
     assert built.evaluator(a) is built.evaluator(a) and built.evaluator(b) is not built.evaluator(a)
     for lr in (1e-4, 2e-4, 4e-4, 5e-4):  # four more programs: the least recently used goes
-        train._built(experiments.load("sac", {"agent.learning_rate": lr}), 1)
-    assert train._built(a, 1) is not built
+        programs.built(experiments.load("sac", {"agent.learning_rate": lr}), 1)
+    assert programs.built(a, 1) is not built

@@ -4,7 +4,7 @@ Public modules:
     scene   the MJCF cell, named ids and task constants (A, B, C, regions, Table 2 limits)
     native  native-MuJoCo references: collision queries, a mink IK path follower
     render  offscreen pictures of the cell
-    envs, ik, costs, clearance   the batched environment and its pieces
+    envs, ik, costs, collision   the batched environment and its pieces
     agents, optim, experiments, train   trainers, optimizers, the twelve experiments, the runner
 
 ``textile_mjx.load_policy(path)`` loads a trained policy (:func:`textile_mjx.train.load_policy`).

@@ -46,7 +46,7 @@ from pathlib import Path
 
 from textile_mjx.experiments import EXPERIMENTS
 
-__all__ = ["EXPERIMENTS", "main"]
+__all__ = ["main"]
 
 BAD_INPUT = 1
 
@@ -170,7 +170,7 @@ def _robustness(args: argparse.Namespace) -> int:
 def _cycle(args: argparse.Namespace) -> int:
     import json
 
-    from textile_mjx import cycle
+    from textile_mjx import cycle, cycle_results
     from textile_mjx.train import load_policy
 
     try:
@@ -185,7 +185,7 @@ def _cycle(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
-    print(cycle.summary(result))
+    print(cycle_results.summary(result))
     print(f"wrote {out}")
     return 0
 

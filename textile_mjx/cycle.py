@@ -23,11 +23,11 @@ scored only on the cycles that reached it.
 
 Example::
 
-    from textile_mjx import cycle, load_policy
+    from textile_mjx import cycle, cycle_results, load_policy
     policies = [load_policy(p) for p in ("runs/em_sac/a", "runs/seg2_em_sac/b",
                                          "runs/seg3_em_sac/c")]
     result = cycle.evaluate_cycle(policies, episodes=50)
-    print(cycle.summary(result))
+    print(cycle_results.summary(result))
 """
 
 from __future__ import annotations
@@ -41,20 +41,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from textile_mjx._checks import positive_number
-from textile_mjx.agents import common
-from textile_mjx.cycle_results import STAGES, seed_summary, summary
+from textile_mjx.agents import evaluation
+from textile_mjx.cycle_results import seed_summary
 from textile_mjx.cycle_results import summarise as _summarise
 from textile_mjx.ik import solve as ik
 
 __all__ = [
     "CycleConfig",
     "CycleError",
-    "STAGES",
     "evaluate_cycle",
     "run_cycle",
-    "seed_summary",
     "straight_move",
-    "summary",
 ]
 
 
@@ -182,14 +179,14 @@ def _segment_record(raw: dict, held: bool) -> dict:
 def _stages(envs, policies, cfg: CycleConfig, b, c, key) -> dict:
     """Every stage of ``n`` cycles (traceable): ``policies`` are ``policy(obs, key)``."""
     k1, k2, k3 = jax.random.split(key, 3)
-    seg1 = _segment_record(common.rollout_steps(envs[0], policies[0], b, k1), False)
+    seg1 = _segment_record(evaluation.rollout_steps(envs[0], policies[0], b, k1), False)
     q_g, grasp, offset = jax.vmap(lambda q, bb: _grasp(envs, cfg, q, bb))(seg1["q_end"], b)
     start2 = jax.vmap(envs[1].reset_from)(q_g, c, b)
-    seg2 = _segment_record(common.rollout_steps_from(envs[1], policies[1], start2, k2), True)
+    seg2 = _segment_record(evaluation.rollout_steps_from(envs[1], policies[1], start2, k2), True)
     q_p, place, placed = jax.vmap(lambda q, cc: _place(envs, cfg, q, cc))(seg2["q_end"], c)
     a = jnp.broadcast_to(jnp.asarray(envs[2].cell.task.A, jnp.float32), c.shape)
     start3 = jax.vmap(envs[2].reset_from)(q_p, a, placed)
-    seg3 = _segment_record(common.rollout_steps_from(envs[2], policies[2], start3, k3), False)
+    seg3 = _segment_record(evaluation.rollout_steps_from(envs[2], policies[2], start3, k3), False)
     return {"segment_1": seg1, "grasp": grasp, "segment_2": seg2, "place": place,
             "segment_3": seg3, "grasp_offset": offset}
 
@@ -228,13 +225,13 @@ def run_cycle(envs: Sequence, policies: Sequence, b, c, key: jax.Array | None = 
         raise CycleError(f"need 3 policies (segments 1, 2, 3), got {len(policies)}")
     cfg = CycleConfig() if config is None else config
     b, c = _points(envs, b, c)
-    key = jax.random.PRNGKey(common.EVAL_SEED + 2) if key is None else key
+    key = jax.random.PRNGKey(evaluation.EVAL_SEED + 2) if key is None else key
     out = jax.jit(lambda bb, cc, k: _stages(envs, policies, cfg, bb, cc, k))(b, c, key)
     return _summarise(jax.device_get(out), envs, np.asarray(b), np.asarray(c))
 
 
 def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig | None = None,
-                   seed: int = common.EVAL_SEED,
+                   seed: int = evaluation.EVAL_SEED,
                    seed_indices: Sequence[int] | None = None) -> dict:
     """Run ``episodes`` whole cycles with three loaded policies (segments 1, 2, 3).
 
@@ -242,7 +239,7 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
         policies: :class:`textile_mjx.train.LoadedPolicy` of segments 1, 2 and 3, in order
             (each runs on its own saved env).
         episodes: cycles; cycle i takes the i-th held-out B (Region 1) and C (Region 2),
-            ``common.held_out_targets`` of the segment-1 env (``seed``) and of the segment-2
+            ``evaluation.held_out_targets`` of the segment-1 env (``seed``) and of the segment-2
             env (``seed + 1``: C drawn independently of B).
         config: the scripted moves (:class:`CycleConfig`).
         seed: the held-out positions' seed.
@@ -267,8 +264,8 @@ def evaluate_cycle(policies: Sequence, episodes: int = 50, config: CycleConfig |
         raise CycleError(f"need 3 policies (segments 1, 2, 3), got {len(policies)}")
     envs = _check_envs([p.env for p in policies])
     cfg = CycleConfig() if config is None else config
-    b = common.held_out_targets(envs[0], episodes, seed)
-    c = common.held_out_targets(envs[1], episodes, seed + 1)  # independent of B
+    b = evaluation.held_out_targets(envs[0], episodes, seed)
+    c = evaluation.held_out_targets(envs[1], episodes, seed + 1)  # independent of B
     trainers = [agents.make_trainer(p.experiment.algorithm, p.env, p.experiment.agent)
                 for p in policies]
 

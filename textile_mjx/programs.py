@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import jax
 
 from textile_mjx import agents, experiments, parallel
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 
 
 def programs(exp: experiments.Experiment, env, trainer: agents.Trainer, n_devices: int):
@@ -84,9 +84,10 @@ def built(exp: experiments.Experiment, n_devices: int) -> Built:
 def evaluator(env, trainer, episodes: int):
     """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
     seed on the same ``episodes`` held-out spool positions, compiled once."""
-    targets = common.held_out_targets(env, episodes)
+    targets = evaluation.held_out_targets(env, episodes)
 
     def eval_one(params, key):
-        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
+        policy = trainer.make_policy(params, deterministic=True)
+        return evaluation.evaluate(env, policy, targets, key)
 
     return jax.jit(jax.vmap(eval_one))

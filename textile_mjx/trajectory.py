@@ -22,8 +22,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from textile_mjx import evaluate, scene
-from textile_mjx.evaluate import EVAL_FILE, EvaluationInputError, RunNotFoundError, _write_json
+from textile_mjx import scene
+from textile_mjx.evaluate import EVAL_FILE, EvaluationInputError, RunNotFoundError, runner
 from textile_mjx.scene import Scene
 
 __all__ = ["Trajectory", "export_run", "export_trajectory", "read_trajectory_csv",
@@ -97,7 +97,7 @@ def export_trajectory(q_path, out_dir, name: str = "trajectory", vmax=None,
     if vmax is None or joint_names is None:
         cell = cell or scene.load_scene()
         vmax = cell.task.max_joint_speed if vmax is None else vmax
-        joint_names = evaluate.joint_names(cell) if joint_names is None else joint_names
+        joint_names = runner.joint_names(cell) if joint_names is None else joint_names
     if len(joint_names) != 6:
         raise EvaluationInputError(f"joint_names must hold 6 names, got {list(joint_names)}")
     t, q = time_parameterize(q_path, vmax, speed_fraction)
@@ -123,7 +123,7 @@ def export_trajectory(q_path, out_dir, name: str = "trajectory", vmax=None,
         "t": t.tolist(), "q": q.tolist(),
         "metadata": metadata or {},
     }
-    _write_json(json_path, doc)
+    runner._write_json(json_path, doc)
     return Trajectory(t, q, csv_path, json_path)
 
 

@@ -1,6 +1,6 @@
 """Pieces every trainer shares: batched collection with auto-reset, episode statistics,
-observation normalisation and the optimizer factory; the held-out evaluation
-(:mod:`.evaluation`) is re-exported here.
+observation normalisation and the optimizer factory (the held-out evaluation is in
+:mod:`.evaluation`).
 
 The trainers (:mod:`.ppo`, :mod:`.sac`, :mod:`.td3`) all follow the :class:`Trainer` protocol:
 ``init(key) -> state`` and ``update(state) -> (state, metrics)`` are pure functions of pytrees,
@@ -36,37 +36,21 @@ import optax
 from brax.training import types
 from brax.training.acme import running_statistics, specs
 
-from textile_mjx.agents.evaluation import (  # noqa: F401  (re-exported)
-    EVAL_SEED,
-    actions_steps,
-    episode_keys,
-    evaluate,
-    held_out_targets,
-    rollout_steps,
-    rollout_steps_from,
-)
-
 __all__ = [
     "OPTIMIZERS",
     "AgentConfigError",
     "EpisodeStats",
     "Trainer",
-    "actions_steps",
     "auto_reset_step",
     "axis_size",
     "check_config",
     "episode_metrics",
-    "evaluate",
-    "episode_keys",
-    "held_out_targets",
     "init_keys",
     "init_normalizer",
     "make_optimizer",
     "pmean",
     "psum",
     "reset_pool",
-    "rollout_steps",
-    "rollout_steps_from",
 ]
 
 #: Optimizer names accepted by every trainer config (``optimizer=...``).

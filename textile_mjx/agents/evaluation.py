@@ -1,7 +1,6 @@
 """Held-out evaluation of a trainer's policy: fixed episode points from their own seed, and
 deterministic rollouts of whole episodes in one ``lax.scan`` (the training loop's periodic
 evaluation, :mod:`textile_mjx.evaluate`, the baselines and the cycle all roll out through these).
-:mod:`.common` re-exports every name here.
 """
 
 from __future__ import annotations

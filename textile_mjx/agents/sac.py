@@ -49,8 +49,8 @@ gradients of the critics, the actor and the temperature, the K-FAC factors and t
 the devices, each of which computes them on its share of the batch.
 
 The step functions (:func:`sgd_step`, the losses, :func:`soft_target`, the K-FAC factors) are
-module-level so tests call them; the names of :mod:`.offpolicy` that tests and older code reach
-as ``sac.X`` (the buffer, :func:`td_target`, :func:`polyak`, the loop) are re-exported here.
+module-level so tests call them; the buffer, :func:`.offpolicy.td_target`,
+:func:`.offpolicy.polyak` and the loop are :mod:`.offpolicy`'s.
 """
 
 from __future__ import annotations
@@ -67,24 +67,20 @@ from brax.training import types
 from brax.training.agents.sac import networks as sac_networks
 
 from textile_mjx.agents import common
-from textile_mjx.agents.offpolicy import ReplayState as ReplayState
-from textile_mjx.agents.offpolicy import bootstrap_mask as bootstrap_mask
-from textile_mjx.agents.offpolicy import check_offpolicy_config as check_offpolicy_config
-from textile_mjx.agents.offpolicy import collect_step as collect_step
-from textile_mjx.agents.offpolicy import critic_regression_loss as critic_regression_loss
-from textile_mjx.agents.offpolicy import dummy_transition as dummy_transition
-from textile_mjx.agents.offpolicy import observation_preprocessor as observation_preprocessor
-from textile_mjx.agents.offpolicy import offpolicy_update as offpolicy_update
-from textile_mjx.agents.offpolicy import polyak as polyak
-from textile_mjx.agents.offpolicy import replay_init as replay_init
-from textile_mjx.agents.offpolicy import replay_insert as replay_insert
-from textile_mjx.agents.offpolicy import replay_sample as replay_sample
-from textile_mjx.agents.offpolicy import td_target as td_target
-from textile_mjx.agents.offpolicy import train_step as train_step
+from textile_mjx.agents.offpolicy import (
+    ReplayState,
+    check_offpolicy_config,
+    critic_regression_loss,
+    dummy_transition,
+    observation_preprocessor,
+    offpolicy_update,
+    polyak,
+    replay_init,
+    td_target,
+)
 
 __all__ = [
     "SAC",
-    "ReplayState",
     "SACConfig",
     "SACOptState",
     "SACParams",
@@ -92,24 +88,11 @@ __all__ = [
     "actor_kfac_factors",
     "actor_loss",
     "alpha_loss",
-    "bootstrap_mask",
-    "check_offpolicy_config",
-    "collect_step",
     "critic_kfac_factors",
     "critic_loss",
-    "critic_regression_loss",
-    "dummy_transition",
-    "observation_preprocessor",
-    "offpolicy_update",
-    "polyak",
     "q_kfac_factors",
-    "replay_init",
-    "replay_insert",
-    "replay_sample",
     "sgd_step",
     "soft_target",
-    "td_target",
-    "train_step",
 ]
 
 

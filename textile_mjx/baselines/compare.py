@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from textile_mjx import collision, costs
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.baselines.straight import (
     BaselineInputError,
     start_states,
@@ -166,23 +166,24 @@ def _plan_trajopt(env, targets, key, trajopt_cfg: TrajOptConfig | None = None, *
 def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, **_):
     import mujoco
 
-    from textile_mjx.baselines import rrt
+    from textile_mjx.baselines import joint_space, rrt
 
     cell = env.cell
     data = mujoco.MjData(cell.model)
     q0 = np.asarray(start_states(env, targets, key).info["qpos"], float)
     paths, solved, seconds, status = [], [], [], []
     for i, (q_start, b) in enumerate(zip(q0, np.asarray(targets, float), strict=True)):
-        spool = rrt.spool_position(cell, b)
+        spool = joint_space.spool_position(cell, b)
         t0 = time.perf_counter()
         try:
-            q_goal = rrt.goal_configuration(cell, b, q_ref=q_start, spool_pos=spool, data=data)
+            q_goal = joint_space.goal_configuration(cell, b, q_ref=q_start, spool_pos=spool,
+                                                    data=data)
             plan = rrt.plan_rrt_connect(cell, q_start, q_goal, spool, time_limit=rrt_time_limit,
                                         seed=i, data=data)
             paths.append(plan.q)
             solved.append(plan.solved)
             status.append(plan.status)
-        except rrt.PlanningInputError as err:  # no collision-free goal or start: no plan
+        except joint_space.PlanningInputError as err:  # no collision-free goal or start: no plan
             paths.append(q_start[None])
             solved.append(False)
             status.append(f"{type(err).__name__}: {err}")
@@ -240,7 +241,7 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     if int(episodes) < 1:
         raise BaselineInputError(f"episodes must be >= 1, got {episodes}")
     env = envs.make(env_name)
-    targets = common.held_out_targets(env, int(episodes))
+    targets = evaluation.held_out_targets(env, int(episodes))
     key = _default_key() if key is None else key
     log = log or (lambda _msg: None)
     out = {}
@@ -254,7 +255,7 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
         log(f"{name}: success {m['success']:.2f}, collision {m['collision']:.2f}, "
             f"{1e3 * seconds / len(targets):.1f} ms per query")
     return {"schema": SCHEMA_VERSION, "env": env_name, "episodes": int(episodes),
-            "eval_seed": common.EVAL_SEED,
+            "eval_seed": evaluation.EVAL_SEED,
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "machine": {"processor": platform.processor() or platform.machine(),
                         "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
@@ -282,7 +283,7 @@ def time_policies(run_dirs: Sequence, episodes: int = 100,
         if env.cfg.segment != 1:
             raise BaselineInputError(f"the baselines plan segment 1 (A -> B); {exp.name} is "
                                      f"a segment-{env.cfg.segment} policy")
-        targets = common.held_out_targets(env, int(episodes))
+        targets = evaluation.held_out_targets(env, int(episodes))
         fn = _loaded_rollout_fn(env, exp)
         params = jax.tree_util.tree_map(lambda x: x[0], loaded.all_seeds)
         _, run, comp = _timed(fn, params, targets, key)

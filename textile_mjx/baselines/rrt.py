@@ -79,10 +79,6 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from textile_mjx.baselines.joint_space import (
-    GOAL_POS_TOL,
-    GOAL_ROT_TOL,
-    GoalConfigurationError,
-    InvalidEndpointError,
     PlanningInputError,
     _endpoint,
     _joint_steps,
@@ -90,28 +86,12 @@ from textile_mjx.baselines.joint_space import (
     _Validity,
     _vector,
     default_max_step,
-    goal_configuration,
     joint_path_length,
-    spool_position,
 )
 from textile_mjx.evaluate.base import DEFAULT_RESOLUTION
 from textile_mjx.scene import Scene
 
-__all__ = [
-    "DEFAULT_RANGE",
-    "DEFAULT_RESOLUTION",
-    "GOAL_POS_TOL",
-    "GOAL_ROT_TOL",
-    "GoalConfigurationError",
-    "InvalidEndpointError",
-    "PlanningInputError",
-    "RRTPlan",
-    "default_max_step",
-    "goal_configuration",
-    "joint_path_length",
-    "plan_rrt_connect",
-    "spool_position",
-]
+__all__ = ["DEFAULT_RANGE", "RRTPlan", "plan_rrt_connect"]
 
 #: Longest edge RRT-Connect adds in one extension [rad] (Euclidean, joint space).
 DEFAULT_RANGE = 1.0

@@ -84,8 +84,8 @@ def via_point_plans(start_tcp, targets, heights, horizon: int, max_step: float) 
 def start_states(env, targets, key):
     """The start states (a batched ``State``) of the held-out episodes of ``targets`` (N, 3)
     under ``key``: the starts :func:`textile_mjx.evaluate.rollout` uses."""
-    from textile_mjx.agents import common
+    from textile_mjx.agents import evaluation
 
     k_reset, _ = jax.random.split(key)
-    keys = common.episode_keys(k_reset, len(targets))
+    keys = evaluation.episode_keys(k_reset, len(targets))
     return jax.jit(jax.vmap(env.reset_at))(keys, jnp.asarray(targets, jnp.float32))

@@ -16,7 +16,7 @@ import numpy as np
 
 from textile_mjx import scene
 from textile_mjx.bench import Section, register, time_compiled
-from textile_mjx.ik import lie, solve
+from textile_mjx.ik import lie, qp, solve
 
 STEPS = 20
 BATCHES = (1, 64, 1024, 4096, 16384)
@@ -78,7 +78,7 @@ def ik_bench(quick: bool = False) -> Section:
             ratio = f"{rate * mink_us * 1e-6:.1f}x" if mink_us else "n/a"
             rows.append([backend, str(n), f"{rate:,.0f}", f"{1e6 / rate:.2f}", f"{comp:.1f}",
                          f"{mink_us:.0f}" if mink_us else "n/a", ratio])
-    notes = [f"{STEPS} scanned IK steps per call (FK + QP with {solve.DEFAULT_ITERATIONS} "
+    notes = [f"{STEPS} scanned IK steps per call (FK + QP with {qp.DEFAULT_ITERATIONS} "
              "active-set iterations + integration), float32, best of repeats; compile excluded.",
              "ratio = JAX solves/s x mink s/solve (mink: float64, daqp, one arm at a time, "
              "this CPU); n/a where mink is not installed."]

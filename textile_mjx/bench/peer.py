@@ -2,7 +2,7 @@
 
 ``python -m textile_mjx.bench.peer [--exp sac] [--backend native] [--threshold 0.9] ...`` trains
 SB3's ``SAC`` on one Gymnasium env, evaluating its deterministic policy on the experiment's
-held-out spool positions (:func:`textile_mjx.agents.common.held_out_targets`, the set our
+held-out spool positions (:func:`textile_mjx.agents.evaluation.held_out_targets`, the set our
 trainers evaluate on) every ``--eval-every`` env steps, and stops at the first evaluation at or
 above ``--threshold`` (or at ``--steps`` / ``--time-limit``). The env is the experiment's
 (``experiments/<exp>.toml``: variant and env config), stepped by
@@ -89,7 +89,7 @@ def train_peer(exp_name: str = "sac", backend: str = "native", threshold: float 
     from stable_baselines3 import SAC
 
     from textile_mjx import experiments
-    from textile_mjx.agents import common
+    from textile_mjx.agents import evaluation
 
     exp = experiments.load(exp_name)
     if exp.algorithm != "sac":
@@ -100,7 +100,7 @@ def train_peer(exp_name: str = "sac", backend: str = "native", threshold: float 
     for g in (train_env, eval_env):  # compile the env's jitted parts outside the clock
         g.reset(seed=seed)
         g.step(np.zeros(3, np.float32))
-    targets = np.asarray(common.held_out_targets(eval_env.env, episodes))
+    targets = np.asarray(evaluation.held_out_targets(eval_env.env, episodes))
     agent = exp.agent
     torch.manual_seed(seed)
     model = SAC("MlpPolicy", train_env, learning_rate=agent.learning_rate,

@@ -2,10 +2,10 @@
 
 ``evaluate_run(run_dir)`` rolls every seed's saved policy (``runs/<exp>/<run-id>/policy``, see
 :func:`textile_mjx.train.load_policy`) out deterministically on the same fixed, seeded set of
-``episodes`` spool positions B (:func:`textile_mjx.agents.common.held_out_targets`, seed
+``episodes`` spool positions B (:func:`textile_mjx.agents.evaluation.held_out_targets`, seed
 ``EVAL_SEED``; the start perturbations at A come from the fixed key ``EVAL_SEED + 1``, the same
 for every seed and run, so runs are compared on identical episodes). The rollout is one jitted
-``lax.scan`` (:func:`textile_mjx.agents.common.rollout_steps`, which the training runner's
+``lax.scan`` (:func:`textile_mjx.agents.evaluation.rollout_steps`, which the training runner's
 evaluation reduces too). Each episode's path is measured by :func:`path_metrics` (the cost
 functions of :mod:`textile_mjx.costs`), replayed in native MuJoCo (:func:`native_replay`,
 densified between steps) and written to ``<run_dir>/eval.json``.
@@ -142,8 +142,6 @@ Example (a run trained by ``make train``)::
 
 from __future__ import annotations
 
-# names imported ``as`` themselves: importable from here, but not in ``__all__``
-from textile_mjx.evaluate.base import CLEARANCE_EXCLUDE as CLEARANCE_EXCLUDE
 from textile_mjx.evaluate.base import (
     DEFAULT_EPISODES,
     DEFAULT_RESOLUTION,
@@ -167,13 +165,8 @@ from textile_mjx.evaluate.metrics import (
     wilson,
 )
 from textile_mjx.evaluate.replay import NativeReplay, native_clearance, native_replay
-from textile_mjx.evaluate.replay import _native_episode as _native_episode
-from textile_mjx.evaluate.replay import _obstacle_geoms as _obstacle_geoms
 from textile_mjx.evaluate.rollouts import Rollouts, rollout, rollout_actions
-from textile_mjx.evaluate.rollouts import _to_rollouts as _to_rollouts
-from textile_mjx.evaluate.runner import _write_json as _write_json
 from textile_mjx.evaluate.runner import evaluate_run, run_paths, summary
-from textile_mjx.evaluate.runner import joint_names as joint_names
 
 __all__ = [
     "DEFAULT_EPISODES",

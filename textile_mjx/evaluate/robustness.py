@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.envs.reach import observation
 from textile_mjx.evaluate.base import EvaluationInputError
 from textile_mjx.evaluate.metrics import wilson
@@ -199,7 +199,7 @@ def perturbed_rollout(policy, targets, obs_sigma: float = 0.0, act_sigma: float 
     offsets = np.zeros((n_moved, 3)) if offsets is None else np.asarray(offsets)
     if offsets.shape != (n_moved, 3):
         raise EvaluationInputError(f"offsets must have shape ({n_moved}, 3), got {offsets.shape}")
-    key = jax.random.PRNGKey(common.EVAL_SEED + 1) if key is None else key
+    key = jax.random.PRNGKey(evaluation.EVAL_SEED + 1) if key is None else key
     out = _rollout_fn(policy)(policy.params, jnp.asarray(targets, jnp.float32), key,
                               jnp.float32(obs_sigma), jnp.float32(act_sigma),
                               jnp.asarray(offsets, jnp.float32))
@@ -237,9 +237,9 @@ def sweep(policy, episodes: int = 50, levels: Mapping[str, Sequence[float]] | No
                                    f"{policy.experiment.name} is a segment-{env.cfg.segment} "
                                    "policy")
     cm = env.clearance_model
-    held_out = np.asarray(common.held_out_targets(env, episodes))
+    held_out = np.asarray(evaluation.held_out_targets(env, episodes))
     rng = np.random.default_rng(seed)
-    key = jax.random.fold_in(jax.random.PRNGKey(common.EVAL_SEED + 1), seed)
+    key = jax.random.fold_in(jax.random.PRNGKey(evaluation.EVAL_SEED + 1), seed)
     records = []
     for name, vals in levels.items():
         for level in vals:

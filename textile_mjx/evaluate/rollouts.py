@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.evaluate.base import CLEARANCE_EXCLUDE, EvaluationInputError, NonFiniteError
 
 
@@ -82,7 +82,7 @@ def _check_targets(targets) -> jax.Array:
 
 
 def _default_key() -> jax.Array:
-    return jax.random.PRNGKey(common.EVAL_SEED + 1)
+    return jax.random.PRNGKey(evaluation.EVAL_SEED + 1)
 
 
 _LOADED_FNS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -104,8 +104,8 @@ def _obstacle_clearance(env, q, spool_pos):
 
 
 def _rollout_arrays(env, policy, targets, key) -> dict:
-    """:func:`textile_mjx.agents.common.rollout_steps` plus ``d_obstacles`` and ``closest``."""
-    raw = common.rollout_steps(env, policy, targets, key)
+    """:func:`textile_mjx.agents.evaluation.rollout_steps` plus ``d_obstacles`` and ``closest``."""
+    raw = evaluation.rollout_steps(env, policy, targets, key)
     raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"], raw["spool_pos"])
     return raw
 
@@ -140,7 +140,7 @@ def rollout(env, policy: Callable, targets, key: jax.Array | None = None) -> Rol
             of a program compiled once per env and experiment), or ``policy(obs, key) ->
             action`` (e.g. a trainer's ``make_policy(params, deterministic=True)``; compiled
             per call).
-        targets: ``(N, 3)`` spool positions B [m] (e.g. ``common.held_out_targets(env, N)``).
+        targets: ``(N, 3)`` spool positions B [m] (e.g. ``evaluation.held_out_targets(env, N)``).
         key: PRNG key of the start perturbations around A; default ``PRNGKey(EVAL_SEED + 1)``.
 
     Returns:
@@ -162,7 +162,7 @@ def rollout(env, policy: Callable, targets, key: jax.Array | None = None) -> Rol
 def rollout_actions(env, actions, targets, key: jax.Array | None = None) -> Rollouts:
     """Execute open-loop plans in the env: :func:`rollout` with ``actions`` ``(N, H, 3)`` in
     place of a policy (step t of episode i takes ``actions[i, t]``, a zero action after ``H``;
-    :func:`textile_mjx.agents.common.actions_steps`). The same ``key`` gives the same start
+    :func:`textile_mjx.agents.evaluation.actions_steps`). The same ``key`` gives the same start
     states as :func:`rollout`, so a plan and a policy are scored on identical episodes."""
     targets = _check_targets(targets)
     actions = jnp.asarray(actions, jnp.float32)
@@ -178,7 +178,7 @@ def _actions_fn(env) -> Callable:
     per_env = _LOADED_FNS.setdefault(env, {})
     if "actions" not in per_env:
         def run(actions, targets, key):
-            raw = common.actions_steps(env, actions, targets, key)
+            raw = evaluation.actions_steps(env, actions, targets, key)
             raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"],
                                                                      raw["spool_pos"])
             return raw

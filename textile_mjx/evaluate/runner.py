@@ -13,7 +13,7 @@ import jax
 import mujoco
 import numpy as np
 
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.evaluate.base import (
     DEFAULT_EPISODES,
     DEFAULT_RESOLUTION,
@@ -129,7 +129,7 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     log = log or (lambda _msg: None)
     first = train.load_policy(policy_path, 0)
     exp, env = first.experiment, first.env
-    targets = common.held_out_targets(env, episodes)
+    targets = evaluation.held_out_targets(env, episodes)
     key = _default_key() if key is None else key
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
     # (the native replay places the spool where it starts: not for segment 2, which holds
@@ -149,7 +149,7 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         "schema": SCHEMA_VERSION, "experiment": exp.name, "algorithm": exp.algorithm,
         "env": exp.env, "run_dir": str(run_path),
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "episodes": episodes, "eval_seed": common.EVAL_SEED,
+        "episodes": episodes, "eval_seed": evaluation.EVAL_SEED,
         "params": _env_params(env),
         "units": dict(METRIC_UNITS),
         "seeds": seeds,

@@ -23,14 +23,13 @@ Example (needs a GL backend, so not run as a doctest):
 The package: :mod:`.gl` (errors, :class:`GLInfo`, cameras, :func:`probe_gl`,
 :func:`render_frame`), :mod:`.paths` (path checks, resampling, the TCP trace,
 :func:`render_path`, :func:`filmstrip`), :mod:`.files` (:func:`picture`, :func:`write_mp4`,
-:func:`render_episode`) and :mod:`.runs` (:func:`latest_run`, :func:`render_run`); every name
-is re-exported here.
+:func:`render_episode`) and :mod:`.runs` (:func:`latest_run`, :func:`render_run`); this
+package presents their public API (the drawing constants stay in :mod:`.gl` and :mod:`.paths`).
 """
 
 from __future__ import annotations
 
 from textile_mjx.render.files import EpisodeFiles, picture, render_episode, write_mp4
-from textile_mjx.render.gl import PATH_SHADOW_SIZE as PATH_SHADOW_SIZE
 from textile_mjx.render.gl import (
     GLInfo,
     RenderError,
@@ -40,12 +39,6 @@ from textile_mjx.render.gl import (
     probe_gl,
     render_frame,
 )
-from textile_mjx.render.paths import FILMSTRIP_PAD as FILMSTRIP_PAD
-from textile_mjx.render.paths import PLAN_RGBA as PLAN_RGBA
-from textile_mjx.render.paths import PLAN_WIDTH as PLAN_WIDTH
-from textile_mjx.render.paths import TRACE_RGBA as TRACE_RGBA
-from textile_mjx.render.paths import TRACE_SPACING as TRACE_SPACING
-from textile_mjx.render.paths import TRACE_WIDTH as TRACE_WIDTH
 from textile_mjx.render.paths import (
     filmstrip,
     render_path,
@@ -55,7 +48,6 @@ from textile_mjx.render.paths import (
 )
 from textile_mjx.render.runs import RunEpisode, latest_run, render_run
 
-# the constants above (aliased) are re-exported too, outside __all__ as before the split
 __all__ = [
     "EpisodeFiles",
     "GLInfo",

@@ -78,7 +78,7 @@ def render_run(
 
     The policy of seed ``seed_index`` of ``run`` (default: :func:`latest_run` of ``exp``) is
     rolled out deterministically by :func:`textile_mjx.evaluate.rollout` on the held-out B
-    positions (:func:`textile_mjx.agents.common.held_out_targets`; ``episodes`` of them,
+    positions (:func:`textile_mjx.agents.evaluation.held_out_targets`; ``episodes`` of them,
     default the count of the run's ``eval.json`` or 100, so that the episode numbers match
     ``make eval``), and the episode's joint path is rendered by :func:`render_episode` to
     ``<out_dir>/<experiment>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png`` (``<run-id>_seed<j>
@@ -90,7 +90,7 @@ def render_run(
         RenderError: no working GL backend.
     """
     from textile_mjx import evaluate, scene, train
-    from textile_mjx.agents import common
+    from textile_mjx.agents import evaluation
     from textile_mjx.experiments import EXPERIMENTS
 
     if run is None and exp not in EXPERIMENTS:
@@ -113,7 +113,7 @@ def render_run(
     except IndexError as err:
         raise RenderInputError(str(err)) from err
     env = policy.env
-    ro = evaluate.rollout(env, policy, common.held_out_targets(env, n))
+    ro = evaluate.rollout(env, policy, evaluation.held_out_targets(env, n))
     q, _ = ro.path(episode)
     exp_name = policy.experiment.name
     name = run_dir.name + (f"_seed{seed_index}" if seed_index else "") + f"_ep{episode}"

@@ -24,7 +24,6 @@ from textile_mjx.report.rules import (
     compare,
     decreases,
     not_lower,
-    s_change,
     similar,
     steps_to_learn,
     wider_band,
@@ -33,18 +32,10 @@ from textile_mjx.report.tables import display
 
 __all__ = [
     "CLAIMS",
-    "LEARNED",
-    "NOT_ENOUGH",
-    "NOT_MEASURED",
-    "NOT_REPRODUCED",
-    "REPRODUCED",
     "UNTESTED",
-    "Claim",
     "Verdict",
     "claims_markdown",
     "evaluate_claims",
-    "s_change",
-    "steps_to_learn",
 ]
 
 
