@@ -12,6 +12,8 @@ Public modules:
 
 import os as _os
 
+from textile_mjx import _warp_probe
+
 __version__ = "0.1.0"
 
 # On the CPU, jaxlib's eigh and Cholesky call LAPACK from scipy's OpenBLAS, whose worker threads
@@ -19,6 +21,9 @@ __version__ = "0.1.0"
 # when other processes share the cores (BENCHMARKS.md, "OpenBLAS threads"). It must be set before
 # OpenBLAS loads (the first import of scipy); an OPENBLAS_NUM_THREADS already set wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# MJX prints a line per missing optional Warp backend when it loads; see textile_mjx._warp_probe.
+_warp_probe.install()
 
 
 def __getattr__(name):
