@@ -1,65 +1,32 @@
 """RRT-Connect in joint space (OMPL) with native-MuJoCo collision checking: a classical baseline.
 
 What a roboticist would try before RL: sample-based planning from the start configuration to an
-IK solution at B, then shortcutting. Nothing here is learnt or jit-compiled; it runs on the CPU.
+IK solution at B (:func:`textile_mjx.baselines.joint_space.goal_configuration`, the closed-form
+branch nearest the start), then shortcutting. Nothing here is learnt or jit-compiled; it runs on
+the CPU.
 
-Goal: :func:`~textile_mjx.baselines.joint_space.goal_configuration` (the closed-form IK
-branch at B nearest the start; no OMPL needed, re-exported here).
+:func:`plan_rrt_connect` runs OMPL's ``RRTConnect`` in the 6-D box of the joint range
+(Euclidean metric). A configuration is valid inside that box when
+:func:`textile_mjx.native.arm_contacts` finds no penetrating contact; an edge is checked at
+exactly the configurations that :func:`textile_mjx.evaluate.replay.native_replay` will test at
+the same ``resolution``, so an accepted path passes the replay by construction. OMPL's
+``PathSimplifier`` (rope shortcut, then ``simplifyMax``) shortens it; the simplified path is
+checked again and the raw one returned if it fails or is not shorter (``RRTPlan.simplified``).
 
-Planning. :func:`plan_rrt_connect` runs OMPL's ``RRTConnect`` in the 6-D box of the model's
-joint range (``RealVectorStateSpace``, Euclidean metric). A configuration is valid when it is
-inside that box and :func:`textile_mjx.native.arm_contacts` finds no penetrating contact (one
-``MjData`` reused). Motions are checked by a discrete validator that tests exactly the
-configurations the evaluator's replay will test on the returned path: an edge is cut as the
-output is (pieces of at most ``max_step`` per joint), and each piece as
-:func:`textile_mjx.evaluate.replay.native_replay` cuts it (``ceil(max_j |dq_j| / resolution)``
-equal parts, the same float operations), so a path that OMPL accepts passes ``native_replay``
-at the same ``resolution`` by construction. (OMPL's stock ``DiscreteMotionValidator`` at the
-same spacing checks other points of the segment and can miss a grazing contact that the replay
-then finds: seen once while this was written, a finger 0.09 mm into a beam.) The configurations
-of an edge are tested end point first, then coarse to fine, so a blocked edge fails early, as
-OMPL's validator does.
-
-Simplification. OMPL's ``PathSimplifier``: the rope shortcut (``ropeShortcutPath``, which pulls
-the path tight vertex by vertex) and then ``simplifyMax`` (vertex reduction, shortcuts, vertex
-collapse, B-spline smoothing, without a time limit, hence reproducible); on 20 held-out plans the
-median joint-space length came out 1.41 rad against 1.55 for ``simplifyMax`` alone and 2.04 for
-the rope alone (raw: 2.6), for about 0.5 s of simplification. Shortcuts place new
-vertices on validated edges, whose sub-pieces the replay cuts differently, so the simplified
-path is checked edge by edge once more; if it fails there, or is not shorter, the raw RRT-Connect
-path (every edge validated as it was added, re-checked all the same) is returned instead
-(``RRTPlan.simplified`` says which).
-
-Choices (units: rad, s).
-
-* ``resolution`` = 0.005 rad (``DEFAULT_RESOLUTION``, the replay's): the largest motion of any
-  joint between checked configurations; a point 2 m from a turning joint's axis (the arm's
-  reach) moves 1 cm per check. OMPL states it as a fraction of the space's extent, 27.5 rad
-  (J6 turns +-720 deg and dominates it): 0.005 rad is 1.8e-4 of it (OMPL's default 1 % would be
-  0.28 rad, 16 deg). The fraction is set on the ``SpaceInformation`` too (OMPL's own
-  interpolation uses it).
-* ``max_step`` = Table 2's joint speed x the env's ``control_dt`` (0.1 s): 0.30, 0.26, 0.25,
-  0.63, 0.63, 0.96 rad for J1..J6. One configuration per control step then never exceeds a
-  speed limit -- the convention of the env's rollouts, which :func:`textile_mjx.evaluate.
-  path_metrics` assumes (``joint_speed_limit_ratio <= 1``) -- and
-  :func:`textile_mjx.trajectory.time_parameterize` gives every segment at most ``control_dt``.
-* ``range_`` (the longest tree edge) = 1.0 rad rather than OMPL's 0.2 x extent = 5.5 rad: edges
-  of several radians are expensive to check and fail more often near the beams. On 20 held-out
-  plans the median RRT-Connect time was 0.11 s at 1 rad, 0.24 s at 2 rad and 0.50 s at 5.5 rad,
-  with about the same length after simplification.
-* Reproducibility: OMPL's seed generator is reseeded with ``seed + 1`` (OMPL rejects 0) before
-  every plan, and every RNG of a plan (samplers, simplifier) is created after that, so a seed
-  gives the same path whenever RRT-Connect finishes within ``time_limit`` (a time-out depends on
-  the machine). OMPL logs an error when reseeding after its first RNG exists; that message is
-  silenced, the test checks that the plans repeat. Not thread-safe (OMPL's generator is global).
+Units rad, s: ``resolution`` = 0.005 rad (``DEFAULT_RESOLUTION``, the replay's), ``max_step`` =
+Table 2's joint speed x the env's ``control_dt`` per joint, ``range_`` = ``DEFAULT_RANGE`` =
+1 rad; OMPL's generator is reseeded with ``seed + 1`` before every plan, so a seed repeats its
+path (not thread-safe). The validator, the simplification and why each value was chosen, with
+measurements: ``docs/notes/rrt.md``.
 
 Example:
     >>> from textile_mjx import scene
-    >>> from textile_mjx.baselines import rrt
+    >>> from textile_mjx.baselines import joint_space, rrt
     >>> cell = scene.load_scene()
     >>> b = cell.task.B
-    >>> q_goal = rrt.goal_configuration(cell, b, cell.task.home_qpos)
-    >>> plan = rrt.plan_rrt_connect(cell, cell.task.home_qpos, q_goal, rrt.spool_position(cell, b))
+    >>> q_goal = joint_space.goal_configuration(cell, b, cell.task.home_qpos)
+    >>> spool = joint_space.spool_position(cell, b)
+    >>> plan = rrt.plan_rrt_connect(cell, cell.task.home_qpos, q_goal, spool)
     >>> bool(plan.solved), bool((plan.q[-1] == q_goal).all())
     (True, True)
 """
@@ -108,7 +75,7 @@ class RRTPlan(NamedTuple):
         waypoints: (k, 6) its vertices before interpolation (after simplification).
         solved: RRT-Connect found an exact solution within ``time_limit``; when False, ``q`` is
             OMPL's approximate path (it stops short of the goal) or the start alone.
-        simplified: ``q`` is the simplified path (False: the raw one, see the module docstring).
+        simplified: ``q`` is the simplified path (False: the raw one, see ``docs/notes/rrt.md``).
         planning_time: wall time of solve, simplification and the final edge check [s]
             (the input checks, before it, take a few milliseconds).
         solve_time: wall time of RRT-Connect alone [s].
@@ -295,13 +262,13 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
                      data: mujoco.MjData | None = None) -> RRTPlan:
     """Plan a collision-free joint path from ``q_start`` to ``q_goal`` with OMPL's RRT-Connect.
 
-    See the module docstring for the validity and motion checks, the simplification and the
-    choice of the defaults.
+    The validity and motion checks, the simplification and the choice of the defaults:
+    ``docs/notes/rrt.md``.
 
     Args:
         cell: the loaded scene.
         q_start, q_goal: (6,) joint angles [rad], inside the joint range and collision-free.
-        spool_pos: (3,) spool body origin [m] (:func:`spool_position` of B for the task).
+        spool_pos: (3,) spool body origin [m] (:func:`~textile_mjx.baselines.joint_space.spool_position` of B).
         time_limit: RRT-Connect's budget [s] (it stops at the first solution).
         range_: longest tree edge [rad] (Euclidean); default ``DEFAULT_RANGE`` (1 rad).
         resolution: largest joint motion between checked configurations [rad]; default
@@ -309,9 +276,9 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
             space's 27.5 rad extent).
         max_step: largest joint motion between rows of ``q`` [rad], a number or (6,);
             default :func:`default_max_step` (Table 2 speed x the env's control step).
-        simplify: shorten the path with OMPL's simplifier (module docstring).
-        seed: integer in [0, 2**32 - 2]; the same seed gives the same path (see the module
-            docstring for the conditions).
+        simplify: shorten the path with OMPL's simplifier (``docs/notes/rrt.md``).
+        seed: integer in [0, 2**32 - 2]; the same seed gives the same path (the conditions:
+            ``docs/notes/rrt.md``).
         data: an ``MjData`` of ``cell.model`` to reuse (default: a fresh one).
 
     Returns:
@@ -334,7 +301,7 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
     q_goal = _endpoint("q_goal", q_goal, validity)
 
     with _ompl_log_level(ou.LOG_WARN):
-        with _ompl_log_level(ou.LOG_NONE):  # "changing the seed now ..." (module docstring)
+        with _ompl_log_level(ou.LOG_NONE):  # "changing the seed now ..." (docs/notes/rrt.md)
             ou.RNG.setSeed(seed + 1)
         space, ss, validator = _setup(cell, validity, max_step, resolution, range_)
         (status, solved, raw, waypoints, simplified, solve_time,

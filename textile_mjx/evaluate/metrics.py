@@ -99,7 +99,7 @@ _batch_metrics_jit = jax.jit(jax.vmap(_padded_metrics, in_axes=(0, 0, 0, 0, 0, N
 
 def path_metrics(q, tcp, params: MetricParams, d_min=None,
                  d_obstacles=None) -> dict[str, float | list[float]]:
-    """Metrics of one path (see the module docstring for each name and its equation).
+    """Metrics of one path (each name and its equation: ``docs/notes/evaluation.md``).
 
     Args:
         q: ``(n, 6)`` joint angles along the path [rad], ``n >= 2``.

@@ -116,7 +116,7 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         log: called with progress lines (e.g. ``print``); default: silent.
 
     Returns:
-        The ``eval.json`` dict (schema in the module docstring).
+        The ``eval.json`` dict (schema: ``docs/notes/evaluation.md``).
 
     Raises:
         RunNotFoundError, PolicyNotFoundError, EvaluationInputError; NonFiniteError if a

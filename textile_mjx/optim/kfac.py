@@ -1,88 +1,27 @@
 """K-FAC natural-gradient preconditioning as an optax gradient transformation.
 
 The update of the paper's Eq 27, ``θ ← θ + α G⁻¹ ∇J``, with the Fisher ``G`` replaced, layer by
-layer, by its Kronecker-factored approximation ``A ⊗ G`` (Martens & Grosse 2015, "Optimizing
-neural networks with Kronecker-factored approximate curvature"; used for actor-critic RL by
-ACKTR, Wu et al. 2017, "Scalable trust-region method for deep reinforcement learning using
-Kronecker-factored approximation").  For a dense layer with stacked weight
-``W = [kernel; bias]`` of shape ``(d_in + 1, d_out)`` and factors ``A`` (``d_in + 1`` square) and
-``G`` (``d_out`` square) the preconditioned gradient is ``A⁻¹ ∇W G⁻¹``.
+layer, by its Kronecker-factored approximation ``A ⊗ G`` (Martens & Grosse 2015; ACKTR, Wu et
+al. 2017). For a dense layer with stacked weight ``W = [kernel; bias]`` of shape
+``(d_in + 1, d_out)`` and factors ``A`` (``d_in + 1`` square) and ``G`` (``d_out`` square) the
+preconditioned gradient is ``A⁻¹ ∇W G⁻¹``.
 
-What :func:`scale_by_kfac` does on each update, for every layer that has factors:
-
-1. exponential moving average of the factors: ``F ← ema_decay F + (1 - ema_decay) F_batch``;
-   the first update takes the batch factors as they are (no bias towards the zero init);
-2. every ``inverse_update_period`` updates (at counts 0, p, 2p, ...) an eigendecomposition of
-   the averaged ``A`` and ``G`` (eigenvalues clipped at 0); in between the stored one is used,
-   so the preconditioner is stale for ``p - 1`` updates.  The selection is a ``lax.cond`` on the
-   step count: no Python control flow on traced values.  Under ``vmap`` with a batched count
-   (a trainer vmapping its whole state over seeds) a plain ``cond`` would become a select that
-   decomposes on every update; a custom batching rule keeps the ``cond`` (decompose the batch
-   when any member is due, then select per member), and on the CPU the batched
-   eigendecomposition runs as a loop of unbatched LAPACK calls (jaxlib's batched CPU eigh can
-   deadlock XLA's thread pool; see :mod:`textile_mjx.optim._eigen`);
-3. Tikhonov damping ``λ = damping``, one of
-
-   * ``damping_type='pi'`` (default): factored Tikhonov damping with the π correction of
-     Martens & Grosse 2015, Sec 6.3:
-     ``(A + π √λ I) ⊗ (G + √λ / π I)``, ``π = sqrt((tr A / dim A) / (tr G / dim G))``
-     (π = 1 where a trace is 0, and π clipped to ``[1e-6, 1e6]``);
-   * ``damping_type='exact'``: ``A ⊗ G + λ I``, inverted exactly through the two
-     eigendecompositions;
-
-4. the step ``A⁻¹ ∇W G⁻¹`` with the damped factors.  A parameter array outside the dense
-   layers (e.g. a free log-std vector) whose factors give its diagonal Fisher
-   ``{'diag': F}`` (same shape as the array, used as given: no moving average) takes the step
-   ``g / (F + λ)`` and counts in the KL estimate below.  Other parameters (or a layer whose
-   factors were not passed) keep the plain gradient;
-5. optional step-size control, given the learning rate ``α``, on the preconditioned step
-   ``Δ = α η F̂⁻¹ g`` (``F̂`` the damped K-FAC matrix of the preconditioned layers):
-
-   * ``kl_clip=δ`` (ACKTR): ``η = min(1, sqrt(2 δ / (α² gᵀ F̂⁻¹ g)))``, which bounds the quadratic
-     KL estimate ``½ Δᵀ F̂ Δ ≤ δ`` (the sum runs over the preconditioned layers);
-   * ``norm_constraint=c``: the Euclidean norm of the whole step ``||Δ||₂ ≤ c``;
-
-   ``η`` multiplies every update, un-preconditioned parameters included.
-
-Zero or tiny gradients and zero factors give finite updates (zero for zero gradients) as long
-as ``damping > 0``.
+On each update, for every layer that has factors, :func:`scale_by_kfac` (1) averages the
+factors, ``F ← ema_decay F + (1 - ema_decay) F_batch`` (the first update takes the batch's);
+(2) every ``inverse_update_period`` updates eigendecomposes ``A`` and ``G`` (a ``lax.cond`` on
+the count that stays a ``cond`` under ``vmap``, :mod:`textile_mjx.optim._eigen`); (3) damps by
+``λ = damping``, factored with the π correction (``damping_type='pi'``, Martens & Grosse Sec
+6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``) or exactly (``'exact'``: ``A ⊗ G + λ I``); (4) steps
+``A⁻¹ ∇W G⁻¹`` (``g / (F + λ)`` for a ``{'diag': F}`` entry; the plain gradient elsewhere);
+(5) optionally scales the step ``Δ = α η F̂⁻¹ g``: ``kl_clip=δ`` (ACKTR) bounds
+``½ Δᵀ F̂ Δ ≤ δ``, ``norm_constraint=c`` bounds ``||Δ||₂ ≤ c``. Updates stay finite for zero
+gradients and factors as long as ``damping > 0``.
 
 Use :func:`kfac` (``scale_by_kfac`` chained with optional momentum and the learning rate); its
 ``update`` takes the batch factors as the keyword extra argument ``kfac_factors``, a pytree
-mirroring the parameters at the layer level as returned by
-:func:`textile_mjx.optim.mlp_kfac_factors`.  Dense layers (``{'kernel', 'bias'}`` dicts) and
-factor layers (``{'A', 'G'}`` dicts) are found under any pytree container: dicts, but also
-registered nodes such as brax's ``PPONetworkParams`` (a flax ``struct.dataclass``), named
-tuples and lists.  Factor-pytree leaves outside an ``{'A', 'G'}`` layer or a ``{'diag'}``
-entry are an error.
-
-kfac-jax.  ``kfac_jax.OptaxPreconditioner`` (kfac-jax 0.0.8, the version on PyPI, with
-jax 0.10.2 / flax 0.12.8 / optax 0.2.9 in a separate environment) was tried first on a brax
-layout MLP inside a jitted update, and is not used:
-
-* its first curvature update fails under jax 0.10.2 (``tag_graph_matcher.eval_jaxpr_eqn``
-  unpacks ``Primitive.get_bind_params`` into two values; jax 0.10 returns one dict:
-  ``ValueError: too many values to unpack``); it only runs with that private function
-  patched;
-* patched, it further needs ``distributed_inverses=False, distributed_precon_apply=False``
-  outside ``pmap`` (otherwise ``pmap_axis_name kfac_axis is not a valid pmap axis``); then a
-  unit-variance regression loss (``register_normal_predictive_distribution``) works under
-  ``jit`` and under ``vmap`` over seeds;
-* there is no public registration for a normal with a network-output variance (brax's
-  tanh-normal policy head); binding the tag of ``NormalMeanVarianceNegativeLogProbLoss``
-  through the internal ``layers_and_loss_tags`` module runs under ``jit`` but fails under
-  ``vmap`` (``safe_zip() argument 1 has length 1 but argument 0 has length 2``);
-* its state lives outside the optax state: every step needs ``maybe_update(precond_state,
-  func_args, rng)`` on a separately registered model function (layers found by graph
-  pattern matching) and ``update(..., precond_state=...)``; it pulls in tfp-nightly, distrax
-  and dm-tree.
-
-For a pure, vmapped update over plain dense stacks the factors are a few lines of explicit
-code (:mod:`textile_mjx.optim.curvature`), so the preconditioner is implemented here.  As an
-outside check, the patched kfac-jax (``estimation_mode='fisher_exact'``, unit-variance
-regression on a 3-layer tanh MLP, float64, damping 1e-6 and 1e-2) and
-``scale_by_kfac(damping_type='pi')`` with ``gaussian_regression_sample_loss(exact=True)``
-give the same step to a relative 1e-13 per layer.
+mirroring the parameters at the layer level (:func:`textile_mjx.optim.mlp_kfac_factors`); dense
+and factor layers are found under any pytree container. The steps in full, the factor pytrees,
+and why kfac-jax is not used: ``docs/notes/kfac.md``. An example: :mod:`textile_mjx.optim`.
 """
 
 from __future__ import annotations
