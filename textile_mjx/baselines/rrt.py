@@ -268,7 +268,7 @@ def plan_rrt_connect(cell: Scene, q_start, q_goal, spool_pos, *, time_limit: flo
     Args:
         cell: the loaded scene.
         q_start, q_goal: (6,) joint angles [rad], inside the joint range and collision-free.
-        spool_pos: (3,) spool body origin [m] (:func:`~textile_mjx.baselines.joint_space.spool_position` of B).
+        spool_pos: (3,) spool body origin [m] (``joint_space.spool_position`` of B).
         time_limit: RRT-Connect's budget [s] (it stops at the first solution).
         range_: longest tree edge [rad] (Euclidean); default ``DEFAULT_RANGE`` (1 rad).
         resolution: largest joint motion between checked configurations [rad]; default
