@@ -1,40 +1,15 @@
 """Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,cycle,...} ...``.
 
 ``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
-:mod:`textile_mjx.train`: ``--seeds``, ``--steps`` (env steps per seed), ``--devices`` (an
-integer or ``all``: data-parallel over that many devices, :mod:`textile_mjx.parallel`), ``--set
-section.key=value`` overrides (sections agent, env, run), ``--resume`` the newest run. Every
-value is validated before anything compiles; errors name the valid choices.
-
-``report`` builds the reproduction report (:func:`textile_mjx.report.build_report`) from the
-runs under ``--runs-dir`` into ``--out``, evaluating runs that have no ``eval.json`` yet
-(``--episodes`` held-out episodes per seed; ``--no-eval`` leaves them unevaluated).
-
-``eval RUN_DIR`` evaluates every seed of a run on held-out spools (:mod:`textile_mjx.evaluate`)
-and writes ``RUN_DIR/eval.json``: ``--episodes`` (default 100), ``--no-native`` skips the
-native-MuJoCo replay, ``--export DIR`` writes joint trajectories (CSV + JSON) of the successful
-episodes, or of ``--seed`` / ``--episode``, at ``--speed-fraction`` of Table 2's joint speeds.
-
-``baselines`` plans the held-out episodes with straight-line IK, a via-point route, trajectory
-optimisation on F(X) and RRT-Connect (:func:`textile_mjx.baselines.compare.compare`) and writes
-``--out`` (default ``runs/baselines.json``, which ``report`` then includes): ``--episodes``,
-``--planners`` (comma-separated), ``--iterations`` (trajectory optimisation), ``--rrt-time-limit``,
-``--no-native``, and ``--policies RUN_DIR ...`` to time trained policies the same way.
-
-``robustness RUN_DIR ...`` rolls the saved policies (``--seed-index``, default 0) out under
-sensing and actuation noise, obstacles moved 2-5 cm and spools outside Region 1
-(:mod:`textile_mjx.evaluate.robustness`, ``--episodes`` per level, ``--draws`` obstacle layouts)
-and writes ``--out`` (default ``runs/robustness.json``, which ``report`` then includes).
-
-``cycle RUN1 RUN2 RUN3`` chains the saved policies of segments 1, 2 and 3 (``--seed-index``,
-one or more: each seed on the same pairs) through the whole yarn cycle, grasp and placing
-included, on ``--episodes`` held-out (B, C) pairs (:func:`textile_mjx.cycle.evaluate_cycle`),
-and writes ``--out`` (default ``runs/cycle.json``, which ``report`` then includes).
-
-``render EXP`` rolls the newest run's policy (or ``--run``'s, seed ``--seed``) out on held-out
-episode ``--episode`` and writes ``renders/<EXP>/<run-id>_ep<i>.mp4`` and ``..._filmstrip.png``
-through MuJoCo's offscreen renderer (:func:`textile_mjx.render.render_run`); it prints the
-files and the GL backend that opened.
+:mod:`textile_mjx.train`; ``report`` builds the reproduction report
+(:func:`textile_mjx.report.build_report`); ``eval RUN_DIR`` evaluates a run on held-out spools
+(:mod:`textile_mjx.evaluate`); ``baselines`` plans the held-out episodes with the classical
+planners (:func:`textile_mjx.baselines.compare.compare`); ``robustness RUN_DIR ...`` rolls saved
+policies out under noise and moved obstacles (:mod:`textile_mjx.evaluate.robustness`); ``cycle
+RUN1 RUN2 RUN3`` chains segments 1-3 (:func:`textile_mjx.cycle.evaluate_cycle`); ``render EXP``
+writes a video and filmstrip of a run (:func:`textile_mjx.render.render_run`). Every value is
+validated before anything compiles; errors name the valid choices. Each command's options:
+``docs/usage.md``.
 """
 
 from __future__ import annotations

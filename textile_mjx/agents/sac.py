@@ -7,50 +7,22 @@ target critics, and ``alpha`` learned so that the policy's entropy tracks ``targ
 (``-action_size`` by default). Table 3's SAC row: learning rate 3e-4, batches of 256, gamma
 0.99, tau 0.005.
 
-Built from brax.training pieces: the policy and twin-Q networks and the
-``NormalTanhDistribution`` (:func:`brax.training.agents.sac.networks.make_sac_networks`) and the
-running observation statistics. The losses, the replay buffer and the loop are ours (the last
-two, shared with :mod:`.td3`, live in :mod:`.offpolicy`):
-
-* brax's ``sac.train`` hard-codes Adam and calls ``optimizer.update`` without params;
-* brax's ``sac.losses`` fixes the target entropy at ``-action_size / 2`` and drops time-limit
-  transitions from the critic loss instead of bootstrapping them;
-* brax's ``UniformSamplingQueue`` does run under ``vmap``, but once full it shifts the whole
-  buffer (``jnp.roll``) on every insert, O(capacity) per env step (under ``vmap`` its ``cond``
-  becomes a select, so always), and its checked ``insert``/``sample`` keep a Python-side size
-  counter that is wrong inside ``jit``/``scan``. :class:`.offpolicy.ReplayState` is a plain
-  ring buffer instead: O(batch) scatter on insert, uniform sampling with replacement, a pure
-  pytree.
-
-One :meth:`SAC.update` = ``updates_per_call`` iterations of: every one of the ``num_envs`` envs
-takes one step (uniform random actions until the buffer holds ``min_replay_size``
-transitions, the stochastic policy after), the transitions go to the replay buffer, then
-``grad_updates_per_step`` gradient steps on batches of ``batch_size`` (none during the
-warm-up). The update-to-data ratio is ``grad_updates_per_step / num_envs`` gradient steps per
-env transition (1 by default, as in Haarnoja et al.). The reset pool of the auto-reset is drawn
-once per :meth:`SAC.update` call (see :mod:`.common`). The state holds the replay buffer
-(``replay_size`` transitions of ``2 obs + action + 3`` floats, 128 MB per seed at the default
-1e6 on the reach env): jit ``update`` with ``donate_argnums=0`` so it is not copied per call.
-
-Bootstrapping: a transition is terminal only where it ended and was not a time-limit
-truncation, ``target = reward_scaling r + gamma (1 - (1 - discount)(1 - truncation)) V(s')``,
-with ``s'`` the true last observation (:func:`textile_mjx.agents.common.auto_reset_step` keeps
-it); :func:`.offpolicy.td_target`, shared with :mod:`.td3` like the buffer and the loop.
+The networks and the running observation statistics are brax.training's
+(:func:`brax.training.agents.sac.networks.make_sac_networks`); the losses are ours, and the
+replay buffer, the target :func:`.offpolicy.td_target` (a time-limit end bootstraps) and the
+loop are :mod:`.offpolicy`'s, shared with :mod:`.td3`. One :meth:`SAC.update` =
+``updates_per_call`` iterations of: each of the ``num_envs`` envs takes one step, the
+transitions go to the buffer, then ``grad_updates_per_step`` gradient steps on batches of
+``batch_size`` (none before ``min_replay_size`` transitions). The state holds the buffer
+(128 MB per seed at the default 1e6 transitions): jit ``update`` with ``donate_argnums=0``.
 
 ``optimizer="kfac"`` (:func:`textile_mjx.optim.kfac`, options in ``cfg.kfac``) preconditions
-the actor and the critics; the temperature keeps Adam. Each gradient step computes the factors
-on its batch, at the parameters before the step, with the networks' own inputs and activation:
-the policy's from the true Fisher of its tanh-normal head (:func:`actor_kfac_factors`), the
-critics' from a unit-variance Gaussian regression on ``concat(normalised obs, action)``
-(:func:`q_kfac_factors`, as in ACKTR).
-
-Data-parallel (``axis_name`` set, :mod:`textile_mjx.parallel`), :func:`sgd_step` averages the
-gradients of the critics, the actor and the temperature, the K-FAC factors and the metrics across
-the devices, each of which computes them on its share of the batch.
-
-The step functions (:func:`sgd_step`, the losses, :func:`soft_target`, the K-FAC factors) are
-module-level so tests call them; the buffer, :func:`.offpolicy.td_target`,
-:func:`.offpolicy.polyak` and the loop are :mod:`.offpolicy`'s.
+the actor (the true Fisher of its tanh-normal head, :func:`actor_kfac_factors`) and the critics
+(a unit-variance Gaussian regression, :func:`q_kfac_factors`, as in ACKTR); the temperature
+keeps Adam. With ``axis_name`` set (:mod:`textile_mjx.parallel`) :func:`sgd_step` averages
+gradients, factors and metrics across the devices. The step functions are module-level so
+tests call them. Why brax's ``sac.train``, ``sac.losses`` and ``UniformSamplingQueue`` are not
+used, and the details: ``docs/notes/offpolicy.md``.
 """
 
 from __future__ import annotations

@@ -13,23 +13,13 @@ DDPG is the same code with one critic, ``policy_delay=1`` and no target smoothin
 (:class:`DDPGConfig` has those defaults); Table 3's DDPG row equals the TD3 one. Its Gaussian
 exploration noise replaces the Ornstein-Uhlenbeck process of Lillicrap et al., as Table 3 says.
 
-Built from brax.training pieces: the actor is :func:`brax.training.networks.make_policy_network`
-with ``action_size`` outputs (a plain MLP; the tanh is applied here), the critics
-:func:`brax.training.networks.make_q_network` with ``n_critics`` heads, and the running
-observation statistics. The replay buffer, the Bellman target with time-limit bootstrapping
-and the collection/training loop are those of :mod:`.offpolicy`, shared with :mod:`.sac`.
-
-``optimizer="kfac"`` preconditions the actor and the critics with
-:func:`textile_mjx.optim.kfac`: the critics as in :mod:`.sac` (unit-variance Gaussian
-regressions), the deterministic actor with the Gauss-Newton matrix of its action
-(:func:`actor_sample_loss`), each on its step's batch at the parameters before the step.
-
-Data-parallel (``axis_name`` set, :mod:`textile_mjx.parallel`), :func:`sgd_step` averages the
-gradients of the critics and the actor, the K-FAC factors and the metrics across the devices,
-each of which computes them on its share of the batch.
-
-The step functions (:func:`sgd_step`, the losses, :func:`target_action`, :func:`critic_target`,
-the K-FAC factors) are module-level so tests call them.
+The actor and critics are brax.training networks; the replay buffer, the Bellman target and
+the loop are :mod:`.offpolicy`'s, shared with :mod:`.sac`. ``optimizer="kfac"`` preconditions
+the critics as :mod:`.sac` does and the actor with the Gauss-Newton matrix of its action
+(:func:`actor_sample_loss`); with ``axis_name`` set :func:`sgd_step` averages across devices.
+The step functions (:func:`sgd_step`, the losses, :func:`target_action`,
+:func:`critic_target`, the K-FAC factors) are module-level so tests call them. The pieces in
+full: ``docs/notes/offpolicy.md``.
 """
 
 from __future__ import annotations

@@ -2,34 +2,19 @@
 
 MJX reports no distance for separated capsule-box pairs (a 1.0 sentinel with zero gradient), so
 this module computes real signed distances [m] (negative = penetration) analytically in JAX, from
-a :class:`ClearanceModel` built once from the compiled MJCF (never from hand-typed numbers;
-:mod:`textile_mjx.collision.model`, whose names this module re-exports):
+a :class:`~textile_mjx.collision.model.ClearanceModel` built once from the compiled MJCF
+(:func:`textile_mjx.collision.build`):
 
 * arm: every collision capsule (contype 1) as a segment in its body frame plus a radius;
-* environment: every box (world centre, rotation, half sizes), every plane (the floor), and the
-  spool as ONE hollow cylinder whose radii and height come from its ring of box geoms.
+* environment: every box, every plane (the floor), and the spool as ONE hollow cylinder whose
+  radii and height come from its ring of box geoms.
 
-Methods (:mod:`.sdf`): capsule-box is exact (a closed-form minimiser along the segment;
-the search for the deepest point inside a box runs on the 16 pairs deepest at it,
-``ClearanceConfig.box_inside``, which covers every configuration where at most 16 capsule axes meet
-boxes; 4,000 random ones had at most 9); capsule-plane is exact (the lower end point);
-capsule-spool samples and refines the non-convex annulus SDF (< 2e-5 m from a dense float64
-search). The annulus differs from the 12-box ring that MuJoCo collides with: the ring's outer
-corners stick out 4.0 mm beyond r_out = 0.11 m and its hole is a 12-gon whose corners lie 1.2 mm
-beyond r_in = 0.035 m (``ClearanceModel.spool_ring_error``). Against ``mujoco.mj_geomDistance``
-separated capsule-box and capsule-plane pairs agree to < 1e-6 m, shallow penetrations too; deeper,
-MuJoCo's depth is not the segment's deepest point, and its capsule-box misses some capsules
-crossing a thin box obliquely (the tests pin one, checked against a float64 reference).
-
-A held spool (segment 2 of the cycle) collides with the cell too:
-:mod:`textile_mjx.collision.held` adds its distances (``ClearanceModel.held_dims``).
-
-Cost per configuration of the cell (11 capsules, 16 obstacles = 14 boxes + floor + spool):
-154 capsule-box pairs (~0.5 kFLOP each for the exterior minimiser, ~0.65 kFLOP more for each of
-the 16 interior searches), 11 capsule-plane and 11 capsule-spool pairs (~2 kFLOP each, ~90 SDF
-evaluations): XLA counts 0.11 MFLOP and 205 kB for the value, 0.14 MFLOP and 329 kB with its
-gradient (CPU; with the interior search on all 154 pairs: 0.20 and 0.26 MFLOP). The config
-drops pairs (``exclude``), sets the spool pairs' samples and steps and the interior searches.
+Capsule-box and capsule-plane distances are exact (:mod:`.sdf`; < 1e-6 m from
+``mujoco.mj_geomDistance`` for separated pairs); capsule-spool samples and refines the
+annulus SDF, which differs from MuJoCo's 12-box ring by at most
+``ClearanceModel.spool_ring_error``. A held spool adds its own distances
+(:mod:`textile_mjx.collision.held`). The methods, their accuracy against MuJoCo and the cost per
+configuration (0.11 MFLOP for the value on the CPU): ``docs/notes/clearance.md``.
 
 Example:
     >>> import jax.numpy as jnp

@@ -14,23 +14,11 @@ earns about +1)::
     P(p) = -progress_scale * D(p) - log_progress * log(1 + D(p) / 0.01 m)
     D(p) = sqrt(|p_xy - B_xy|^2 + (vertical_weight * (p_z - B_z))^2)
 
-The progress term is potential-based shaping (Ng et al. 1999) with potential P, so it changes
-how fast agents learn, not which paths are optimal. ``D`` weighs the height error by
-``vertical_weight`` < 1: the spool is entered from above, so the greedy direction of the
-shaping is "over the spool first, then down", which keeps the tool above the gantry's cross
-beam (the Euclidean greedy line A->B goes through it). Success still uses the Euclidean
-distance. The log term pays for the last centimetres (about 9 from 20 cm to B): with the linear
-term alone PPO, SAC and TD3 all learned to stop 10-20 cm above the spool, where the rest of the
-way is worth only ~3 and exploration rarely hits the 1 cm success ball. The collision and limit
-penalties are moderate (10, about a fifth of the progress an episode can collect): with
-penalties above the whole progress (50), PPO settled on hovering in front of the gantry, never
-risking the detour. The distance penalty is off by default: with it on, PPO learned to end
-episodes early at a joint limit.
-
+P is a potential (Ng et al. 1999): it changes how fast agents learn, not which paths are optimal.
 EA (Eq. 13): ``r = r_base - alpha * S`` with ``S = sigmoid(k (||theta_t - theta_{t-1}|| - d))``
 (Eq. 12). EM (Eq. 25): ``r = r_EA - cost_scale * sum_i w_i * delta f_i`` with the per-step
 increments of f1..f4 from :func:`textile_mjx.costs.step_costs`; the entropy term (f5) lives in
-the agent.
+the agent. Why D weighs height, the log term and the penalties' sizes: ``docs/notes/reward.md``.
 
 Example:
     >>> from textile_mjx.envs import config

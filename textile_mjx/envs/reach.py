@@ -1,16 +1,14 @@
 """The reach tasks of the yarn cycle (Section 6.2) as batched, jit-able environments.
 
-Segment 1 is the paper's task, A -> B (``ReachConfig.segment``): B is sampled in Region 1 with
-the spool on the table below it. Segment 2 carries the spool from B to C (Region 2): it is held
-at the gripper's grasp site (the MJCF's ``grasp``; the spool, a mocap body, follows it), and
-collides with the cell itself (:func:`textile_mjx.collision.held.clearance_holding`). Segment 3
-returns from C to A with the spool placed on the platform below C. The grasp and the placing
-between them are the straight vertical moves of :mod:`textile_mjx.cycle`.
+Segment 1 is the paper's task, A -> B (``ReachConfig.segment``), the spool on the table below
+B. Segment 2 carries the spool from B to C (Region 2), held at the gripper's ``grasp`` site and
+colliding with the cell (:func:`textile_mjx.collision.held.clearance_holding`); segment 3
+returns from C to A with the spool placed below C. The grasp and the placing between them are
+the straight vertical moves of :mod:`textile_mjx.cycle`.
 
-The API is Brax's (``brax.envs.base.Env``): ``reset(rng) -> State`` and
-``step(state, action) -> State`` with ``State(pipeline_state, obs, reward, done, metrics, info)``,
-so Brax's wrappers (``VmapWrapper``, ``EpisodeWrapper``, ``AutoResetWrapper``) and training
-pieces apply. One step (kinematic mode, the default)::
+The API is Brax's (``brax.envs.base.Env``): ``reset(rng) -> State`` and ``step(state, action)
+-> State`` with ``State(pipeline_state, obs, reward, done, metrics, info)``, so Brax's wrappers
+and training pieces apply. One step (kinematic mode, the default)::
 
     a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|)      (norm <= max_step = 0.03 m)
     target = TCP + dTCP, tool vertical-down, yaw following the target's azimuth
@@ -18,12 +16,9 @@ pieces apply. One step (kinematic mode, the default)::
     link poses from the chain kinematics -> clearance d_min (analytic, differentiable)
     obs, reward (base / EA / EM), done (success | collision | joint limit | time limit)
 
-In physics mode q' is the set point of the position servos and ``mjx.step`` runs
-``physics_substeps`` times (gravity fed forward); the measured qpos is the new state.
-
-``pipeline_state`` is the MuJoCo state: :class:`ArmState` (qpos, mocap_pos) in kinematic mode,
-the full ``mjx.Data`` in physics mode; :func:`mjx_data` turns either into ``mjx.Data`` for
-viewers and renderers, so every consumer sees the same arm.
+In physics mode q' is the servos' set point and ``mjx.step`` runs ``physics_substeps`` times
+(gravity fed forward). ``pipeline_state`` is :class:`ArmState` (qpos, mocap_pos) in kinematic
+mode, the full ``mjx.Data`` in physics mode; :func:`mjx_data` turns either into ``mjx.Data``.
 
 Example:
     >>> import jax, jax.numpy as jnp

@@ -6,20 +6,13 @@ and further 2 pi copies where a range exceeds one turn (J6: +-720 deg). :func:`i
 returns all eight; :func:`textile_mjx.ik.global_solve.solve_global` refines them (and the
 start) with the differential IK and keeps the reached one closest to the start.
 
-Geometry. :func:`build_analytic_ik` reads everything from a :class:`~textile_mjx.ik.chain.Chain`
-at the zero pose (``q = qpos0``): the J1 axis and anchor (base frame), the J2/J3 anchors and the
-wrist centre (intersection of the J4, J5, J6 axes) in the arm plane (shoulder offset, upper arm
-and forearm vectors, hence the elbow offset angle), the hinge signs, the wrist axes in the link-3
-frame and the wrist centre in the TCP frame. It checks the structure (J2 || J3 perpendicular to
-J1, wrist centre in the J1-J2 plane, J4 J5 J6 meeting at one point, J4 perpendicular to J5
-perpendicular to J6, J4 || J6 at the zero pose), raising :class:`ArmGeometryError` otherwise,
-and then checks numerically that the solutions of a few FK targets reproduce them (float64).
-
-Position: the wrist centre ``c = p + R w`` (``w`` the centre in the TCP frame) fixes J1 by its
-azimuth and J2, J3 by the planar two-link triangle (``acos`` argument clipped; beyond reach the
-branch is flagged, not NaN). Orientation: ``M = R3^T R F^T`` (``R3`` link 3 after J1-J3, ``F``
-the fixed wrist offsets) is an X-Y-X Euler product in the wrist-axes frame. At a wrist
-singularity (J5 = 0) J4 is taken from ``q_ref`` and J6 absorbs the rest.
+:func:`build_analytic_ik` reads the geometry from a :class:`~textile_mjx.ik.chain.Chain` at the
+zero pose, checks the structure (raising :class:`ArmGeometryError`) and checks numerically that
+the solutions of a few FK targets reproduce them (float64). Position: the wrist centre
+``c = p + R w`` fixes J1 by its azimuth and J2, J3 by the planar two-link triangle (beyond reach
+the branch is flagged, not NaN). Orientation: ``M = R3^T R F^T`` is an X-Y-X Euler product in
+the wrist-axes frame; at a wrist singularity (J5 = 0) J4 is taken from ``q_ref``. What is read
+and checked, in full: ``docs/notes/ik.md``.
 
 Example:
     >>> import jax.numpy as jnp
