@@ -1,4 +1,4 @@
-"""The public contract of textile_mjx.costs: boundary errors, docstring examples, README."""
+"""The public contract of textile_mjx.costs: boundary errors, docstring examples, docs/costs.md."""
 
 import doctest
 import importlib
@@ -66,9 +66,9 @@ def test_docstring_examples(module):
     assert result.failed == 0 and result.attempted > 0
 
 
-def test_readme_section_runs():
+def test_docs_costs_section_runs():
     root = pathlib.Path(__file__).resolve().parents[1]
-    text = (root / "README.md").read_text()
+    text = (root / "docs" / "costs.md").read_text()
     title = "## Using the costs from your own code"
     section = text[text.index(title):].split("\n## ")[0]
     blocks = re.findall(r"```python\n(.*?)```", section, re.S)

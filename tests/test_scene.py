@@ -92,7 +92,7 @@ def test_task_points_match_the_paper(cell):
     np.testing.assert_allclose(cell.task.B, B_PAPER, atol=1e-9)
     assert cell.task.region_1.contains(cell.task.B)
     assert cell.task.region_2.contains(cell.task.C)
-    # |A - B| is 1.491 m, not the 0.7228 m the paper states (README): >= 50 steps of 0.03 m
+    # |A - B| is 1.491 m, not the 0.7228 m the paper states (docs/twin.md): >= 50 steps of 0.03 m
     dist = np.linalg.norm(cell.task.A - cell.task.B)
     assert dist == pytest.approx(1.491, abs=1e-3)
     assert int(np.ceil(dist / 0.03)) == 50

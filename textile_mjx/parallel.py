@@ -20,7 +20,7 @@ the metrics).
 Devices are those of ``jax.devices()``. On a CPU, JAX shows one unless told otherwise before it
 starts: ``XLA_FLAGS=--xla_force_host_platform_device_count=N``. Several hosts: after
 ``jax.distributed.initialize()`` in every process ``jax.devices()`` lists the devices of all of
-them (README, "Several devices").
+them (docs/training.md, "Several devices").
 """
 
 from __future__ import annotations
