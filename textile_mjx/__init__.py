@@ -4,7 +4,7 @@ Public modules:
     scene   the MJCF cell, named ids and task constants (A, B, C, regions, Table 2 limits)
     native  native-MuJoCo references: collision queries, a mink IK path follower
     render  offscreen pictures of the cell
-    envs, ik, costs, clearance   the batched environment and its pieces
+    envs, ik, costs, collision   the batched environment and its pieces
     agents, optim, experiments, train   trainers, optimizers, the twelve experiments, the runner
 
 ``textile_mjx.load_policy(path)`` loads a trained policy (:func:`textile_mjx.train.load_policy`);
@@ -14,6 +14,8 @@ Public modules:
 
 import os as _os
 
+from textile_mjx import _warp_probe
+
 __version__ = "0.1.0"
 
 # On the CPU, jaxlib's eigh and Cholesky call LAPACK from scipy's OpenBLAS, whose worker threads
@@ -21,6 +23,9 @@ __version__ = "0.1.0"
 # when other processes share the cores (BENCHMARKS.md, "OpenBLAS threads"). It must be set before
 # OpenBLAS loads (the first import of scipy); an OPENBLAS_NUM_THREADS already set wins.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+# MJX prints a line per missing optional Warp backend when it loads; see textile_mjx._warp_probe.
+_warp_probe.install()
 
 
 def __getattr__(name):

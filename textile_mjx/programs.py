@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import jax
 
 from textile_mjx import agents, experiments, parallel
-from textile_mjx.agents import common
+from textile_mjx.agents import evaluation
 from textile_mjx.saved_programs import SavedProgram
 
 
@@ -91,10 +91,11 @@ def evaluator(env, trainer, episodes: int, key: str | None = None):
     """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
     seed on the same ``episodes`` held-out spool positions, compiled once (and saved when
     ``key``, the program key of :func:`built`, is given)."""
-    targets = common.held_out_targets(env, episodes)
+    targets = evaluation.held_out_targets(env, episodes)
 
     def eval_one(params, key):
-        return common.evaluate(env, trainer.make_policy(params, deterministic=True), targets, key)
+        policy = trainer.make_policy(params, deterministic=True)
+        return evaluation.evaluate(env, policy, targets, key)
 
     return SavedProgram(jax.vmap(eval_one), "eval_one",
                         None if key is None else f"{key}\nepisodes={episodes}")
