@@ -40,14 +40,19 @@ class EpisodeStarts:
     def reset(self, rng: jax.Array) -> State:
         """A training episode: its point uniform in :attr:`episode_region`, the TCP near the
         segment's start (or, with probability ``explore_start_prob``, above the goal: the
-        "exploring starts" extension, see config)."""
+        "exploring starts" extension, see config). Both starts' IK run as one batched solve."""
         k_b, k_a = jax.random.split(rng)
         b = self.episode_region.uniform(k_b)
-        state = self.reset_at(k_a, b)
         if self.cfg.explore_start_prob == 0:
-            return state
+            return self.reset_at(k_a, b)
         k_use, k_start = jax.random.split(jax.random.fold_in(rng, 1))
-        near, ok = self._reset_above(k_start, b)
+        lanes = [self._start_at(k_a, b), self._start_above(k_start, b)]
+        seeds, starts, goals, spools = (jnp.stack(x) for x in zip(*(lane[:4] for lane in lanes),
+                                                                   strict=True))
+        out = self._solve_in_chunks(seeds, starts, [lane[4] for lane in lanes])
+        both = jax.vmap(self._start_state)(out.q, goals, spools)
+        state, near = (jax.tree_util.tree_map(lambda x, i=i: x[i], both) for i in (0, 1))
+        ok = out.reached[1] & (near.metrics["d_min"] > 0.01)  # reached collision-free
         use = ok & jax.random.bernoulli(k_use, self.cfg.explore_start_prob)
         near.info["explore_start"] = jnp.ones((), jnp.float32)
         return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
@@ -56,22 +61,74 @@ class EpisodeStarts:
         """Reset with the episode's point given (3,) [m] (held-out evaluation): B in segment 1,
         C in segments 2 and 3; ``rng`` perturbs the start (at A, at a B it samples in Region 1,
         at C) by up to ``start_noise`` per axis."""
-        cfg, task = self.cfg, self.cell.task
         b = jnp.asarray(b, jnp.float32)
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
-        noise = jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * cfg.start_noise
-        home = jnp.asarray(self._home, jnp.float32)
-        if cfg.segment == 1:
-            start, seed, spool = jnp.asarray(task.A) + noise, home, b - self._spool_to_b()
-            horizon, steps = 1.0, cfg.reset_ik_steps
-        else:
-            at = task.region_1.uniform(jax.random.fold_in(rng, 2)) if cfg.segment == 2 else b
-            start, seed, spool = at + noise, jnp.asarray(self._q_start), at - self._spool_to_b()
-            horizon, steps = 2.0, 2 * cfg.reset_ik_steps
+        seed, start, goal, spool, chunks = self._start_at(rng, b)
+        steps = self.cfg.reset_ik_steps
         q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
-                               home, horizon=horizon, steps=steps).q
-        return self._start_state(q, self.goal(b), spool)
+                               jnp.asarray(self._home, jnp.float32), horizon=float(chunks),
+                               steps=chunks * steps).q
+        return self._start_state(q, goal, spool)
+
+    def _start_at(self, rng: jax.Array, b: jax.Array):
+        """The segment's start: ``(seed, start, goal, spool, chunks)``, the IK's seed (6,) and
+        target point (3,), the episode's goal and spool origin (3,), and its length in chunks
+        of ``reset_ik_steps`` IK steps over 1 s."""
+        cfg, task = self.cfg, self.cell.task
+        b = jnp.asarray(b, jnp.float32)
+        noise = jax.random.uniform(rng, (3,), minval=-1.0, maxval=1.0) * cfg.start_noise
+        if cfg.segment == 1:
+            home = jnp.asarray(self._home, jnp.float32)
+            return home, jnp.asarray(task.A) + noise, self.goal(b), b - self._spool_to_b(), 1
+        at = task.region_1.uniform(jax.random.fold_in(rng, 2)) if cfg.segment == 2 else b
+        return (jnp.asarray(self._q_start, jnp.float32), at + noise, self.goal(b),
+                at - self._spool_to_b(), 2)
+
+    def _start_above(self, rng: jax.Array, b: jax.Array):
+        """An exploring start at a random point above the goal, as :meth:`_start_at`'s tuple."""
+        cfg = self.cfg
+        lo_h, hi_h = cfg.explore_start_height
+        r = cfg.explore_start_xy
+        offset = jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
+                                    maxval=jnp.array([r, r, hi_h]))
+        goal = self.goal(b)
+        spool = b - self._spool_to_b()  # below B or C (segment 2: held, placed by the grasp)
+        seed, start, chunks = jnp.asarray(self._q_above, jnp.float32), goal + offset, 2
+        if cfg.explore_start_box != ():
+            lo, hi = (jnp.asarray(x, jnp.float32) for x in cfg.explore_start_box)
+            start = jax.random.uniform(jax.random.fold_in(rng, 3), (3,), minval=lo, maxval=hi)
+            # the seed above the goal turned about J1 to the start's azimuth: still tool-down
+            centre = self._goal_centre()
+            turn = jnp.arctan2(start[1], start[0]) - np.arctan2(centre[1], centre[0])
+            seed, chunks = seed.at[0].add(turn), 4
+        return seed, start, goal, spool, chunks
+
+    def _solve_in_chunks(self, seeds: jax.Array, starts: jax.Array, chunks: list[int]):
+        """The IK of several starts (L,) at once: lane i runs ``chunks[i]`` chunks of
+        ``reset_ik_steps`` steps over 1 s each (so ``reset_ik_steps / 1 s`` per step, as
+        :meth:`reset_at`'s single solve), then stays; its flags hold over all its chunks."""
+        steps, home = self.cfg.reset_ik_steps, jnp.asarray(self._home, jnp.float32)
+        targets = jax.vmap(self._target)(starts)
+        counts = jnp.asarray(chunks)
+
+        def chunk(out, c):
+            new = jax.vmap(lambda q, t: ik.solve_to_target(
+                self.arm.tcp_kinematics, self.ik_spec, q, t, home, horizon=1.0,
+                steps=steps))(out.q, targets)
+            flags = {name: getattr(out, name) & getattr(new, name)
+                     for name in ("finite", "qp_converged", "feasible")}
+            new = new._replace(reached=new.reached & flags["finite"], **flags)
+            live = c < counts
+            return jax.tree_util.tree_map(
+                lambda n, o: jnp.where(live.reshape((-1,) + (1,) * (n.ndim - 1)), n, o),
+                new, out), None
+
+        true = jnp.ones(counts.shape, bool)
+        first = ik.ReachResult(seeds, jnp.zeros(counts.shape), jnp.zeros(counts.shape), true,
+                               true, true, true)
+        out, _ = jax.lax.scan(chunk, first, jnp.arange(max(chunks)))
+        return out
 
     def reset_from(self, q: jax.Array, goal: jax.Array, spool_pos: jax.Array) -> State:
         """An episode that starts at joint angles ``q`` (6,) [rad] with TCP goal ``goal`` (3,)
@@ -92,31 +149,6 @@ class EpisodeStarts:
         t = self.cell.task
         return np.asarray(t.A) if self.cfg.segment == 3 else np.asarray(
             self.episode_region.center)
-
-    def _reset_above(self, rng: jax.Array, b: jax.Array) -> tuple[State, jax.Array]:
-        """A start at a random point above the goal, and whether its IK reached it
-        collision-free."""
-        cfg = self.cfg
-        lo_h, hi_h = cfg.explore_start_height
-        r = cfg.explore_start_xy
-        offset = jax.random.uniform(rng, (3,), minval=jnp.array([-r, -r, lo_h]),
-                                    maxval=jnp.array([r, r, hi_h]))
-        goal = self.goal(b)
-        spool = b - self._spool_to_b()  # below B or C (segment 2: held, placed by the grasp)
-        seed = jnp.asarray(self._q_above, jnp.float32)
-        start, steps, horizon = goal + offset, 2 * cfg.reset_ik_steps, 2.0
-        if cfg.explore_start_box != ():
-            lo, hi = (jnp.asarray(x, jnp.float32) for x in cfg.explore_start_box)
-            start = jax.random.uniform(jax.random.fold_in(rng, 3), (3,), minval=lo, maxval=hi)
-            # the seed above the goal turned about J1 to the start's azimuth: still tool-down
-            centre = self._goal_centre()
-            turn = jnp.arctan2(start[1], start[0]) - np.arctan2(centre[1], centre[0])
-            seed, steps, horizon = seed.at[0].add(turn), 4 * cfg.reset_ik_steps, 4.0
-        home = jnp.asarray(self._home, jnp.float32)
-        out = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed,
-                                 self._target(start), home, horizon=horizon, steps=steps)
-        state = self._start_state(out.q, goal, spool)
-        return state, out.reached & (state.metrics["d_min"] > 0.01)
 
     def _seed_above(self, point: np.ndarray, height: float | None = None) -> np.ndarray:
         """Joint angles with the tool vertical-down ``height`` above ``point`` (default: the
