@@ -51,6 +51,17 @@ def test_a_second_process_loads_what_the_first_compiled(tmp_path):
     assert second["hits"] >= first["written"] and second["written"] == 0
 
 
+def test_processes_writing_at_once_share_the_folder(tmp_path):
+    env = _env(XDG_CACHE_HOME=str(tmp_path / "xdg"))
+    procs = [subprocess.Popen([sys.executable, "-c", _PROGRAM], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert not any("persistent compilation cache" in err for _, err in outs)  # no failed write
+    third = _process(env)
+    assert third["hits"] >= 1 and third["written"] == 0
+
+
 def test_jax_folder_overrides_and_the_off_switch_disables(tmp_path):
     own = tmp_path / "own"
     env = _env(XDG_CACHE_HOME=str(tmp_path / "xdg"), JAX_COMPILATION_CACHE_DIR=str(own))

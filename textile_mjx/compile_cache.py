@@ -12,7 +12,9 @@ Where it lives, first match wins:
 
 ``TEXTILE_MJX_COMPILE_CACHE=0`` (or ``off``/``false``/``no``) switches it off. Processes share
 the folder safely: reads and writes go through a file lock (JAX's LRU cache with a size cap,
-:data:`MAX_BYTES`; the least recently used entries go first). Clearing it is deleting the
+:data:`MAX_BYTES`, the least recently used entries going first; a process outside this package
+that writes to the folder needs ``JAX_COMPILATION_CACHE_MAX_SIZE`` set too, as children of
+this one inherit). Clearing it is deleting the
 folder. :func:`stats` counts this process's requests, hits and writes (JAX's monitoring events).
 
 Example:
@@ -105,6 +107,9 @@ def enable_compile_cache(path: str | os.PathLike | None = None) -> Path | None:
     jax.config.update("jax_enable_compilation_cache", True)
     jax.config.update("jax_compilation_cache_dir", str(chosen))
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
+    # processes started from this one (scripts, workers) keep the cap, and with it the lock
+    # and the access times that the eviction of every sharing process reads
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(MAX_BYTES))
     if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:  # JAX's own wins
         jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     if not _state["listening"]:

@@ -34,10 +34,12 @@ import jax
 
 from textile_mjx import compile_cache
 
-__all__ = ["FORMAT", "SavedProgram", "source_hash"]
+__all__ = ["FORMAT", "KEEP", "SavedProgram", "source_hash"]
 
 #: Bumped when the file layout changes (old files are then never read).
 FORMAT = 1
+#: Saved programs kept per folder (the least recently written go first; a few hundred kB each).
+KEEP = 256
 _PACKAGES = ("jax", "jaxlib", "brax", "flax", "optax", "mujoco", "mujoco-mjx")
 _ROOT = Path(__file__).resolve().parent
 
@@ -160,9 +162,20 @@ class SavedProgram:
 
 
 def _write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (another process may read it meanwhile)."""
+    """Write ``data`` to ``path`` whole or not at all (another process may read it meanwhile),
+    then delete the oldest saved programs beyond :data:`KEEP`."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
     os.replace(tmp, path)
+    saved = sorted(path.parent.glob("*.jaxexport"), key=_mtime)
+    for old in saved[:-KEEP]:
+        old.unlink(missing_ok=True)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except FileNotFoundError:  # deleted by another process meanwhile
+        return 0.0
