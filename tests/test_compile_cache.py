@@ -98,3 +98,9 @@ def test_run_summary_counts_the_programs_loaded_from_the_cache():
     assert "programs: 7, 5 of them loaded from the compile cache, 2 compiled (1 written" in text
     bare = train.summary(exp, result._replace(cache=None))
     assert "compile cache" not in bare
+
+
+def test_children_inherit_the_folder_and_the_size_cap():
+    # (conftest enabled the cache: scripts that tests start write entries the eviction can read)
+    assert os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] == str(compile_cache.MAX_BYTES)
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(compile_cache.folder())
