@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import jax
+import pytest
 
 from textile_mjx import compile_cache, train
 
@@ -100,6 +101,7 @@ def test_run_summary_counts_the_programs_loaded_from_the_cache():
     assert "compile cache" not in bare
 
 
+@pytest.mark.skipif(compile_cache.folder() is None, reason="the compile cache is switched off")
 def test_children_inherit_the_folder_and_the_size_cap():
     # (conftest enabled the cache: scripts that tests start write entries the eviction can read)
     assert os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] == str(compile_cache.MAX_BYTES)
