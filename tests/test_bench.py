@@ -79,3 +79,17 @@ def test_training_table_cli_merges_its_block(tmp_path):
     key = f"<!-- bench:training:{bench.device_kind()} -->"
     assert text.startswith("# Benchmarks\n") and key in text
     assert "| em_sac | 2 | 20 | 6 | 5 |" in text and "seven runs shared the card" in text
+
+
+def test_compile_profile_rows_put_the_main_programs_first_and_sum_the_rest():
+    from textile_mjx.bench.compile import HEADER, rows_of
+
+    t = {"trace": 1.0, "lower": 0.5, "compile": 2.0}
+    rec = {"experiment": "em_sac", "first_update_s": 12.34, "compiled": 5, "hits": 2,
+           "programs": {"update": t, "init": t, "small_a": t, "small_b": t},
+           "ops": {"init": 10, "update": 20}}
+    rows = rows_of(rec, "warm")
+    assert all(len(r) == len(HEADER) for r in rows)
+    assert [r[4] for r in rows] == ["init", "update", "other"]
+    assert rows[0][:4] == ["em_sac", "warm", "12.3", "5 / 2"] and rows[1][:4] == [""] * 4
+    assert rows[2][5:] == ["2.00", "1.00", "4.00", "(2 programs)"] and rows[1][8] == "20"

@@ -136,11 +136,14 @@ def rows_of(rec: dict, label: str) -> list[list[str]]:
 
 @register("compile")
 def compile_bench(quick: bool = False) -> Section:
-    """Cold and warm first update of em_sac, em_ppo and em_td3, per program; with
+    """Cold and warm first update of em_sac, em_ppo and em_td3 (or the comma-separated
+    ``TEXTILE_COMPILE_BENCH_EXPERIMENTS``), per program; with
     ``TEXTILE_COMPILE_BENCH_BEFORE=<checkout>`` the same of that checkout, in the same run."""
     before = os.environ.get("TEXTILE_COMPILE_BENCH_BEFORE")
+    chosen = os.environ.get("TEXTILE_COMPILE_BENCH_EXPERIMENTS")
+    names = chosen.split(",") if chosen else EXPERIMENTS[:1] if quick else EXPERIMENTS
     rows = []
-    for name in EXPERIMENTS[:1] if quick else EXPERIMENTS:
+    for name in names:
         for tag, checkout in ([("before", before)] if before else []) + [("", None)]:
             with tempfile.TemporaryDirectory() as cache:
                 for label in ("cold", "warm"):
