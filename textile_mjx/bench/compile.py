@@ -109,6 +109,7 @@ def _run_probe(name: str, cache: str, checkout: str | None = None) -> dict:
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": cache,
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.2"}  # the same for both
     if checkout:
+        checkout = os.path.abspath(checkout)
         env["PYTHONPATH"] = os.pathsep.join([checkout, env.get("PYTHONPATH", "")])
     load = ("import importlib.util as u, sys; s = u.spec_from_file_location('probe', sys.argv[1]);"
             " m = u.module_from_spec(s); s.loader.exec_module(m); sys.exit(m.main(sys.argv[2:]))")
