@@ -445,3 +445,18 @@ def test_trained_run_end_to_end(tmp_path):
     _check_eval(res, EPISODES, seeds=2, native_checked=True)
     written = trajectory.export_run(run.run_dir, tmp_path / "traj", seed_index=0, episode=0)
     assert len(written) == 1 and written[0].csv.exists()
+
+
+def test_native_replay_in_worker_processes_gives_the_same_eval_json(result, run_dir,
+                                                                     monkeypatch):
+    """Two spawned workers, one episode per task: the episodes come back in order, each with
+    the record and the disagreements the in-process replay gives."""
+    from textile_mjx.evaluate import workers
+
+    monkeypatch.setattr(workers, "CHUNK", 1)
+    assert workers.chunks(EPISODES) == [range(i, i + 1) for i in range(EPISODES)]
+    pooled = evaluate.evaluate_run(run_dir, episodes=EPISODES, workers=2, write=False)
+    assert pooled["native"]["checked"] and pooled["native"]["configs"] > 0
+    for key in set(result) | set(pooled):
+        if key != "created":
+            assert pooled[key] == result[key], key

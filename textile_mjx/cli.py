@@ -1,15 +1,16 @@
-"""Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,cycle,...} ...``.
+"""Command line: ``python -m textile_mjx {train,reproduce,report,eval,baselines,...} ...``.
 
-``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
-:mod:`textile_mjx.train`; ``report`` builds the reproduction report
-(:func:`textile_mjx.report.build_report`); ``eval RUN_DIR`` evaluates a run on held-out spools
-(:mod:`textile_mjx.evaluate`); ``baselines`` plans the held-out episodes with the classical
-planners (:func:`textile_mjx.baselines.compare.compare`); ``robustness RUN_DIR ...`` rolls saved
-policies out under noise and moved obstacles (:mod:`textile_mjx.evaluate.robustness`); ``cycle
-RUN1 RUN2 RUN3`` chains segments 1-3 (:func:`textile_mjx.cycle.evaluate_cycle`); ``render EXP``
-writes a video and filmstrip of a run (:func:`textile_mjx.render.render_run`). Every value is
-validated before anything compiles; errors name the valid choices. Each command's options:
-``docs/usage.md``.
+``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``, under the device's
+profile, :mod:`textile_mjx.profiles`) with the runner of :mod:`textile_mjx.train`;
+``reproduce`` does the whole paper (:func:`textile_mjx.reproduce.reproduce`); ``report``
+builds the reproduction report (:func:`textile_mjx.report.build_report`); ``eval RUN_DIR``
+evaluates a run on held-out spools (:mod:`textile_mjx.evaluate`); ``baselines`` plans the
+held-out episodes with the classical planners (:func:`textile_mjx.baselines.compare.compare`);
+``robustness RUN_DIR ...`` rolls saved policies out under noise and moved obstacles
+(:mod:`textile_mjx.evaluate.robustness`); ``cycle RUN1 RUN2 RUN3`` chains segments 1-3
+(:func:`textile_mjx.cycle.evaluate_cycle`); ``render EXP`` writes a video and filmstrip of a
+run (:func:`textile_mjx.render.render_run`). Every value is validated before anything
+compiles; errors name the valid choices. Each command's options: ``docs/usage.md``.
 """
 
 from __future__ import annotations
@@ -28,8 +29,26 @@ BAD_INPUT = 1
 NO_JAX = ("picture", "view")
 
 
+def _error(err: Exception) -> int:
+    """Print a named input error (a KeyError's message without its quotes); BAD_INPUT."""
+    message = err.args[0] if isinstance(err, KeyError) and err.args else err
+    print(f"error: {message}", file=sys.stderr)
+    return BAD_INPUT
+
+
+def _profile_line(exp: str, profile: str, requested: str | None) -> str:
+    """``profile: gpu (this device's): agent.batch_size, ...`` -- what the profile changes."""
+    from textile_mjx import profiles
+
+    how = "this device's" if requested in (None, "auto") else "asked for"
+    changed = sorted(profiles.load_profile(profile).of(exp))
+    return (f"profile: {profile} ({how}): "
+            + (", ".join(changed) + " from the profile, explicit options winning" if changed
+               else "the experiment file as it is"))
+
+
 def _train(args: argparse.Namespace) -> int:
-    from textile_mjx import experiments
+    from textile_mjx import experiments, profiles
 
     overrides = {}
     try:
@@ -40,11 +59,11 @@ def _train(args: argparse.Namespace) -> int:
             overrides["run.total_steps"] = args.steps
         if args.devices is not None:
             overrides["run.devices"] = args.devices
-        exp = experiments.load(args.exp, overrides)
+        profile = profiles.pick(args.profile)
+        exp = profiles.load(args.exp, profile, overrides)
     except (KeyError, ValueError) as err:
-        message = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"error: {message}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
+    print(_profile_line(args.exp, profile, args.profile))
     from textile_mjx import train
 
     try:
@@ -53,6 +72,23 @@ def _train(args: argparse.Namespace) -> int:
     except FileNotFoundError as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from textile_mjx import experiments, reproduce
+
+    try:
+        names = tuple(n.strip() for n in args.experiments.split(",") if n.strip())
+        cfg = reproduce.ReproduceConfig(
+            out=Path(args.out), seeds=args.seeds, profile=args.profile,
+            experiments=names, episodes=args.episodes, native=not args.no_native,
+            overrides=experiments.parse_overrides(args.set), workers=args.workers,
+            progress=not args.no_progress)
+        reproduce.plan(cfg)  # every experiment validated before anything trains
+    except (KeyError, ValueError) as err:
+        return _error(err)
+    reproduce.reproduce(cfg)
     return 0
 
 
@@ -242,7 +278,31 @@ def _add_train(sub) -> None:
     train.add_argument("--run-id", default=None, help="run directory name under runs/<exp>/")
     train.add_argument("--runs-dir", default="runs", help="where runs are written")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--profile", default=None,
+                       help="experiments/profiles/<name>.toml under the file (default: this "
+                            "device's, gpu or cpu; none: the file as it is)")
     train.set_defaults(func=_train)
+
+
+def _add_reproduce(sub) -> None:
+    rep = sub.add_parser("reproduce", help="the whole paper: train, evaluate, baselines, report")
+    rep.add_argument("--seeds", type=int, default=5, help="seeds per experiment (vmapped)")
+    rep.add_argument("--profile", default="auto",
+                     help="experiments/profiles/<name>.toml: gpu, cpu, none, auto (the device's)")
+    rep.add_argument("--out", default="reproduce",
+                     help="the folder: the report, and the runs under OUT/runs")
+    rep.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override a config value of every experiment (wins over the profile)")
+    rep.add_argument("--experiments", default=",".join(EXPERIMENTS),
+                     help="comma-separated experiments (default: the twelve)")
+    rep.add_argument("--episodes", type=int, default=100,
+                     help="held-out spools per seed and for the baselines")
+    rep.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
+    rep.add_argument("--workers", type=int, default=None,
+                     help="processes for the native replay and RRT-Connect (default: every "
+                          "core on a machine with more than two; 0: none)")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rep.set_defaults(func=_reproduce)
 
 
 def _add_report(sub) -> None:
@@ -348,7 +408,7 @@ def _add_view(sub) -> None:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_train, _add_report, _add_eval, _add_baselines, _add_robustness,
+    for add in (_add_train, _add_reproduce, _add_report, _add_eval, _add_baselines, _add_robustness,
                 _add_cycle, _add_render, _add_picture, _add_view):
         add(sub)
     return parser

@@ -33,6 +33,7 @@ import datetime
 import platform
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
 from typing import Any
 
 import jax
@@ -48,6 +49,7 @@ from textile_mjx.baselines.straight import (
     via_point_plans,
 )
 from textile_mjx.baselines.trajopt import TrajOptConfig
+from textile_mjx.evaluate.workers import pool as replay_pool
 
 __all__ = ["PLANNERS", "SCHEMA_VERSION", "compare", "joint_path_rollouts", "time_policies",
            "write"]
@@ -163,47 +165,79 @@ def _plan_trajopt(env, targets, key, trajopt_cfg: TrajOptConfig | None = None, *
             extra)
 
 
-def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, **_):
-    import mujoco
-
+def _rrt_query(cell, data, i: int, q_start, b, rrt_time_limit: float):
+    """RRT-Connect for query ``i`` (start ``q_start``, spool position B ``b``):
+    ``(joint path, solved, status, seconds)``; a one-configuration path when there is no plan."""
     from textile_mjx.baselines import joint_space, rrt
 
-    cell = env.cell
+    spool = joint_space.spool_position(cell, b)
+    t0 = time.perf_counter()
+    try:
+        q_goal = joint_space.goal_configuration(cell, b, q_ref=q_start, spool_pos=spool,
+                                                data=data)
+        plan = rrt.plan_rrt_connect(cell, q_start, q_goal, spool, time_limit=rrt_time_limit,
+                                    seed=i, data=data)
+        out = (plan.q, plan.solved, plan.status)
+    except joint_space.PlanningInputError as err:  # no collision-free goal or start: no plan
+        out = (q_start[None], False, f"{type(err).__name__}: {err}")
+    return (*out, time.perf_counter() - t0)
+
+
+def _rrt_queries(cell_path: str, queries: list, rrt_time_limit: float) -> list:
+    """:func:`_rrt_query` of each ``(i, q_start, b)`` in a worker process (its own cell)."""
+    import mujoco
+
+    from textile_mjx import scene
+
+    cell = scene.load_scene(cell_path)
     data = mujoco.MjData(cell.model)
+    return [_rrt_query(cell, data, i, q, b, rrt_time_limit) for i, q, b in queries]
+
+
+def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, pool=None, **_):
+    import mujoco
+
+    from textile_mjx.evaluate.workers import chunks
+
+    cell = env.cell
     q0 = np.asarray(start_states(env, targets, key).info["qpos"], float)
-    paths, solved, seconds, status = [], [], [], []
-    for i, (q_start, b) in enumerate(zip(q0, np.asarray(targets, float), strict=True)):
-        spool = joint_space.spool_position(cell, b)
-        t0 = time.perf_counter()
-        try:
-            q_goal = joint_space.goal_configuration(cell, b, q_ref=q_start, spool_pos=spool,
-                                                    data=data)
-            plan = rrt.plan_rrt_connect(cell, q_start, q_goal, spool, time_limit=rrt_time_limit,
-                                        seed=i, data=data)
-            paths.append(plan.q)
-            solved.append(plan.solved)
-            status.append(plan.status)
-        except joint_space.PlanningInputError as err:  # no collision-free goal or start: no plan
-            paths.append(q_start[None])
-            solved.append(False)
-            status.append(f"{type(err).__name__}: {err}")
-        seconds.append(time.perf_counter() - t0)
+    queries = list(zip(range(len(q0)), q0, np.asarray(targets, float), strict=True))
+    if pool is None:
+        data = mujoco.MjData(cell.model)
+        found = [_rrt_query(cell, data, i, q, b, rrt_time_limit) for i, q, b in queries]
+    else:  # one query per task: each plans on one core, as here
+        futures = [pool.submit(_rrt_queries, str(cell.path), queries[r.start:r.stop],
+                               rrt_time_limit) for r in chunks(len(queries), 1)]
+        found = [x for f in futures for x in f.result()]
+    paths, solved, status, seconds = (list(x) for x in zip(*found, strict=True))
     ro = joint_path_rollouts(env, paths, targets, solved)
     return ro, float(np.sum(seconds)), 0.0, {"time_limit": rrt_time_limit, "status": status,
                                              "seconds": seconds}
 
 
-def _score(env, ro, native_check: bool) -> dict:
-    """The evaluator's per-episode metrics, their means and native replay of ``ro``."""
+def _score(env, ro, native_check: bool, pool=None) -> dict:
+    """The evaluator's per-episode metrics, their means and native replay of ``ro`` (in
+    ``pool``'s processes when given)."""
     from textile_mjx.evaluate.base import DEFAULT_RESOLUTION
     from textile_mjx.evaluate.metrics import MetricParams, seed_metrics
     from textile_mjx.evaluate.runner import _native_summary, _NativeCheck, _seed_episodes
 
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
-    check = _NativeCheck(env, DEFAULT_RESOLUTION, tol) if native_check else None
+    check = _NativeCheck(env, DEFAULT_RESOLUTION, tol, pool) if native_check else None
     eps = _seed_episodes(env, MetricParams.from_env(env), ro, 0, check)
     return {"metrics": seed_metrics(eps), "episodes": eps,
             "native": _native_summary(check, DEFAULT_RESOLUTION, tol)}
+
+
+def _run_planner(name: str, env, targets, key, native_check: bool, pool, log, **settings):
+    """One planner's entry of :func:`compare`'s ``planners``, and its log line."""
+    ro, seconds, compile_s, extra = _PLANNER_FNS[name](env, targets, key, pool=pool, **settings)
+    out = {**_score(env, ro, native_check, pool), "seconds_per_query": seconds / len(targets),
+           "compile_seconds": compile_s, "settings": extra}
+    m = out["metrics"]
+    log(f"{name}: success {m['success']:.2f}, collision {m['collision']:.2f}, "
+        f"{1e3 * seconds / len(targets):.1f} ms per query")
+    return out
 
 
 _PLANNER_FNS = {"straight_line": _plan_straight, "via_point": _plan_via_point,
@@ -214,7 +248,8 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
             planners: Sequence[str] = PLANNERS, *, key: jax.Array | None = None,
             native_check: bool = True, via_height: float = 0.15,
             trajopt_cfg: TrajOptConfig | None = None, rrt_time_limit: float = 1.0,
-            log: Callable[[str], Any] | None = None) -> dict:
+            log: Callable[[str], Any] | None = None,
+            workers: int | Executor | None = None) -> dict:
     """Plan and score every planner of ``planners`` on ``episodes`` held-out spools.
 
     Args:
@@ -226,6 +261,10 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
         native_check: replay every path in native MuJoCo (as ``evaluate_run`` does).
         via_height, trajopt_cfg, rrt_time_limit: the planners' settings (see the modules).
         log: called with one line per planner.
+        workers: processes for the CPU parts, RRT-Connect's queries and the native replay
+            (:mod:`textile_mjx.evaluate.workers`; the numbers are the same): a number (0 or 1:
+            in this process), an executor to use, or None: every core on a machine with more
+            than two, else in this process.
 
     Returns:
         ``{"schema", "env", "created", "episodes", "eval_seed", "machine", "planners": {name:
@@ -244,16 +283,15 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     targets = evaluation.held_out_targets(env, int(episodes))
     key = _default_key() if key is None else key
     log = log or (lambda _msg: None)
-    out = {}
-    for name in planners:
-        ro, seconds, compile_s, extra = _PLANNER_FNS[name](
-            env, targets, key, via_height=via_height, trajopt_cfg=trajopt_cfg,
-            rrt_time_limit=rrt_time_limit)
-        out[name] = {**_score(env, ro, native_check), "seconds_per_query": seconds / len(targets),
-                     "compile_seconds": compile_s, "settings": extra}
-        m = out[name]["metrics"]
-        log(f"{name}: success {m['success']:.2f}, collision {m['collision']:.2f}, "
-            f"{1e3 * seconds / len(targets):.1f} ms per query")
+    given = isinstance(workers, Executor)
+    pool = workers if given else replay_pool(workers)
+    try:
+        out = {name: _run_planner(name, env, targets, key, native_check, pool, log,
+                                  via_height=via_height, trajopt_cfg=trajopt_cfg,
+                                  rrt_time_limit=rrt_time_limit) for name in planners}
+    finally:
+        if pool is not None and not given:
+            pool.shutdown()
     return {"schema": SCHEMA_VERSION, "env": env_name, "episodes": int(episodes),
             "eval_seed": evaluation.EVAL_SEED,
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

@@ -6,6 +6,7 @@ import datetime
 import json
 import os
 from collections.abc import Callable
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import mujoco
 import numpy as np
 
 from textile_mjx.agents import evaluation
+from textile_mjx.evaluate import workers as replay_workers
 from textile_mjx.evaluate.base import (
     DEFAULT_EPISODES,
     DEFAULT_RESOLUTION,
@@ -61,32 +63,55 @@ def _write_json(path: Path, obj: dict) -> None:
 
 
 class _NativeCheck:
-    """What the native replay of one run needs, and the disagreements it has found so far."""
+    """What the native replay of one run needs, and the disagreements it has found so far;
+    the replay runs in ``pool``'s processes when one is given (:mod:`.workers`), else here."""
 
-    def __init__(self, env, resolution: float, tol: float):
+    def __init__(self, env, resolution: float, tol: float, pool: Executor | None = None):
         self.cell, self.resolution, self.tol = env.cell, float(resolution), tol
         self.data = mujoco.MjData(env.cell.model)
         self.obstacle_geoms = _obstacle_geoms(env.clearance_model)
         self.configs, self.disagreements = 0, []
+        self.pool = pool
 
-    def episode(self, ep: dict, ro, i: int, seed_index: int) -> dict:
-        native, found = _native_episode(self.cell, ep, ro, i, self.resolution, self.tol,
-                                        self.data, seed_index, self.obstacle_geoms)
-        self.configs += native["configs"]
-        self.disagreements.extend(found)
-        return native
+    def start(self, eps: list[dict], ro, seed_index: int) -> list:
+        """Begin the replay of every episode of ``eps`` (rollouts ``ro``): the results, or the
+        pool's futures of them; :meth:`finish` takes either."""
+        flags = [bool(ep["collision"]) for ep in eps]
+        if self.pool is None:
+            return [_native_episode(self.cell, {"collision": flags[i]}, ro, i, self.resolution,
+                                    self.tol, self.data, seed_index, self.obstacle_geoms)
+                    for i in range(len(eps))]
+        return [self.pool.submit(replay_workers.replay_chunks, str(self.cell.path), ro, flags,
+                                 part, self.resolution, self.tol, seed_index, self.obstacle_geoms)
+                for part in replay_workers.chunks(len(eps))]
+
+    def finish(self, eps: list[dict], pending: list) -> None:
+        """Set each episode's ``native`` record and collect the disagreements, in order."""
+        results = pending if self.pool is None else [r for f in pending for r in f.result()]
+        for ep, (native, found) in zip(eps, results, strict=True):
+            ep["native"] = native
+            self.configs += native["configs"]
+            self.disagreements.extend(found)
+
+
+def _episodes(env, params: MetricParams, ro) -> list[dict]:
+    """The per-episode metrics of one seed's rollouts with the path (``native`` still None)."""
+    eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
+    for i, ep in enumerate(eps):
+        q, tcp = ro.path(i)
+        ep["native"] = None
+        ep.update(episode=i, target=_json_value(ro.targets[i]),
+                  spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
+                  tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+    return eps
 
 
 def _seed_episodes(env, params: MetricParams, ro, seed_index: int,
                    check: _NativeCheck | None) -> list[dict]:
     """The per-episode metrics of one seed's rollouts, with the path and the native verdict."""
-    eps = rollout_metrics(ro, params, env.clearance_model.obstacle_names)
-    for i, ep in enumerate(eps):
-        q, tcp = ro.path(i)
-        ep["native"] = None if check is None else check.episode(ep, ro, i, seed_index)
-        ep.update(episode=i, target=_json_value(ro.targets[i]),
-                  spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
-                  tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+    eps = _episodes(env, params, ro)
+    if check is not None:
+        check.finish(eps, check.start(eps, ro, seed_index))
     return eps
 
 
@@ -102,7 +127,8 @@ def _native_summary(check: _NativeCheck | None, resolution: float, tol: float) -
 
 def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool = True,
                  key: jax.Array | None = None, resolution: float = DEFAULT_RESOLUTION,
-                 write: bool = True, log: Callable[[str], Any] | None = None) -> dict:
+                 write: bool = True, log: Callable[[str], Any] | None = None,
+                 workers: int | Executor | None = None) -> dict:
     """Evaluate every seed of a training run on ``episodes`` held-out spools; write eval.json.
 
     Args:
@@ -114,6 +140,9 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
         resolution: joint-space densification of the native replay [rad].
         write: write ``<run_dir>/eval.json``.
         log: called with progress lines (e.g. ``print``); default: silent.
+        workers: processes of the native replay (:mod:`.workers`; the result is the same):
+            a number (0 or 1: in this process), an executor to use, or None: every core on a
+            machine with more than two, else in this process.
 
     Returns:
         The ``eval.json`` dict (schema: ``docs/notes/evaluation.md``).
@@ -129,22 +158,20 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     log = log or (lambda _msg: None)
     first = train.load_policy(policy_path, 0)
     exp, env = first.experiment, first.env
-    targets = evaluation.held_out_targets(env, episodes)
     key = _default_key() if key is None else key
     tol = float(env.clearance_model.spool_ring_error) + 1e-4
     # (the native replay places the spool where it starts: not for segment 2, which holds
     # it; textile_mjx.cycle replays that natively)
-    check = _NativeCheck(env, resolution, tol) if native_check and not env.holding else None
-    run_seed = _loaded_rollout_fn(env, exp)
-    params, seeds = MetricParams.from_env(env), []
-    for s in range(exp.run.seeds):
-        seed_params = jax.tree_util.tree_map(lambda x, s=s: x[s], first.all_seeds)
-        ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
-        eps = _seed_episodes(env, params, ro, s, check)
-        metrics = seed_metrics(eps)
-        seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
-        log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
-            + (f", native collision {metrics['native_collision']:.2f}" if check else ""))
+    native_check = native_check and not env.holding
+    given = isinstance(workers, Executor)
+    own = replay_workers.pool(workers) if native_check and not given else None
+    try:
+        check = (_NativeCheck(env, resolution, tol, workers if given else own)
+                 if native_check else None)
+        seeds = _evaluate_seeds(first, episodes, key, check, log)
+    finally:
+        if own is not None:
+            own.shutdown()
     result = {
         "schema": SCHEMA_VERSION, "experiment": exp.name, "algorithm": exp.algorithm,
         "env": exp.env, "run_dir": str(run_path),
@@ -159,6 +186,29 @@ def evaluate_run(run_dir, episodes: int = DEFAULT_EPISODES, native_check: bool =
     if write:
         _write_json(run_path / EVAL_FILE, result)
     return result
+
+
+def _evaluate_seeds(first, episodes: int, key, check: _NativeCheck | None, log) -> list[dict]:
+    """Every seed's rollouts (one after the other, the native replay of a seed running in the
+    pool meanwhile), then its metrics once its replay is in: the ``seeds`` of eval.json."""
+    exp, env = first.experiment, first.env
+    targets = evaluation.held_out_targets(env, episodes)
+    run_seed = _loaded_rollout_fn(env, exp)
+    params, started = MetricParams.from_env(env), []
+    for s in range(exp.run.seeds):
+        seed_params = jax.tree_util.tree_map(lambda x, s=s: x[s], first.all_seeds)
+        ro = _to_rollouts(run_seed(seed_params, targets, key), targets)
+        eps = _episodes(env, params, ro)
+        started.append((eps, None if check is None else check.start(eps, ro, s)))
+    seeds = []
+    for s, (eps, pending) in enumerate(started):
+        if check is not None:
+            check.finish(eps, pending)
+        metrics = seed_metrics(eps)
+        seeds.append({"seed_index": s, "metrics": metrics, "episodes": eps})
+        log(f"seed {s}: success {metrics['success']:.2f}, collision {metrics['collision']:.2f}"
+            + (f", native collision {metrics['native_collision']:.2f}" if check else ""))
+    return seeds
 
 
 def _env_params(env) -> dict:

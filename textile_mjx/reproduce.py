@@ -1,0 +1,279 @@
+"""The whole paper in one command: train, evaluate, compare and report the twelve experiments.
+
+:func:`reproduce` trains each experiment once with all its seeds vmapped
+(:func:`textile_mjx.train.run`, the device's profile under the caller's ``--set``;
+:mod:`textile_mjx.profiles`), evaluates every seed on the held-out spools with the native
+replay (:func:`textile_mjx.evaluate.evaluate_run`), plans the same spools with the baselines
+(:func:`textile_mjx.baselines.compare.compare`, the policies timed beside them) and builds the
+report (:func:`textile_mjx.report.build_report`) into ``OUT``: ``OUT/index.md`` and the rest of
+the report, ``OUT/runs/<experiment>/reproduce/`` the runs, ``OUT/runs/baselines.json``.
+
+Resume: what is done is read off the files, with no state file of its own, because every step
+already ends by writing its result atomically or as its last act, and a separate record could
+only disagree with them. A run is trained when its ``policy/`` exists and its ``metrics.jsonl``
+reached the budget (``run.total_steps``); a run with a checkpoint resumes from it
+(``train.run(resume=True)``); a run folder without one starts again. A run's ``experiment.json``
+must be the planned experiment (another ``--seeds`` or ``--set`` into the same ``OUT`` is an
+error, not a silent mix). An evaluation is done when ``eval.json`` holds the asked number of
+episodes (native-checked when asked), the baselines when ``baselines.json`` does and times
+every policy; the report is rebuilt every time (it reads only those files).
+
+Processes: the native replays of the evaluations and the baselines' RRT-Connect queries and
+replays share one pool of worker processes on a machine with more than two cores
+(:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from textile_mjx import experiments, profiles
+
+__all__ = ["RUN_ID", "ReproduceConfig", "ReproduceError", "Reproduced", "plan", "reproduce",
+           "run_state"]
+
+#: the run folder of every experiment: ``OUT/runs/<experiment>/reproduce``
+RUN_ID = "reproduce"
+
+
+class ReproduceError(ValueError):
+    """A reproduce setting is out of range, or ``OUT`` holds a run of another configuration."""
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """What :func:`reproduce` does: which experiments, how many seeds, where."""
+
+    out: Path = Path("reproduce")
+    seeds: int = 5
+    profile: str = "auto"  # profiles.CHOICES: gpu, cpu, none, auto (the device's)
+    experiments: tuple[str, ...] = experiments.EXPERIMENTS
+    episodes: int = 100  # held-out spools per seed, and for the baselines
+    native: bool = True  # replay every path in native MuJoCo
+    overrides: dict[str, Any] = field(default_factory=dict)  # section.key -> value, win
+    workers: int | None = None  # replay/RRT processes; None: workers.default_workers()
+    progress: bool = True  # tqdm bars
+
+    def __post_init__(self):
+        object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "experiments", tuple(self.experiments))
+        for name in ("seeds", "episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ReproduceError(f"{name} must be an integer >= 1, got {value!r}")
+        if not self.experiments or len(set(self.experiments)) != len(self.experiments):
+            raise ReproduceError(f"experiments must be distinct and at least one, got "
+                                 f"{list(self.experiments)}")
+        if self.profile not in profiles.CHOICES:
+            raise profiles.UnknownProfileError(
+                f"unknown profile {self.profile!r}; valid: {', '.join(profiles.CHOICES)}")
+        if "run.seeds" in self.overrides:
+            raise ReproduceError("give the seeds as seeds=, not as run.seeds")
+
+
+class Reproduced(NamedTuple):
+    """What :func:`reproduce` did: the profile, each experiment's held-out success per seed."""
+
+    out: Path
+    profile: str
+    success: dict[str, list[float]]
+    report: Any  # textile_mjx.report.Report
+
+
+def plan(cfg: ReproduceConfig, backend: str | None = None
+         ) -> tuple[str, list[experiments.Experiment]]:
+    """The profile and every experiment as it will train, all validated before anything runs.
+
+    Raises:
+        UnknownExperimentError, UnknownProfileError, ExperimentError and the configs' errors.
+    """
+    profile = profiles.pick(cfg.profile, backend)
+    over = {**cfg.overrides, "run.seeds": cfg.seeds}
+    return profile, [profiles.load(name, profile, over) for name in cfg.experiments]
+
+
+def _trained_steps(run_dir: Path) -> int:
+    """Env steps per seed of the last complete line of ``metrics.jsonl`` (0: none)."""
+    path = run_dir / "metrics.jsonl"
+    steps = 0
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                steps = int(json.loads(line)["env_steps"])
+            except (ValueError, KeyError, TypeError):  # a line cut short by a kill
+                continue
+    return steps
+
+
+def run_state(run_dir: Path, exp: experiments.Experiment) -> str:
+    """``new``, ``restart`` (a folder without a checkpoint), ``resume`` or ``trained``.
+
+    Raises:
+        ReproduceError: the folder holds a run of another configuration.
+    """
+    spec_file = run_dir / "experiment.json"
+    if not spec_file.is_file():
+        return "new"
+    planned = json.loads(json.dumps(exp.to_dict()))
+    if json.loads(spec_file.read_text()) != planned:
+        raise ReproduceError(f"{run_dir} holds a run of another configuration than this "
+                             "reproduce's (other seeds, profile or --set): give another out "
+                             "folder, or remove that run")
+    if ((run_dir / "policy" / "experiment.json").is_file()
+            and _trained_steps(run_dir) >= exp.run.total_steps):
+        return "trained"
+    ckpts = run_dir / "checkpoints"
+    if ckpts.is_dir() and any(p.name.isdigit() for p in ckpts.iterdir()):
+        return "resume"
+    return "restart"
+
+
+def _eval_done(run_dir: Path, cfg: ReproduceConfig) -> dict | None:
+    """The run's ``eval.json`` when it is the one asked for (episodes, native replay)."""
+    from textile_mjx.evaluate import EVAL_FILE
+
+    try:
+        ev = json.loads((run_dir / EVAL_FILE).read_text())
+        ok = ev["episodes"] == cfg.episodes and (ev["native"]["checked"] or not cfg.native)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return ev if ok else None
+
+
+def _success(ev: dict) -> list[float]:
+    return [float(sd["metrics"]["success"]) for sd in ev["seeds"]]
+
+
+def _line(ev: dict, seconds: float | None) -> str:
+    succ = _success(ev)
+    when = "done before" if seconds is None else f"{seconds:.0f} s"
+    return (f"held-out success per seed {', '.join(f'{s:.2f}' for s in succ)} "
+            f"(mean {sum(succ) / len(succ):.2f}, {ev['episodes']} spools); {when}")
+
+
+def _experiment(exp, cfg: ReproduceConfig, pool, tag: str, log, bar) -> dict:
+    """Train (or resume) and evaluate one experiment unless done; its eval.json dict."""
+    from textile_mjx import evaluate, train
+
+    runs_dir = cfg.out / "runs"
+    run_dir = runs_dir / exp.name / RUN_ID
+    state = run_state(run_dir, exp)
+    ev = _eval_done(run_dir, cfg) if state == "trained" else None
+    if ev is not None:
+        log(f"{tag} {exp.name}: {_line(ev, None)}")
+        return ev
+    t0 = time.time()
+    before = min(_trained_steps(run_dir), exp.run.total_steps) if state == "resume" else 0
+    if state != "trained":
+        log(f"{tag} {exp.name}: {'resuming' if state == 'resume' else 'training'} "
+            f"{exp.run.seeds} seed(s) x {exp.run.total_steps:,} env steps ({exp.algorithm}, "
+            f"{exp.env})")
+        if state == "restart":
+            shutil.rmtree(run_dir)
+        train.run(exp, runs_dir=runs_dir, resume=state == "resume", run_id=RUN_ID,
+                  progress=cfg.progress, log=lambda _msg: None)
+        if bar is not None:
+            bar.update((exp.run.total_steps - before) * exp.run.seeds)
+    log(f"{tag} {exp.name}: evaluating {cfg.episodes} held-out spools per seed")
+    ev = evaluate.evaluate_run(run_dir, episodes=cfg.episodes, native_check=cfg.native,
+                               workers=pool if pool is not None else 0)
+    log(f"{tag} {exp.name}: {_line(ev, time.time() - t0)}")
+    return ev
+
+
+def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log) -> None:
+    """``OUT/runs/baselines.json``: the planners on the held-out spools (unless done), and the
+    trained policies of segment 1 timed the same way (those not timed yet)."""
+    from textile_mjx.baselines import compare
+
+    path = cfg.out / "runs" / "baselines.json"
+    try:
+        result = json.loads(path.read_text())
+        if result["episodes"] != cfg.episodes or set(result["planners"]) != set(compare.PLANNERS):
+            result = None
+    except (OSError, ValueError, KeyError, TypeError):
+        result = None
+    if result is None:
+        log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out spools")
+        result = compare.compare("reach_em", cfg.episodes, compare.PLANNERS,
+                                 native_check=cfg.native, workers=pool if pool else 0, log=log)
+    timed = result.get("policies", {})
+    todo = [cfg.out / "runs" / e.name / RUN_ID for e in exps
+            if e.name not in timed and e.make_env().cfg.segment == 1]
+    if todo or not path.is_file():
+        result["policies"] = {**timed, **compare.time_policies(todo, cfg.episodes)}
+        compare.write(result, path)
+        log(f"baselines: wrote {path}")
+    else:
+        log(f"baselines: done before ({path})")
+
+
+def _bar(cfg: ReproduceConfig, exps: Sequence):
+    """The overall bar: env steps of every seed of every experiment, the trained ones done."""
+    if not cfg.progress:
+        return None
+    import sys
+
+    from tqdm import tqdm
+
+    total = sum(e.run.total_steps * e.run.seeds for e in exps)
+    done = 0
+    for e in exps:
+        run_dir = cfg.out / "runs" / e.name / RUN_ID
+        if (run_dir / "experiment.json").is_file():
+            done += min(_trained_steps(run_dir), e.run.total_steps) * e.run.seeds
+    return tqdm(total=total, initial=done, desc="reproduce", unit=" env steps",
+                unit_scale=True, file=sys.stderr, dynamic_ncols=True)
+
+
+def reproduce(cfg: ReproduceConfig, backend: str | None = None,
+              log: Callable[[str], Any] | None = None) -> Reproduced:
+    """Train, evaluate, compare and report everything ``cfg`` names, skipping what is done
+    (the module docstring); returns a :class:`Reproduced`.
+
+    ``backend`` is what the ``auto`` profile follows (default ``jax.default_backend()``);
+    ``log`` gets one line per experiment as it starts and ends (default: above the bar).
+
+    Raises:
+        the errors of :func:`plan` and :class:`ReproduceError` before anything trains; then
+        whatever training, evaluation or the report raise (what was done stays done).
+    """
+    from textile_mjx import report
+    from textile_mjx.evaluate import workers
+
+    if log is None:
+        from tqdm import tqdm
+
+        log = tqdm.write
+    profile, exps = plan(cfg, backend)
+    for exp in exps:  # a folder of another configuration is an error before anything trains
+        run_state(cfg.out / "runs" / exp.name / RUN_ID, exp)
+    changed = [e for e in cfg.experiments if profiles.load_profile(profile).of(e)]
+    log(f"reproduce: {len(exps)} experiment(s) x {cfg.seeds} seed(s), profile {profile} "
+        f"({'changing ' + ', '.join(changed) if changed else 'the files as they are'}), "
+        f"into {cfg.out}")
+    (cfg.out / "runs").mkdir(parents=True, exist_ok=True)
+    bar = _bar(cfg, exps)
+    pool = workers.pool(cfg.workers)
+    t0 = time.time()
+    try:
+        success = {}
+        for k, exp in enumerate(exps, 1):
+            ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
+            success[exp.name] = _success(ev)
+        _baselines(cfg, exps, pool, log)
+    finally:
+        if bar is not None:
+            bar.close()
+        if pool is not None:
+            pool.shutdown()
+    rep = report.build_report(cfg.out / "runs", cfg.out, evaluate=False, episodes=cfg.episodes,
+                              log=log)
+    log(f"reproduce: done in {time.time() - t0:.0f} s; the report is {cfg.out / 'index.md'}")
+    return Reproduced(cfg.out, profile, success, rep)
