@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 EXP    ?= em_sac
 export MUJOCO_GL ?= osmesa
 
-.PHONY: setup train eval report baselines robustness cycle test test-slow lint bench peer wheels view picture clean
+.PHONY: setup train reproduce eval report baselines robustness cycle test test-slow lint bench peer wheels view picture clean
 
 setup: $(STAMP)  ## create .venv with the pinned stack (quick when already done)
 
@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $@
 
-train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [DEVICES=n|all] [RESUME=1] [ARGS=...]
-	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(DEVICES),--devices $(DEVICES)) $(if $(RESUME),--resume) $(ARGS)
+train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [DEVICES=n|all] [RESUME=1] [PROFILE=gpu|cpu|none] [ARGS=...]
+	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(DEVICES),--devices $(DEVICES)) $(if $(RESUME),--resume) $(if $(PROFILE),--profile $(PROFILE)) $(ARGS)
+
+reproduce: setup  ## the whole paper, resumable -> OUT/: make reproduce [SEEDS=5] [PROFILE=gpu|cpu] [OUT=reproduce] [EXPERIMENTS=a,b] [EPISODES=100] [NO_NATIVE=1] [ARGS=...]
+	$(PY) -m textile_mjx reproduce --seeds $(or $(SEEDS),5) --out $(or $(OUT),reproduce) $(if $(PROFILE),--profile $(PROFILE)) $(if $(EXPERIMENTS),--experiments $(EXPERIMENTS)) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(ARGS)
 
 eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-id> [EPISODES=100] [NO_NATIVE=1] [EXPORT=dir]
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }

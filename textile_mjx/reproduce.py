@@ -190,6 +190,7 @@ def _experiment(exp, cfg: ReproduceConfig, pool, tag: str, log, bar) -> dict:
 def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log) -> None:
     """``OUT/runs/baselines.json``: the planners on the held-out spools (unless done), and the
     trained policies of segment 1 timed the same way (those not timed yet)."""
+    from textile_mjx import envs
     from textile_mjx.baselines import compare
 
     path = cfg.out / "runs" / "baselines.json"
@@ -205,7 +206,7 @@ def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log) -> None:
                                  native_check=cfg.native, workers=pool if pool else 0, log=log)
     timed = result.get("policies", {})
     todo = [cfg.out / "runs" / e.name / RUN_ID for e in exps
-            if e.name not in timed and e.make_env().cfg.segment == 1]
+            if e.name not in timed and envs.default_config(e.env, **e.env_overrides).segment == 1]
     if todo or not path.is_file():
         result["policies"] = {**timed, **compare.time_policies(todo, cfg.episodes)}
         compare.write(result, path)

@@ -1,0 +1,258 @@
+"""``reproduce``: what is done is read off the files, an interrupted call resumes, bad input is a
+named error; the device profiles of ``train``.
+
+The fast tests replace training, evaluation, the baselines and the report by fakes that record
+their calls and write the files the real steps write (``experiment.json``, a checkpoint,
+``metrics.jsonl``, ``policy/``, ``eval.json``, ``baselines.json``, ``index.md``); the slow
+tests run the real commands with tiny budgets.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from textile_mjx import cli, experiments, profiles, reproduce
+from textile_mjx.baselines import compare
+
+
+class Fakes:
+    """Recording stand-ins of train.run, evaluate_run, compare, time_policies, build_report."""
+
+    def __init__(self, fail_on: str | None = None):
+        self.fail_on, self.calls = fail_on, []
+
+    def train(self, exp, runs_dir, resume, run_id, progress, log):
+        self.calls.append(("train", exp.name, resume))
+        run_dir = Path(runs_dir) / exp.name / run_id
+        if not resume and (run_dir / "experiment.json").exists():
+            raise FileExistsError(run_dir)  # as train.run does
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict()))
+        (run_dir / "checkpoints" / "1").mkdir(parents=True, exist_ok=True)
+        half = {"update": 1, "env_steps": exp.run.total_steps // 2}
+        (run_dir / "metrics.jsonl").write_text(json.dumps(half) + "\n")
+        if exp.name == self.fail_on:
+            self.fail_on = None
+            raise KeyboardInterrupt("killed in the middle of training")
+        with open(run_dir / "metrics.jsonl", "a") as fh:
+            fh.write(json.dumps({"update": 2, "env_steps": exp.run.total_steps}) + "\n")
+        (run_dir / "policy").mkdir()
+        (run_dir / "policy" / "experiment.json").write_text("{}")
+
+    def evaluate(self, run_dir, episodes, native_check, workers):
+        name = Path(run_dir).parent.name
+        self.calls.append(("eval", name))
+        seeds = [{"seed_index": s, "metrics": {"success": 0.25 * s}} for s in range(2)]
+        ev = {"experiment": name, "episodes": episodes, "native": {"checked": native_check},
+              "seeds": seeds}
+        (Path(run_dir) / "eval.json").write_text(json.dumps(ev))
+        return ev
+
+    def compare(self, env, episodes, planners, native_check, workers, log):
+        self.calls.append(("baselines",))
+        return {"episodes": episodes, "planners": {p: {} for p in planners}}
+
+    def time_policies(self, run_dirs, episodes):
+        self.calls.append(("time", tuple(Path(d).parent.name for d in run_dirs)))
+        return {Path(d).parent.name: {"seconds_per_query": 1e-3} for d in run_dirs}
+
+    def report(self, runs_dir, out, evaluate, episodes, log):
+        self.calls.append(("report",))
+        (Path(out) / "index.md").write_text("# report\n")
+        return "report"
+
+    def install(self, monkeypatch):
+        from textile_mjx import evaluate, report, train
+
+        monkeypatch.setattr(train, "run", self.train)
+        monkeypatch.setattr(evaluate, "evaluate_run", self.evaluate)
+        monkeypatch.setattr(compare, "compare", self.compare)
+        monkeypatch.setattr(compare, "time_policies", self.time_policies)
+        monkeypatch.setattr(report, "build_report", self.report)
+        return self
+
+
+def _cfg(tmp_path, **kw):
+    base = {"out": tmp_path / "out", "seeds": 2, "episodes": 3, "workers": 0, "progress": False}
+    return reproduce.ReproduceConfig(**{**base, **kw})
+
+
+def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch):
+    fakes = Fakes(fail_on=experiments.EXPERIMENTS[2]).install(monkeypatch)
+    lines: list[str] = []
+    cfg = _cfg(tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce.reproduce(cfg, backend="cpu", log=lines.append)
+    first, second, third = experiments.EXPERIMENTS[:3]
+    assert fakes.calls == [("train", first, False), ("eval", first),
+                           ("train", second, False), ("eval", second), ("train", third, False)]
+    assert lines[0].startswith("reproduce: 12 experiment(s) x 2 seed(s), profile cpu")
+    assert lines[1] == f"[1/12] {first}: training 2 seed(s) x 1,000,000 env steps (ppo, reach)"
+    assert lines[3].startswith(f"[1/12] {first}: held-out success per seed 0.00, 0.25 "
+                               "(mean 0.12, 3 spools); ")
+    # the second call: the third resumes from its checkpoint, the rest is trained; nothing
+    # finished is trained or evaluated again
+    fakes.calls.clear()
+    lines.clear()
+    done = reproduce.reproduce(cfg, backend="cpu", log=lines.append)
+    rest = experiments.EXPERIMENTS[3:]
+    assert fakes.calls[:2] == [("train", third, True), ("eval", third)]
+    assert fakes.calls[2:-3] == [c for n in rest for c in (("train", n, False), ("eval", n))]
+    assert fakes.calls[-3:] == [("baselines",), ("time", experiments.EXPERIMENTS), ("report",)]
+    assert lines[1] == f"[1/12] {first}: held-out success per seed 0.00, 0.25 (mean 0.12, " \
+                       "3 spools); done before"
+    assert lines[3].startswith(f"[3/12] {third}: resuming 2 seed(s)")
+    assert set(done.success) == set(experiments.EXPERIMENTS) and done.profile == "cpu"
+    written = json.loads((cfg.out / "runs" / "baselines.json").read_text())
+    assert set(written["policies"]) == set(experiments.EXPERIMENTS)
+    # a third call only rebuilds the report; more held-out spools evaluate again
+    fakes.calls.clear()
+    reproduce.reproduce(cfg, backend="cpu", log=lines.append)
+    assert fakes.calls == [("report",)]
+    fakes.calls.clear()
+    reproduce.reproduce(_cfg(tmp_path, experiments=(first,), episodes=4), backend="cpu",
+                        log=lines.append)
+    assert fakes.calls == [("eval", first), ("baselines",), ("time", (first,)), ("report",)]
+
+
+def test_run_state_is_read_off_the_files(tmp_path):
+    exp = experiments.load("ppo", {"run.seeds": 2})
+    run_dir = tmp_path / "ppo" / reproduce.RUN_ID
+    assert reproduce.run_state(run_dir, exp) == "new"
+    run_dir.mkdir(parents=True)
+    (run_dir / "experiment.json").write_text(json.dumps(exp.to_dict()))
+    assert reproduce.run_state(run_dir, exp) == "restart"  # killed before its first checkpoint
+    (run_dir / "checkpoints" / "3.orbax-checkpoint-tmp-1").mkdir(parents=True)
+    assert reproduce.run_state(run_dir, exp) == "restart"  # a checkpoint cut short
+    (run_dir / "checkpoints" / "2").mkdir()
+    assert reproduce.run_state(run_dir, exp) == "resume"
+    (run_dir / "policy").mkdir()
+    (run_dir / "policy" / "experiment.json").write_text("{}")
+    steps = exp.run.total_steps
+    (run_dir / "metrics.jsonl").write_text(json.dumps({"env_steps": steps - 1}) + "\n")
+    assert reproduce.run_state(run_dir, exp) == "resume"  # stopped by its time limit
+    (run_dir / "metrics.jsonl").write_text(json.dumps({"env_steps": steps}) + "\n{\"env_")
+    assert reproduce.run_state(run_dir, exp) == "trained"
+    other = experiments.load("ppo", {"run.seeds": 3})
+    with pytest.raises(reproduce.ReproduceError, match="another configuration"):
+        reproduce.run_state(run_dir, other)
+
+
+def test_bad_reproduce_input_is_a_named_error(tmp_path, monkeypatch, capsys):
+    fakes = Fakes().install(monkeypatch)
+    with pytest.raises(reproduce.ReproduceError, match="seeds must be an integer >= 1"):
+        reproduce.ReproduceConfig(seeds=0)
+    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
+        reproduce.ReproduceConfig(profile="tpu")
+    with pytest.raises(experiments.UnknownExperimentError, match="valid: ppo, sac"):
+        reproduce.reproduce(_cfg(tmp_path, experiments=("ppo", "a3c")), backend="cpu")
+    with pytest.raises(experiments.ExperimentError, match="unknown agent option"):
+        reproduce.reproduce(_cfg(tmp_path, overrides={"agent.lr": 1.0}), backend="cpu")
+    for argv, message in ((["--seeds", "0"], "seeds must be an integer >= 1"),
+                          (["--profile", "tpu"], "unknown profile 'tpu'"),
+                          (["--experiments", "ppo,a3c"], "unknown experiment 'a3c'"),
+                          (["--set", "run.total_steps=-1"], "run.total_steps must be")):
+        assert cli.main(["reproduce", "--out", str(tmp_path / "cli"), *argv]) == cli.BAD_INPUT
+        assert message in capsys.readouterr().err
+    # a folder of another configuration: an error before anything trains
+    cfg = _cfg(tmp_path, experiments=("sac", "ppo"))
+    run_dir = cfg.out / "runs" / "ppo" / reproduce.RUN_ID
+    run_dir.mkdir(parents=True)
+    (run_dir / "experiment.json").write_text(json.dumps({"name": "ppo"}))
+    with pytest.raises(reproduce.ReproduceError, match="another configuration"):
+        reproduce.reproduce(cfg, backend="cpu", log=lambda _m: None)
+    assert fakes.calls == []
+
+
+def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypatch):
+    assert profiles.pick(None, backend="cpu") == profiles.pick("auto", backend="cpu") == "cpu"
+    assert profiles.pick(None, backend="gpu") == profiles.pick("auto", backend="tpu") == "gpu"
+    assert profiles.pick("cpu", backend="gpu") == "cpu"
+    assert profiles.pick("none", backend="gpu") == "none"
+    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
+        profiles.pick("h100", backend="cpu")
+    # the CPU profile is the files themselves; the GPU one changes the PPO family only
+    assert profiles.load_profile("cpu").overrides == {}
+    gpu = profiles.load_profile("gpu")
+    assert {n for n in experiments.EXPERIMENTS if gpu.of(n)} == {"ppo", "ea_ppo", "em_ppo"}
+    assert profiles.load("sac", "gpu") == experiments.load("sac")
+    exp = profiles.load("em_ppo", "gpu", {"run.total_steps": 4096, "agent.num_envs": 512})
+    assert (exp.agent.num_envs, exp.agent.batch_size, exp.run.total_steps) == (512, 1024, 4096)
+    # train says which profile it took, first; explicit options win; a bad name is an error
+    from textile_mjx import train
+
+    trained = []
+    monkeypatch.setattr(train, "run", lambda exp, **_: trained.append(exp))
+    assert cli.main(["train", "em_ppo", "--profile", "gpu", "--steps", "4096", "--no-progress",
+                     "--set", "agent.num_envs=512"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == ("profile: gpu (asked for): agent.batch_size, agent.num_envs, "
+                     "run.total_steps from the profile, explicit options winning")
+    assert (trained[0].agent.num_envs, trained[0].agent.batch_size,
+            trained[0].run.total_steps) == (512, 1024, 4096)
+    assert cli.main(["train", "em_ppo", "--no-progress"]) == 0  # this CPU: the file
+    assert capsys.readouterr().out.splitlines()[0] == (
+        "profile: cpu (this device's): the experiment file as it is")
+    assert trained[1] == experiments.load("em_ppo")
+    assert cli.main(["train", "ppo", "--profile", "h100"]) == cli.BAD_INPUT
+    assert "unknown profile 'h100'" in capsys.readouterr().err
+
+
+def test_a_profile_with_an_unknown_experiment_or_key_is_a_named_error(tmp_path):
+    (tmp_path / "gpu.toml").write_text("[a3c]\nagent.num_envs = 8\n")
+    with pytest.raises(experiments.ExperimentError, match=r"\[a3c\]: unknown experiment"):
+        profiles.load_profile("gpu", tmp_path)
+    (tmp_path / "gpu.toml").write_text("[ppo]\nagent.num_env = 8\n")
+    with pytest.raises(experiments.ExperimentError, match=r"\[ppo\]: unknown agent option"):
+        profiles.load_profile("gpu", tmp_path)
+    (tmp_path / "gpu.toml").write_text("[ppo]\nnum_envs = 8\n")
+    with pytest.raises(experiments.ExperimentError, match="not a section"):
+        profiles.load_profile("gpu", tmp_path)
+
+
+# ----------------------------------------------------------------------------- slow
+#: one update of every experiment, tiny networks where the keys are common to the algorithms
+TINY = ["run.total_steps=1", "run.eval_episodes=0", "run.checkpoint_every=1",
+        "env.episode_length=12", "agent.num_envs=4", "agent.batch_size=32"]
+
+
+def _files(out: Path, names) -> None:
+    assert (out / "index.md").is_file() and (out / "metrics.md").is_file()
+    for name in names:
+        ev = json.loads((out / "runs" / name / reproduce.RUN_ID / "eval.json").read_text())
+        assert ev["episodes"] == 2 and ev["native"]["checked"] and len(ev["seeds"]) == 1
+    bl = json.loads((out / "runs" / "baselines.json").read_text())
+    assert set(bl["planners"]) == set(compare.PLANNERS) and set(bl["policies"]) == set(names)
+
+
+@pytest.mark.slow
+def test_reproduce_two_experiments_end_to_end_and_again(tmp_path):
+    """The command line, two experiments: every file written; a second call redoes nothing."""
+    args = [sys.executable, "-m", "textile_mjx", "reproduce", "--seeds", "1", "--profile", "cpu",
+            "--out", str(tmp_path), "--episodes", "2", "--experiments", "ppo,em_sac",
+            "--no-progress", *(a for s in TINY for a in ("--set", s))]
+    first = subprocess.run(args, capture_output=True, text=True, timeout=3000)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "[2/2] em_sac: training 1 seed(s) x 1 env steps (sac, reach_em)" in first.stdout
+    _files(tmp_path, ("ppo", "em_sac"))
+    again = subprocess.run(args, capture_output=True, text=True, timeout=3000)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.count("done before") == 3, again.stdout  # two runs, the baselines
+    assert "training" not in again.stdout and "evaluating" not in again.stdout
+
+
+@pytest.mark.slow
+def test_make_reproduce_all_twelve_with_tiny_budgets(tmp_path):
+    sets = " ".join(f"--set {s}" for s in TINY)
+    done = subprocess.run(["make", "reproduce", "SEEDS=1", "PROFILE=cpu", f"OUT={tmp_path}",
+                           "EPISODES=2", f"ARGS=--no-progress {sets}"],
+                          capture_output=True, text=True, timeout=6000,
+                          cwd=Path(__file__).resolve().parent.parent)
+    assert done.returncode == 0, done.stderr[-3000:]
+    _files(tmp_path, experiments.EXPERIMENTS)
+    assert "profile cpu (the files as they are)" in done.stdout
