@@ -36,17 +36,6 @@ def _error(err: Exception) -> int:
     return BAD_INPUT
 
 
-def _profile_line(exp: str, profile: str, requested: str | None) -> str:
-    """``profile: gpu (this device's): agent.batch_size, ...`` -- what the profile changes."""
-    from textile_mjx import profiles
-
-    how = "this device's" if requested in (None, "auto") else "asked for"
-    changed = sorted(profiles.load_profile(profile).of(exp))
-    return (f"profile: {profile} ({how}): "
-            + (", ".join(changed) + " from the profile, explicit options winning" if changed
-               else "the experiment file as it is"))
-
-
 def _train(args: argparse.Namespace) -> int:
     from textile_mjx import experiments, profiles
 
@@ -63,15 +52,14 @@ def _train(args: argparse.Namespace) -> int:
         exp = profiles.load(args.exp, profile, overrides)
     except (KeyError, ValueError) as err:
         return _error(err)
-    print(_profile_line(args.exp, profile, args.profile))
+    print(profiles.describe(args.exp, profile, args.profile))
     from textile_mjx import train
 
     try:
         train.run(exp, runs_dir=args.runs_dir, resume=args.resume, run_id=args.run_id,
                   progress=not args.no_progress)
     except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     return 0
 
 
@@ -101,8 +89,7 @@ def _report(args: argparse.Namespace) -> int:
     try:
         build_report(args.runs_dir, args.out, evaluate=not args.no_eval, episodes=args.episodes)
     except ReportError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     return 0
 
 
@@ -128,8 +115,7 @@ def _eval(args: argparse.Namespace) -> int:
                                           speed_fraction=args.speed_fraction or 1.0)
             print(f"exported {len(written)} trajectories to {args.export}")
     except evaluate.EvaluationError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     return 0
 
 
@@ -153,8 +139,7 @@ def _baselines(args: argparse.Namespace) -> int:
             result["policies"] = compare.time_policies(args.policies, args.episodes)
         compare.write(result, args.out)
     except (BaselineInputError, evaluate.EvaluationError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     print(f"wrote {args.out}")
     return 0
 
@@ -171,8 +156,7 @@ def _robustness(args: argparse.Namespace) -> int:
         result = robustness.sweep_runs(args.run_dirs, args.episodes, draws=args.draws,
                                        seed_indices=args.seed_index)
     except (evaluate.EvaluationError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
@@ -192,8 +176,7 @@ def _cycle(args: argparse.Namespace) -> int:
         policies = [load_policy(d, args.seed_index[0]) for d in args.run_dirs]
         result = cycle.evaluate_cycle(policies, args.episodes, seed_indices=args.seed_index)
     except (cycle.CycleError, FileNotFoundError, IndexError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     result["runs"] = [str(d) for d in args.run_dirs]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -224,8 +207,7 @@ def _render(args: argparse.Namespace) -> int:
             episodes=args.episodes, runs_dir=args.runs_dir, out_dir=args.out_dir,
             fps=args.fps or None, size=(args.height, args.width), k=args.frames)
     except (render.RenderInputError, evaluate.EvaluationError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     except render.RenderError as err:
         print(err, file=sys.stderr)
         return 1
@@ -298,9 +280,8 @@ def _add_reproduce(sub) -> None:
     rep.add_argument("--episodes", type=int, default=100,
                      help="held-out spools per seed and for the baselines")
     rep.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
-    rep.add_argument("--workers", type=int, default=None,
-                     help="processes for the native replay and RRT-Connect (default: every "
-                          "core on a machine with more than two; 0: none)")
+    rep.add_argument("--workers", type=int, default=None, help="processes of the native "
+                     "replay and RRT-Connect (default: every core when more than two; 0: none)")
     rep.add_argument("--no-progress", action="store_true", help="no progress bars")
     rep.set_defaults(func=_reproduce)
 

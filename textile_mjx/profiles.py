@@ -27,8 +27,8 @@ from typing import Any
 
 from textile_mjx import experiments
 
-__all__ = ["CHOICES", "PROFILES", "PROFILES_DIR", "Profile", "UnknownProfileError", "load",
-           "load_profile", "pick"]
+__all__ = ["CHOICES", "PROFILES", "PROFILES_DIR", "Profile", "UnknownProfileError", "describe",
+           "load", "load_profile", "pick"]
 
 PROFILES_DIR = experiments.EXPERIMENTS_DIR / "profiles"
 #: the profiles there are (one file each)
@@ -118,3 +118,13 @@ def load(experiment: str, profile: str, overrides: dict[str, Any] | None = None
     (which win), validated by :func:`textile_mjx.experiments.load`."""
     merged = {**load_profile(profile).of(experiment), **(overrides or {})}
     return experiments.load(experiment, merged)
+
+
+def describe(experiment: str, profile: str, requested: str | None) -> str:
+    """One line saying which profile ``experiment`` trains under, why, and what it changes:
+    ``profile: gpu (this device's): agent.batch_size, ... from the profile, ...``."""
+    how = "this device's" if requested in (None, "auto") else "asked for"
+    changed = sorted(load_profile(profile).of(experiment))
+    return (f"profile: {profile} ({how}): "
+            + (", ".join(changed) + " from the profile, explicit options winning" if changed
+               else "the experiment file as it is"))

@@ -15,7 +15,8 @@ Modules: :mod:`~textile_mjx.evaluate.base` (constants, metric names, errors),
 :mod:`~textile_mjx.evaluate.rollouts` (:func:`rollout`), :mod:`~textile_mjx.evaluate.metrics`
 (:func:`path_metrics`, :func:`rollout_metrics`, :func:`seed_metrics`, :func:`aggregate`),
 :mod:`~textile_mjx.evaluate.replay` (:func:`native_replay`, :func:`native_clearance`) and
-:mod:`~textile_mjx.evaluate.runner` (:func:`evaluate_run`, :func:`summary`); this package
+:mod:`~textile_mjx.evaluate.runner` (:func:`evaluate_run`, :func:`summary`),
+:mod:`~textile_mjx.evaluate.workers` (the native replay in worker processes); this package
 presents their public API. :mod:`~textile_mjx.evaluate.robustness` (imported on its own) rolls
 a policy out under sensing and actuation noise, moved obstacles and spools outside Region 1
 (``python -m textile_mjx robustness``). Trajectory export is :mod:`textile_mjx.trajectory`.
