@@ -157,3 +157,15 @@ def test_compare_scores_every_planner():
     assert p["rrt_connect"]["native"]["count"] == 0
     for rec in p.values():
         assert rec["seconds_per_query"] > 0 and len(rec["episodes"]) == 2
+
+
+@pytest.mark.slow
+def test_rrt_connect_and_its_replay_in_worker_processes_give_the_same_paths():
+    """Each query plans in a spawned worker with its own cell, reseeded as here: the same
+    paths, verdicts and native records as in this process."""
+    here = compare.compare(episodes=3, planners=("rrt_connect",), workers=0)
+    pooled = compare.compare(episodes=3, planners=("rrt_connect",), workers=2)
+    a, b = here["planners"]["rrt_connect"], pooled["planners"]["rrt_connect"]
+    assert a["settings"]["status"] == b["settings"]["status"]
+    assert a["metrics"] == b["metrics"] and a["native"] == b["native"]
+    assert [ep["q"] for ep in a["episodes"]] == [ep["q"] for ep in b["episodes"]]
