@@ -166,6 +166,9 @@ def test_bad_reproduce_input_is_a_named_error(tmp_path, monkeypatch, capsys):
     (run_dir / "experiment.json").write_text(json.dumps({"name": "ppo"}))
     with pytest.raises(reproduce.ReproduceError, match="another configuration"):
         reproduce.reproduce(cfg, backend="cpu", log=lambda _m: None)
+    assert cli.main(["reproduce", "--out", str(cfg.out), "--experiments", "sac,ppo",
+                     "--no-progress"]) == cli.BAD_INPUT
+    assert "holds a run of another configuration" in capsys.readouterr().err
     assert fakes.calls == []
 
 

@@ -76,7 +76,12 @@ def _reproduce(args: argparse.Namespace) -> int:
         reproduce.plan(cfg)  # every experiment validated before anything trains
     except (KeyError, ValueError) as err:
         return _error(err)
-    reproduce.reproduce(cfg)
+    from textile_mjx.report import ReportError
+
+    try:
+        reproduce.reproduce(cfg)
+    except (reproduce.ReproduceError, ReportError) as err:  # a run folder of another config
+        return _error(err)
     return 0
 
 
