@@ -1,15 +1,16 @@
-"""Command line: ``python -m textile_mjx {train,report,eval,baselines,robustness,cycle,...} ...``.
+"""Command line: ``python -m textile_mjx {train,reproduce,report,eval,baselines,...} ...``.
 
-``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``) with the runner of
-:mod:`textile_mjx.train`; ``report`` builds the reproduction report
-(:func:`textile_mjx.report.build_report`); ``eval RUN_DIR`` evaluates a run on held-out spools
-(:mod:`textile_mjx.evaluate`); ``baselines`` plans the held-out episodes with the classical
-planners (:func:`textile_mjx.baselines.compare.compare`); ``robustness RUN_DIR ...`` rolls saved
-policies out under noise and moved obstacles (:mod:`textile_mjx.evaluate.robustness`); ``cycle
-RUN1 RUN2 RUN3`` chains segments 1-3 (:func:`textile_mjx.cycle.evaluate_cycle`); ``render EXP``
-writes a video and filmstrip of a run (:func:`textile_mjx.render.render_run`). Every value is
-validated before anything compiles; errors name the valid choices. Each command's options:
-``docs/usage.md``.
+``train EXP`` runs one of the twelve experiments (``experiments/<EXP>.toml``, under the device's
+profile, :mod:`textile_mjx.profiles`) with the runner of :mod:`textile_mjx.train`;
+``reproduce`` does the whole paper (:func:`textile_mjx.reproduce.reproduce`); ``report``
+builds the reproduction report (:func:`textile_mjx.report.build_report`); ``eval RUN_DIR``
+evaluates a run on held-out spools (:mod:`textile_mjx.evaluate`); ``baselines`` plans the
+held-out episodes with the classical planners (:func:`textile_mjx.baselines.compare.compare`);
+``robustness RUN_DIR ...`` rolls saved policies out under noise and moved obstacles
+(:mod:`textile_mjx.evaluate.robustness`); ``cycle RUN1 RUN2 RUN3`` chains segments 1-3
+(:func:`textile_mjx.cycle.evaluate_cycle`); ``render EXP`` writes a video and filmstrip of a
+run (:func:`textile_mjx.render.render_run`). Every value is validated before anything
+compiles; errors name the valid choices. Each command's options: ``docs/usage.md``.
 """
 
 from __future__ import annotations
@@ -28,8 +29,15 @@ BAD_INPUT = 1
 NO_JAX = ("picture", "view")
 
 
+def _error(err: Exception) -> int:
+    """Print a named input error (a KeyError's message without its quotes); BAD_INPUT."""
+    message = err.args[0] if isinstance(err, KeyError) and err.args else err
+    print(f"error: {message}", file=sys.stderr)
+    return BAD_INPUT
+
+
 def _train(args: argparse.Namespace) -> int:
-    from textile_mjx import experiments
+    from textile_mjx import experiments, profiles
 
     overrides = {}
     try:
@@ -40,19 +48,40 @@ def _train(args: argparse.Namespace) -> int:
             overrides["run.total_steps"] = args.steps
         if args.devices is not None:
             overrides["run.devices"] = args.devices
-        exp = experiments.load(args.exp, overrides)
+        profile = profiles.pick(args.profile)
+        exp = profiles.load(args.exp, profile, overrides)
     except (KeyError, ValueError) as err:
-        message = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"error: {message}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
+    print(profiles.describe(args.exp, profile, args.profile))
     from textile_mjx import train
 
     try:
         train.run(exp, runs_dir=args.runs_dir, resume=args.resume, run_id=args.run_id,
                   progress=not args.no_progress)
     except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from textile_mjx import experiments, reproduce
+
+    try:
+        names = tuple(n.strip() for n in args.experiments.split(",") if n.strip())
+        cfg = reproduce.ReproduceConfig(
+            out=Path(args.out), seeds=args.seeds, profile=args.profile,
+            experiments=names, episodes=args.episodes, native=not args.no_native,
+            overrides=experiments.parse_overrides(args.set), workers=args.workers,
+            progress=not args.no_progress)
+        reproduce.plan(cfg)  # every experiment validated before anything trains
+    except (KeyError, ValueError) as err:
+        return _error(err)
+    from textile_mjx.report import ReportError
+
+    try:
+        reproduce.reproduce(cfg)
+    except (reproduce.ReproduceError, ReportError) as err:  # a run folder of another config
+        return _error(err)
     return 0
 
 
@@ -65,8 +94,7 @@ def _report(args: argparse.Namespace) -> int:
     try:
         build_report(args.runs_dir, args.out, evaluate=not args.no_eval, episodes=args.episodes)
     except ReportError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     return 0
 
 
@@ -92,8 +120,7 @@ def _eval(args: argparse.Namespace) -> int:
                                           speed_fraction=args.speed_fraction or 1.0)
             print(f"exported {len(written)} trajectories to {args.export}")
     except evaluate.EvaluationError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     return 0
 
 
@@ -117,8 +144,7 @@ def _baselines(args: argparse.Namespace) -> int:
             result["policies"] = compare.time_policies(args.policies, args.episodes)
         compare.write(result, args.out)
     except (BaselineInputError, evaluate.EvaluationError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     print(f"wrote {args.out}")
     return 0
 
@@ -135,8 +161,7 @@ def _robustness(args: argparse.Namespace) -> int:
         result = robustness.sweep_runs(args.run_dirs, args.episodes, draws=args.draws,
                                        seed_indices=args.seed_index)
     except (evaluate.EvaluationError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
@@ -156,8 +181,7 @@ def _cycle(args: argparse.Namespace) -> int:
         policies = [load_policy(d, args.seed_index[0]) for d in args.run_dirs]
         result = cycle.evaluate_cycle(policies, args.episodes, seed_indices=args.seed_index)
     except (cycle.CycleError, FileNotFoundError, IndexError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     result["runs"] = [str(d) for d in args.run_dirs]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -188,8 +212,7 @@ def _render(args: argparse.Namespace) -> int:
             episodes=args.episodes, runs_dir=args.runs_dir, out_dir=args.out_dir,
             fps=args.fps or None, size=(args.height, args.width), k=args.frames)
     except (render.RenderInputError, evaluate.EvaluationError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return BAD_INPUT
+        return _error(err)
     except render.RenderError as err:
         print(err, file=sys.stderr)
         return 1
@@ -242,7 +265,30 @@ def _add_train(sub) -> None:
     train.add_argument("--run-id", default=None, help="run directory name under runs/<exp>/")
     train.add_argument("--runs-dir", default="runs", help="where runs are written")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train.add_argument("--profile", default=None,
+                       help="experiments/profiles/<name>.toml under the file (default: this "
+                            "device's, gpu or cpu; none: the file as it is)")
     train.set_defaults(func=_train)
+
+
+def _add_reproduce(sub) -> None:
+    rep = sub.add_parser("reproduce", help="the whole paper: train, evaluate, baselines, report")
+    rep.add_argument("--seeds", type=int, default=5, help="seeds per experiment (vmapped)")
+    rep.add_argument("--profile", default="auto",
+                     help="experiments/profiles/<name>.toml: gpu, cpu, none, auto (the device's)")
+    rep.add_argument("--out", default="reproduce",
+                     help="the folder: the report, and the runs under OUT/runs")
+    rep.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                     help="override a config value of every experiment (wins over the profile)")
+    rep.add_argument("--experiments", default=",".join(EXPERIMENTS),
+                     help="comma-separated experiments (default: the twelve)")
+    rep.add_argument("--episodes", type=int, default=100,
+                     help="held-out spools per seed and for the baselines")
+    rep.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
+    rep.add_argument("--workers", type=int, default=None, help="processes of the native "
+                     "replay and RRT-Connect (default: every core when more than two; 0: none)")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bars")
+    rep.set_defaults(func=_reproduce)
 
 
 def _add_report(sub) -> None:
@@ -348,7 +394,7 @@ def _add_view(sub) -> None:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="textile_mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_train, _add_report, _add_eval, _add_baselines, _add_robustness,
+    for add in (_add_train, _add_reproduce, _add_report, _add_eval, _add_baselines, _add_robustness,
                 _add_cycle, _add_render, _add_picture, _add_view):
         add(sub)
     return parser
