@@ -20,6 +20,7 @@ Example:
 """
 
 from textile_mjx.collision.arm import Clearance, arm_poses, clearance, pair_distances, pair_names
+from textile_mjx.collision.certified import clearance_certified, fallback_steps
 from textile_mjx.collision.held import (
     clearance_holding,
     held_spool_arm_distances,
@@ -48,7 +49,9 @@ __all__ = [
     "arm_poses",
     "build",
     "clearance",
+    "clearance_certified",
     "clearance_holding",
+    "fallback_steps",
     "held_spool_arm_distances",
     "held_spool_distances",
     "pair_distances",

@@ -67,12 +67,16 @@ class Clearance(NamedTuple):
     ``d_min`` () is the minimum over all evaluated pairs, ``per_obstacle`` (n_obstacles,) the
     minimum over capsules for each obstacle (+inf where no pair is evaluated, e.g. the spool
     when excluded), ``capsule`` / ``obstacle`` () int the indices of the closest pair.
+    ``exact_below`` () [m]: ``per_obstacle`` is exact where it is below this, a lower bound of
+    the exact value elsewhere (+inf, every value exact, from :func:`clearance`; finite from
+    :func:`textile_mjx.collision.clearance_certified`, whose ``d_min`` is exact all the same).
     """
 
     d_min: jax.Array
     per_obstacle: jax.Array
     capsule: jax.Array
     obstacle: jax.Array
+    exact_below: jax.Array | float = float("inf")
 
 
 def arm_poses(cm: ClearanceModel, xpos, xmat) -> tuple[jax.Array, jax.Array]:

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from textile_mjx.collision.arm import Clearance, _arrays, _capsule_ends, _check, pair_distances
+from textile_mjx.collision.certified import _certified
 from textile_mjx.collision.model import ClearanceInputError, ClearanceModel, ClearanceModelError
 from textile_mjx.collision.sdf import cylinder_box_distance, segment_cylinder_distance
 from textile_mjx.precision import highest
@@ -111,20 +112,37 @@ def _held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot):
 
 
 @highest
-def clearance_holding(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot) -> Clearance:
+def clearance_holding(cm: ClearanceModel, xpos, xmat, spool_pos, spool_rot,
+                      certified: bool = False) -> Clearance:
     """Clearance [m] of the arm holding the spool: the arm's capsules and the held spool
     against every obstacle (:func:`held_spool_distances`), and the arm's capsules against the
     held spool (:func:`held_spool_arm_distances`, the spool's column).
 
     Args: ``xpos``, ``xmat`` as :func:`pair_distances`; ``spool_pos`` (3,), ``spool_rot``
-    (3, 3) the held spool's pose. ``capsule`` of the result is ``len(cm.capsule_names)`` where
+    (3, 3) the held spool's pose; ``certified`` (static): the arm's capsule-box pairs by
+    :func:`textile_mjx.collision.clearance_certified` (same ``d_min``; ``per_obstacle`` exact
+    below ``exact_below``). ``capsule`` of the result is ``len(cm.capsule_names)`` where
     the held spool is the closest to an obstacle (:func:`pair_names` names it ``"spool
     (held)"``); a link closest to the held spool gives that link and the obstacle ``"spool"``.
     """
+    column = held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot)
+    row = held_spool_distances(cm, spool_pos, spool_rot)
+    if certified:
+        return _certified_holding(cm, xpos, xmat, spool_pos, column, row)
     arm = pair_distances(cm, xpos, xmat, spool_pos, False)
-    arm = arm.at[:, cm.spool_obstacle].set(
-        held_spool_arm_distances(cm, xpos, xmat, spool_pos, spool_rot))
-    pairs = jnp.concatenate([arm, held_spool_distances(cm, spool_pos, spool_rot)[None]])
+    arm = arm.at[:, cm.spool_obstacle].set(column)
+    pairs = jnp.concatenate([arm, row[None]])
     flat = jnp.argmin(pairs)
     per = jnp.min(pairs, axis=0)
     return Clearance(jnp.min(per), per, flat // cm.n_obstacles, flat % cm.n_obstacles)
+
+
+def _certified_holding(cm, xpos, xmat, spool_pos, column, row) -> Clearance:
+    r = _certified(cm, xpos, xmat, spool_pos, False)
+    per = r.per.at[cm.spool_obstacle].set(jnp.min(column))
+    winner = r.winner.at[cm.spool_obstacle].set(jnp.argmin(column))
+    held = row < per
+    per = jnp.where(held, row, per)
+    winner = jnp.where(held, len(cm.capsule_names), winner)
+    k = jnp.argmin(per)
+    return Clearance(per[k], per, winner[k], k, r.exact_below)

@@ -70,18 +70,27 @@ class ClearanceConfig:
             (:func:`.sdf.segment_box_distances`): the box distances are exact while
             at most this many capsule axes meet a box (at most 9 did over 4,000 random
             configurations of the cell); 154 (every pair) is always exact.
+        narrow_box, narrow_spool: capsule-box and capsule-spool pairs >= 1 per configuration
+            that :func:`textile_mjx.collision.clearance_certified` evaluates exactly before
+            checking its certificate (the pairs of smallest lower bound); more are evaluated
+            only where the certificate fails.
     """
 
     exclude: tuple[tuple[str, str], ...] = ()
     spool_samples: int = 16
     spool_iters: int = 12
     box_inside: int = 16
+    narrow_box: int = 4
+    narrow_spool: int = 1
 
     def __post_init__(self):
         if self.spool_samples < 3 or self.spool_iters < 0:
             raise ClearanceConfigError("need spool_samples >= 3 and spool_iters >= 0")
         if self.box_inside < 1:
             raise ClearanceConfigError(f"need box_inside >= 1, got {self.box_inside}")
+        if self.narrow_box < 1 or self.narrow_spool < 1:
+            raise ClearanceConfigError("need narrow_box >= 1 and narrow_spool >= 1, got "
+                                       f"{self.narrow_box} and {self.narrow_spool}")
         if any(len(p) != 2 for p in self.exclude):
             raise ClearanceConfigError("exclude holds (capsule pattern, obstacle pattern) pairs")
 
@@ -120,6 +129,8 @@ class ClearanceModel:
     spool_samples: int = dataclasses.field(metadata={"static": True})
     spool_iters: int = dataclasses.field(metadata={"static": True})
     box_inside: int = dataclasses.field(metadata={"static": True})
+    narrow_box: int = dataclasses.field(metadata={"static": True})
+    narrow_spool: int = dataclasses.field(metadata={"static": True})
     spool_ring_error: float = dataclasses.field(metadata={"static": True})
     boxes_upright: bool = dataclasses.field(metadata={"static": True})  # all box z axes vertical
 
@@ -229,6 +240,7 @@ def build(cell: Scene, config: ClearanceConfig = ClearanceConfig()) -> Clearance
         arm_bodies=tuple(int(b) for b in ids.arm_bodies),
         spool_samples=config.spool_samples, spool_iters=config.spool_iters,
         box_inside=config.box_inside,
+        narrow_box=config.narrow_box, narrow_spool=config.narrow_spool,
         spool_ring_error=ring_error,
         boxes_upright=bool(np.all(np.abs(xmat[boxes, 2, 2]) > 1 - 1e-9)),
     )

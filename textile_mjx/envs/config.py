@@ -60,6 +60,7 @@ __all__ = [
 ]
 
 VARIANTS = ("base", "ea", "em")
+CLEARANCES = ("certified", "exact")
 MODES = ("kinematic", "physics")
 SEGMENTS = (1, 2, 3)
 
@@ -109,6 +110,10 @@ class ReachConfig:
     reset_ik_steps: int = 8  # from home to the perturbed start (|perturbation| <= 1.8 cm)
     ik_posture_cost: float = 1e-3
     ik_lm_damping: float = 1e-2
+    # the step's clearance (textile_mjx.collision): "certified" (a broadphase, a few exact pairs
+    # and a certificate that the skipped ones are farther: the same d_min, collision flag and
+    # spool-excluded d_min for a sixth of the bytes) or "exact" (every pair's exact distance)
+    clearance: str = "certified"
     # termination
     success_tolerance: float = 0.01  # TCP within this of B ...
     success_angle_deg: float = 5.0  # ... and the tool within this of vertical-down
@@ -154,6 +159,8 @@ def _validate(cfg: ReachConfig) -> None:
         raise InvalidConfigError(f"variant {cfg.variant!r} is not one of {VARIANTS}")
     if cfg.mode not in MODES:
         raise InvalidConfigError(f"mode {cfg.mode!r} is not one of {MODES}")
+    if cfg.clearance not in CLEARANCES:
+        raise InvalidConfigError(f"clearance {cfg.clearance!r} is not one of {CLEARANCES}")
     if cfg.segment not in SEGMENTS:
         raise InvalidConfigError(f"segment {cfg.segment!r} is not one of {SEGMENTS}")
     if cfg.segment == 2 and cfg.mode == "physics":

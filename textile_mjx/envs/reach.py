@@ -260,19 +260,22 @@ class ReachEnv(EpisodeStarts, Env):
 
     def clearance_at(self, q: jax.Array, spool_pos: jax.Array) -> collision.Clearance:
         """The collision clearance at joint angles ``q`` (6,) with the spool at ``spool_pos``
-        (3,) (ignored while held: the grasp site places it, and it collides too)."""
-        return self._clearance(*self.arm.body_poses(q)[:2], spool_pos)[0]
+        (3,) (ignored while held: the grasp site places it, and it collides too); every
+        ``per_obstacle`` value exact, whatever ``cfg.clearance`` the step uses."""
+        return self._clearance(*self.arm.body_poses(q)[:2], spool_pos, False)[0]
 
-    def _clearance(self, xpos, xmat, spool):
+    def _clearance(self, xpos, xmat, spool, certified: bool):
+        cm = self.clearance_model
         if self.holding:
             spool, spool_rot = self._held_pose(xpos, xmat)
-            return collision.clearance_holding(self.clearance_model, xpos, xmat, spool,
-                                                    spool_rot), spool
-        return collision.clearance(self.clearance_model, xpos, xmat, spool), spool
+            return collision.clearance_holding(cm, xpos, xmat, spool, spool_rot,
+                                               certified=certified), spool
+        fn = collision.clearance_certified if certified else collision.clearance
+        return fn(cm, xpos, xmat, spool), spool
 
     def _frame(self, q, spool) -> _Frame:
         xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
-        clear, spool = self._clearance(xpos, xmat, spool)
+        clear, spool = self._clearance(xpos, xmat, spool, self.cfg.clearance == "certified")
         return self._frame_of(tcp, tcp_rot, clear, spool)
 
     def _frame_of(self, tcp, tcp_rot, clear: collision.Clearance, spool) -> _Frame:
