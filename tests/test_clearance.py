@@ -19,7 +19,7 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from textile_mjx import collision, native
-from textile_mjx.collision import arm, sdf
+from textile_mjx.collision import arm, broad, certified, sdf
 
 DIST_MAX = 10.0  # mj_geomDistance returns real distances below this
 N_RANDOM = 240
@@ -430,6 +430,71 @@ def test_spool_position_gradient(cm, configs, reference, model64):
 
 
 # --------------------------------------------------------------------------------------
+# the certified clearance (broadphase + certificate) against the exact one and native MuJoCo
+
+
+@pytest.fixture(scope="module")
+def certified64(cell, cm, configs, reference):
+    """float64 (d_min, spool-excluded d_min, fallback steps) of the certified clearance, default
+    and with one exact pair of each kind first (the certificate fails and the loop runs)."""
+    few = collision.build(cell, collision.ClearanceConfig(narrow_box=1, narrow_spool=1))
+
+    def one(model, p, r, s):
+        c = collision.clearance_certified(model, p, r, s)
+        others = jnp.min(c.per_obstacle.at[model.spool_obstacle].set(jnp.inf))
+        return c.d_min, others, collision.fallback_steps(model, p, r, s)
+
+    with jax.enable_x64(True):
+        return [jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p, r, s, m=m: one(m, p, r, s)))(
+            *reference[:2], configs[1])) for m in (cm, few)]
+
+
+def test_certified_equals_every_pair_exact(cm, model64, certified64):
+    d_ref = model64.min(axis=(1, 2))
+    others_ref = np.delete(model64, cm.spool_obstacle, axis=2).min(axis=(1, 2))
+    for d, others, steps in certified64:
+        np.testing.assert_allclose(d, d_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(others, others_ref, rtol=0, atol=1e-12)
+        assert np.array_equal(d < 0, d_ref < 0)
+    steps = certified64[0][2]
+    assert np.mean(steps[:N_RANDOM] == 0) > 0.99  # the default rarely needs the loop ...
+    assert np.mean(steps[-N_SPOOL:] > 0) > 0.5  # ... but does with the fingers in the hole
+    assert np.sum(certified64[1][2] > 0) > 60  # one pair of each kind often does
+
+
+def test_certified_agrees_with_mj_geom_distance(cm, certified64, reference, checked):
+    mj = checked[0]
+    flag = reference[3]
+    for d, others, _ in certified64:
+        assert np.array_equal(d < 0, mj.min(axis=(1, 2)) < 0)  # no flag disagreement
+        assert np.mean((d < 0) == flag) >= 0.999  # native contacts (MuJoCo's own misses aside)
+        ref = np.delete(mj, cm.spool_obstacle, axis=2).min(axis=(1, 2))  # boxes + floor: exact
+        near = ref < 0.3
+        assert near.sum() > 200 and np.abs(others[near] - ref[near]).max() < 1e-3
+        ref = mj.min(axis=(1, 2))  # the spool: the annulus against the ring of boxes
+        near = ref < 0.3
+        assert np.abs(d[near] - ref[near]).max() <= cm.spool_ring_error + 2e-5
+
+
+def test_certified_d_min_gradient_matches_finite_differences(cell, cm, reference, configs,
+                                                             model64, certified64):
+    few = collision.build(cell, collision.ClearanceConfig(narrow_box=1, narrow_spool=1))
+    ok = unique_closest(model64, 5e-3)
+    looped = ok[certified64[1][2][ok] > 0][:4]  # the nearest pair found by the fallback loop
+    assert len(looped) >= 2
+    picks = np.r_[ok[:4], looped]
+    xs = reference[0][picks].reshape(len(picks), -1)
+
+    def fn(model):
+        return lambda x, r, s: collision.clearance_certified(model, x.reshape(-1, 3), r, s).d_min
+
+    with jax.enable_x64(True):
+        for model in (cm, few):
+            g = fd_check(fn(model), xs, reference[1][picks], configs[1][picks], atol=1e-6)
+            assert np.all(np.linalg.norm(g, axis=1) > 0.5)
+
+
+# --------------------------------------------------------------------------------------
 # batching, precision, config and errors
 
 
@@ -512,6 +577,6 @@ def test_bad_inputs_and_geometry_raise(cell, cm):
 
 
 def test_docstring_examples_run():
-    for module in (arm, sdf):
+    for module in (arm, broad, certified, sdf):
         result = doctest.testmod(module)
         assert result.failed == 0 and result.attempted > 0

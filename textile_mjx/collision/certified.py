@@ -184,7 +184,7 @@ def _after(value, t, i):
 def _next(value, t, i, below):
     """Flat index of the first (value, index) after (t, i), and whether its value < below."""
     cand = jnp.where(_after(value, t, i), value, jnp.inf).reshape(-1)
-    k = jnp.argmin(cand)
+    k = jnp.argmin(cand).astype(jnp.int32)
     return k, cand[k] < below
 
 
@@ -203,13 +203,14 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
     cap, col = (idx // n_box).astype(jnp.int32), (idx % n_box).astype(jnp.int32)
     d = jnp.where(jnp.isfinite(neg), _box_exact(spec, arr, ends, cap, col), jnp.inf)
     col_min, col_win = _merge(col_min, col_win, d, cap, col)
-    state = (jnp.zeros((), jnp.int32), -neg[-1], idx[-1], -jnp.inf, -1, col_min, col_win)
+    state = (jnp.zeros((), jnp.int32), -neg[-1], idx[-1].astype(jnp.int32),
+             jnp.asarray(-jnp.inf, value.dtype), jnp.asarray(-1, jnp.int32), col_min, col_win)
     if not spec.skip_spool:
         neg, cap = jax.lax.top_k(-spool, min(spec.narrow_spool, spec.n_cap))
         d = jnp.where(jnp.isfinite(neg), _spool_exact(spec, arr, ends, cap, spool_pos), jnp.inf)
         col_min, col_win = _merge(col_min, col_win, d, cap.astype(jnp.int32),
                                   jnp.full(cap.shape, n_col - 1, jnp.int32))
-        state = state[:3] + (-neg[-1], cap[-1], col_min, col_win)
+        state = state[:3] + (-neg[-1], cap[-1].astype(jnp.int32), col_min, col_win)
 
     def candidates(tb, ib, ts, is_, col_min):
         """The next box and spool pairs, and whether each can still be below the minimum."""
@@ -253,7 +254,7 @@ def _reduce(spec, arr, col_min, col_win, skipped, steps) -> _Reduced:
     bound = jnp.min(skipped, axis=0)
     exact = col_min <= bound
     per = jnp.where(exact, col_min, bound)
-    winner = jnp.where(exact, col_win, jnp.argmin(skipped, axis=0))
+    winner = jnp.where(exact, col_win, jnp.argmin(skipped, axis=0).astype(jnp.int32))
     return _Reduced(per[column], winner[column], exact[column], jnp.min(bound), steps)
 
 
