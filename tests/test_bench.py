@@ -79,3 +79,13 @@ def test_training_table_cli_merges_its_block(tmp_path):
     key = f"<!-- bench:training:{bench.device_kind()} -->"
     assert text.startswith("# Benchmarks\n") and key in text
     assert "| em_sac | 2 | 20 | 6 | 5 |" in text and "seven runs shared the card" in text
+
+
+def test_step_bytes_quick_section_has_both_clearances():
+    from textile_mjx.bench import step_bytes
+
+    section = step_bytes.step_bytes_bench(quick=True)
+    steps = {r[0]: float(r[3]) for r in section.rows if r[1] == "step" and r[3] != "-"}
+    assert set(steps) == {"exact", "certified"}
+    assert steps["certified"] < steps["exact"]  # the point of the certified clearance
+    assert "step_bytes" in bench.REGISTRY

@@ -452,7 +452,7 @@ def certified64(cell, cm, configs, reference):
 def test_certified_equals_every_pair_exact(cm, model64, certified64):
     d_ref = model64.min(axis=(1, 2))
     others_ref = np.delete(model64, cm.spool_obstacle, axis=2).min(axis=(1, 2))
-    for d, others, steps in certified64:
+    for d, others, _ in certified64:
         np.testing.assert_allclose(d, d_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(others, others_ref, rtol=0, atol=1e-12)
         assert np.array_equal(d < 0, d_ref < 0)

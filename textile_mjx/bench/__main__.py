@@ -10,6 +10,7 @@ from textile_mjx import bench
 from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "accuracy")
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
+from textile_mjx.bench import step_bytes as _step_bytes  # noqa: F401  (registers "step_bytes")
 from textile_mjx.bench import training as _training  # noqa: F401  (registers "training")
 
 #: benchmarks that run only when named with --only (full training runs take long)
