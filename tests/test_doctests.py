@@ -10,6 +10,7 @@ import textile_mjx
 
 # doctested by their own test modules (test_scene, test_costs_api, test_clearance)
 COVERED = {"textile_mjx.scene", "textile_mjx.native", "textile_mjx.collision.arm",
+           "textile_mjx.collision.broad", "textile_mjx.collision.certified",
            "textile_mjx.collision.sdf"}
 MODULES = sorted(
     m.name for m in pkgutil.walk_packages(textile_mjx.__path__, "textile_mjx.")

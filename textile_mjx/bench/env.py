@@ -39,9 +39,11 @@ def _parts(env, states, actions):
         return ik.solve_to_target(arm.tcp_kinematics, spec, q, target, home,
                                   horizon=cfg.control_dt, steps=cfg.ik_steps).q
 
+    fn = collision.clearance_certified if cfg.clearance == "certified" else collision.clearance
+
     def clear_part(q, spool):
         xpos, xmat, _, _ = arm.body_poses(q)
-        return collision.clearance(cm, xpos, xmat, spool).d_min
+        return fn(cm, xpos, xmat, spool).d_min
 
     return {
         "IK": (jax.vmap(ik_part), (q, states.info["tcp"], actions)),

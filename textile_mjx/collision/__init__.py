@@ -1,11 +1,13 @@
 """Signed distances [m] between the arm (and a held spool) and the cell, read from the MJCF.
 
-One concept in five small modules, imports pointing down:
+One concept in seven small modules, imports pointing down:
 
     held        the arm holding the spool (segment 2 of the cycle): :func:`clearance_holding`
+    certified   the same d_min from a broadphase and a few exact pairs: :func:`clearance_certified`
     arm         the arm's clearance d_min and every pair's distance: :func:`clearance`
     model       the capsules, obstacles and pairs read once from the MJCF: :func:`build`
     spool_ring  the spool's ring of boxes as one annulus; the links a held spool can touch
+    broad       lower bounds of the segment-box and segment-annulus distances
     sdf         segment-box, segment-annulus, segment-cylinder and cylinder-box distances
 
 This package presents the API the rest of the project calls (``collision.build``,
