@@ -93,3 +93,13 @@ def test_compile_profile_rows_put_the_main_programs_first_and_sum_the_rest():
     assert [r[4] for r in rows] == ["init", "update", "other"]
     assert rows[0][:4] == ["em_sac", "warm", "12.3", "5 / 2"] and rows[1][:4] == [""] * 4
     assert rows[2][5:] == ["2.00", "1.00", "4.00", "(2 programs)"] and rows[1][8] == "20"
+
+
+def test_step_bytes_quick_section_has_both_clearances():
+    from textile_mjx.bench import step_bytes
+
+    section = step_bytes.step_bytes_bench(quick=True)
+    steps = {r[0]: float(r[3]) for r in section.rows if r[1] == "step" and r[3] != "-"}
+    assert set(steps) == {"exact", "certified"}
+    assert steps["certified"] < steps["exact"]  # the point of the certified clearance
+    assert "step_bytes" in bench.REGISTRY
