@@ -10,7 +10,8 @@
 # 2. `python -m textile_mjx train em_sac --seeds 1` twice with a new, empty compile cache
 #    (cold, then warm): the wall-clock of each process and of its first row at >= 95%
 #    held-out success.
-# Everything goes to $OUT (BENCHMARKS.md blocks, logs, metrics).
+# Everything goes to $OUT (BENCHMARKS.md blocks, logs, metrics). COMPILE=0 skips step 1;
+# TRAIN_ARGS are added to step 2's command (e.g. a shorter --steps).
 set -u
 OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
 SITE=${SITE:-/tmp/textile-site}
@@ -20,11 +21,13 @@ export PYTHONPATH="$SITE:$PWD" XLA_PYTHON_CLIENT_PREALLOCATE=false
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 python3 -c 'import jax; print(jax.devices(), "jax", jax.__version__)' || exit 1
 
+if [ "${COMPILE:-1}" = 1 ]; then  # COMPILE=0: the training runs only
 TEXTILE_COMPILE_BENCH_EXPERIMENTS=${COMPILE_EXPS:-em_sac} \
   TEXTILE_COMPILE_BENCH_BEFORE=${BEFORE:-} \
   python3 -m textile_mjx.bench --only compile --out "$OUT/BENCHMARKS.md" 2>&1 \
   | grep -v -i warp | tee "$OUT/compile.txt"
-if [ -n "${AFTER_ONLY_EXPS-em_ppo,em_td3}" ]; then
+fi
+if [ "${COMPILE:-1}" = 1 ] && [ -n "${AFTER_ONLY_EXPS-em_ppo,em_td3}" ]; then
   TEXTILE_COMPILE_BENCH_EXPERIMENTS=${AFTER_ONLY_EXPS:-em_ppo,em_td3} \
     python3 -m textile_mjx.bench --only compile --out "$OUT/BENCHMARKS-after.md" 2>&1 \
     | grep -v -i warp | tee -a "$OUT/compile.txt"
@@ -34,7 +37,7 @@ export XDG_CACHE_HOME=$(mktemp -d) JAX_COMPILATION_CACHE_DIR=
 for run in cold warm; do
   start=$(date +%s.%N)
   python3 -m textile_mjx train em_sac --seeds 1 --runs-dir "$OUT/runs" --run-id "$run" \
-    --no-progress > "$OUT/train_$run.log" 2>&1
+    --no-progress ${TRAIN_ARGS:-} > "$OUT/train_$run.log" 2>&1
   end=$(date +%s.%N)
   python3 - "$OUT/runs/em_sac/$run/metrics.jsonl" "$start" "$end" "$run" <<'PY' | tee -a "$OUT/cold_start.txt"
 import json, sys
