@@ -102,9 +102,13 @@ def test_exploring_starts_start_above_b_in_training_resets_only():
     assert np.all(np.asarray(states.metrics["d_min"]) > 0)
     assert np.all(np.rad2deg(np.asarray(states.metrics["tilt"])) < 0.5)
     np.testing.assert_allclose(np.asarray(states.obs[:, 9:12]), -rel, atol=1e-6)
-    # the A starts are the plain env's, and the held-out reset (reset_at) always starts at A
+    # the A starts are the plain env's (to float32 rounding: there both starts' IK run as one
+    # batched solve), and the held-out reset (reset_at) always starts at A
     plain = jax.jit(jax.vmap(_env("reach_em").reset))(keys)
-    np.testing.assert_array_equal(np.asarray(states.obs)[~above], np.asarray(plain.obs)[~above])
+    np.testing.assert_allclose(np.asarray(states.obs)[~above], np.asarray(plain.obs)[~above],
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(states.info["qpos"])[~above],
+                               np.asarray(plain.info["qpos"])[~above], rtol=0, atol=1e-6)
     at = jax.jit(env.reset_at)(keys[0], states.info["target"][0])
     assert float(jnp.linalg.norm(at.info["tcp"] - jnp.asarray(env.cell.task.A))) < 0.02
     assert float(at.info["explore_start"]) == 0.0
