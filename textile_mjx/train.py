@@ -195,10 +195,7 @@ def _restore(manager, update: int, like):
 def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bool = False,
         run_id: str | None = None, progress: bool = True, log=print) -> RunResult:
     """Train experiment ``exp`` (see the module docstring); returns a :class:`RunResult`."""
-    t0 = time.time()
-    where = compile_cache.folder()
-    log(f"{exp.name}: compile cache {where if where else 'off'}")
-    cache_before = compile_cache.stats()
+    t0, cache_before = time.time(), _log_cache(exp, log)
     cfg = exp.run
     n_devices = parallel.check_devices(exp.agent, cfg.devices)
     built = _built(exp, n_devices)
@@ -250,11 +247,17 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         bar.close()
     metrics_log.close()
     save_policy(run_dir / "policy", exp, one_copy(trainer.policy_params(state)))
-    result = RunResult(run_dir, u, u * steps_per_update, last_eval,
-                       time.time() - t0, state,
+    result = RunResult(run_dir, u, u * steps_per_update, last_eval, time.time() - t0, state,
                        _cache_delta(cache_before, compile_cache.stats()))
     log(summary(exp, result))
     return result
+
+
+def _log_cache(exp: experiments.Experiment, log) -> compile_cache.CacheStats:
+    """Log the compile cache's folder (the run's first line); its counts so far."""
+    where = compile_cache.folder()
+    log(f"{exp.name}: compile cache {where if where else 'off'}")
+    return compile_cache.stats()
 
 
 def _cache_delta(before: compile_cache.CacheStats,
