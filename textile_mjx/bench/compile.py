@@ -34,6 +34,8 @@ HEADER = ["experiment", "cache", "first update s", "programs (compiled / loaded)
 _EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
            "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
            "/jax/core/compile/backend_compile_duration": "compile"}
+_COUNTED = {"/jax/compilation_cache/compile_requests_use_cache": "requests",
+            "/jax/compilation_cache/cache_hits": "hits"}
 _MAIN = ("init", "update", "eval_one")  # the programs a run is made of; the rest are small
 
 
@@ -51,10 +53,8 @@ def _record():
             times[name][_EVENTS[event]] += seconds
 
     def count(event, **_):
-        for name in counts:
-            if event.endswith({"requests": "compile_requests_use_cache",
-                               "hits": "cache_hits"}[name]):
-                counts[name] += 1
+        if event in _COUNTED:
+            counts[_COUNTED[event]] += 1
 
     jax.monitoring.register_event_duration_secs_listener(listen)
     jax.monitoring.register_event_listener(count)
