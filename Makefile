@@ -73,7 +73,7 @@ WHEEL_PY ?= 3.12
 WHEEL_DIR ?= .whl
 OFFLINE_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 flax==0.12.8 optax==0.2.9 \
 	orbax-checkpoint==0.12.13 mink==1.3.0 qpsolvers daqp gymnasium trimesh glfw pyopengl jaxopt \
-	ml_collections tensorboardX flask flask_cors filelock flatbuffers
+	ml_collections tensorboardX flask flask_cors filelock flatbuffers ompl==2.0.1
 
 wheels:  ## wheels for an offline machine with jax preinstalled -> .whl/: make wheels [WHEEL_PY=3.12]
 	$(PYTHON) -m pip download -q --no-deps --only-binary=:all: --python-version $(WHEEL_PY) \

@@ -92,6 +92,7 @@ def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch)
     assert fakes.calls == [("train", first, False), ("eval", first),
                            ("train", second, False), ("eval", second), ("train", third, False)]
     assert lines[0].startswith("reproduce: 12 experiment(s) x 2 seed(s), profile cpu")
+    assert "1 at a time" in lines[0]
     assert lines[1] == f"[1/12] {first}: training 2 seed(s) x 1,000,000 env steps (ppo, reach)"
     assert lines[3].startswith(f"[1/12] {first}: held-out success per seed 0.00, 0.25 "
                                "(mean 0.12, 3 spools); ")
@@ -149,12 +150,16 @@ def test_bad_reproduce_input_is_a_named_error(tmp_path, monkeypatch, capsys):
         reproduce.ReproduceConfig(seeds=0)
     with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
         reproduce.ReproduceConfig(profile="tpu")
+    for jobs in (0, 1.5, True):
+        with pytest.raises(reproduce.ReproduceError, match="jobs must be an integer >= 1"):
+            reproduce.ReproduceConfig(jobs=jobs)
     with pytest.raises(experiments.UnknownExperimentError, match="valid: ppo, sac"):
         reproduce.reproduce(_cfg(tmp_path, experiments=("ppo", "a3c")), backend="cpu")
     with pytest.raises(experiments.ExperimentError, match="unknown agent option"):
         reproduce.reproduce(_cfg(tmp_path, overrides={"agent.lr": 1.0}), backend="cpu")
     for argv, message in ((["--seeds", "0"], "seeds must be an integer >= 1"),
                           (["--profile", "tpu"], "unknown profile 'tpu'"),
+                          (["--jobs", "0"], "jobs must be an integer >= 1"),
                           (["--experiments", "ppo,a3c"], "unknown experiment 'a3c'"),
                           (["--set", "run.total_steps=-1"], "run.total_steps must be")):
         assert cli.main(["reproduce", "--out", str(tmp_path / "cli"), *argv]) == cli.BAD_INPUT
@@ -177,6 +182,9 @@ def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypa
     assert profiles.pick(None, backend="gpu") == profiles.pick("auto", backend="tpu") == "gpu"
     assert profiles.pick("cpu", backend="gpu") == "cpu"
     assert profiles.pick("none", backend="gpu") == "none"
+    # the experiments train one after the other on a CPU, all at once on an accelerator
+    assert reproduce.default_jobs("cpu") == 1
+    assert reproduce.default_jobs("gpu") == reproduce.ALL_JOBS == len(experiments.EXPERIMENTS)
     with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
         profiles.pick("h100", backend="cpu")
     # the CPU profile is the files themselves; the GPU one changes the PPO family only
@@ -235,10 +243,11 @@ def _files(out: Path, names) -> None:
 
 @pytest.mark.slow
 def test_reproduce_two_experiments_end_to_end_and_again(tmp_path):
-    """The command line, two experiments: every file written; a second call redoes nothing."""
+    """The command line, two experiments side by side (a process each, as on a GPU): every
+    file written; a second call redoes nothing."""
     args = [sys.executable, "-m", "textile_mjx", "reproduce", "--seeds", "1", "--profile", "cpu",
             "--out", str(tmp_path), "--episodes", "2", "--experiments", "ppo,em_sac",
-            "--no-progress", *(a for s in TINY for a in ("--set", s))]
+            "--jobs", "2", "--no-progress", *(a for s in TINY for a in ("--set", s))]
     first = subprocess.run(args, capture_output=True, text=True, timeout=3000)
     assert first.returncode == 0, first.stderr[-3000:]
     assert "[2/2] em_sac: training 1 seed(s) x 1 env steps (sac, reach_em)" in first.stdout

@@ -72,7 +72,7 @@ def _reproduce(args: argparse.Namespace) -> int:
             out=Path(args.out), seeds=args.seeds, profile=args.profile,
             experiments=names, episodes=args.episodes, native=not args.no_native,
             overrides=experiments.parse_overrides(args.set), workers=args.workers,
-            progress=not args.no_progress)
+            jobs=args.jobs, progress=not args.no_progress)
         reproduce.plan(cfg)  # every experiment validated before anything trains
     except (KeyError, ValueError) as err:
         return _error(err)
@@ -287,6 +287,8 @@ def _add_reproduce(sub) -> None:
     rep.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
     rep.add_argument("--workers", type=int, default=None, help="processes of the native "
                      "replay and RRT-Connect (default: every core when more than two; 0: none)")
+    rep.add_argument("--jobs", type=int, default=None, help="experiments training at once, "
+                     "a process each (default: all on an accelerator, 1 on a CPU)")
     rep.add_argument("--no-progress", action="store_true", help="no progress bars")
     rep.set_defaults(func=_reproduce)
 
@@ -409,6 +411,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unrecognized argument(s) {' '.join(extra)} for {args.command!r}; "
               f"valid options: {', '.join(valid)}", file=sys.stderr)
         return BAD_INPUT
+    if args.command == "reproduce":  # before JAX starts: the card is shared with the runs
+        from textile_mjx.reproduce import SHARED_CARD
+
+        os.environ.setdefault(*SHARED_CARD)
     if args.command not in NO_JAX:
         from textile_mjx.compile_cache import enable_compile_cache
 

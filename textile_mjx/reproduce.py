@@ -18,14 +18,18 @@ error, not a silent mix). An evaluation is done when ``eval.json`` holds the ask
 episodes (native-checked when asked), the baselines when ``baselines.json`` does and times
 every policy; the report is rebuilt every time (it reads only those files).
 
-Processes: the native replays of the evaluations and the baselines' RRT-Connect queries and
-replays share one pool of worker processes on a machine with more than two cores
-(:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
+Processes: on an accelerator the experiments train side by side, each in a process of its own
+that also evaluates it (``jobs``; :func:`default_jobs`), sharing the card and the compile
+cache; on a CPU they train one after the other. The parent's native replays and the
+baselines' RRT-Connect queries share one pool of worker processes on a machine with more than
+two cores (:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -35,11 +39,18 @@ from typing import Any, NamedTuple
 
 from textile_mjx import experiments, profiles
 
-__all__ = ["RUN_ID", "ReproduceConfig", "ReproduceError", "Reproduced", "plan", "reproduce",
-           "run_state"]
+__all__ = ["ALL_JOBS", "RUN_ID", "ReproduceConfig", "ReproduceError", "Reproduced",
+           "SHARED_CARD", "default_jobs", "plan", "reproduce", "run_state"]
 
 #: the run folder of every experiment: ``OUT/runs/<experiment>/reproduce``
 RUN_ID = "reproduce"
+
+#: set (unless set) before JAX starts in a reproduce and its runs: XLA takes GPU memory as it
+#: needs it instead of 75% of the card at start, so the runs side by side fit
+SHARED_CARD = ("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+#: :func:`default_jobs` on an accelerator: every experiment at once (the twelve share the card)
+ALL_JOBS = len(experiments.EXPERIMENTS)
 
 
 class ReproduceError(ValueError):
@@ -58,6 +69,7 @@ class ReproduceConfig:
     native: bool = True  # replay every path in native MuJoCo
     overrides: dict[str, Any] = field(default_factory=dict)  # section.key -> value, win
     workers: int | None = None  # replay/RRT processes; None: workers.default_workers()
+    jobs: int | None = None  # experiments at once, a process each; None: all on an accelerator
     progress: bool = True  # tqdm bars
 
     def __post_init__(self):
@@ -73,6 +85,9 @@ class ReproduceConfig:
         if self.profile not in profiles.CHOICES:
             raise profiles.UnknownProfileError(
                 f"unknown profile {self.profile!r}; valid: {', '.join(profiles.CHOICES)}")
+        if self.jobs is not None and (isinstance(self.jobs, bool)
+                                      or not isinstance(self.jobs, int) or self.jobs < 1):
+            raise ReproduceError(f"jobs must be an integer >= 1 or None, got {self.jobs!r}")
         if "run.seeds" in self.overrides:
             raise ReproduceError("give the seeds as seeds=, not as run.seeds")
 
@@ -215,6 +230,16 @@ def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log) -> None:
         log(f"baselines: done before ({path})")
 
 
+def _steps_done(cfg: ReproduceConfig, exps: Sequence) -> int:
+    """Env steps trained so far, every seed of every experiment (read off metrics.jsonl)."""
+    done = 0
+    for e in exps:
+        run_dir = cfg.out / "runs" / e.name / RUN_ID
+        if (run_dir / "experiment.json").is_file():
+            done += min(_trained_steps(run_dir), e.run.total_steps) * e.run.seeds
+    return done
+
+
 def _bar(cfg: ReproduceConfig, exps: Sequence):
     """The overall bar: env steps of every seed of every experiment, the trained ones done."""
     if not cfg.progress:
@@ -224,13 +249,77 @@ def _bar(cfg: ReproduceConfig, exps: Sequence):
     from tqdm import tqdm
 
     total = sum(e.run.total_steps * e.run.seeds for e in exps)
-    done = 0
-    for e in exps:
-        run_dir = cfg.out / "runs" / e.name / RUN_ID
-        if (run_dir / "experiment.json").is_file():
-            done += min(_trained_steps(run_dir), e.run.total_steps) * e.run.seeds
-    return tqdm(total=total, initial=done, desc="reproduce", unit=" env steps",
-                unit_scale=True, file=sys.stderr, dynamic_ncols=True)
+    return tqdm(total=total, initial=_steps_done(cfg, exps), desc="reproduce",
+                unit=" env steps", unit_scale=True, file=sys.stderr, dynamic_ncols=True)
+
+
+def default_jobs(backend: str | None = None) -> int:
+    """Experiments trained at once when :attr:`ReproduceConfig.jobs` is None: all of them
+    (:data:`ALL_JOBS`) on an accelerator, whose card the runs share, and 1 on a CPU, whose
+    cores one run's XLA already keeps busy."""
+    if backend is None:
+        import jax
+
+        backend = jax.default_backend()
+    return 1 if backend == "cpu" else ALL_JOBS
+
+
+def _job(exp, cfg: ReproduceConfig, tag: str, lines, cache: str | None) -> list[float]:
+    """One experiment in a process of its own: train, evaluate (the native replay in this
+    process); its log lines go to ``lines`` (a queue the parent prints)."""
+    if cache is not None:
+        from textile_mjx.compile_cache import enable_compile_cache
+
+        enable_compile_cache(cache)
+    quiet = dataclasses.replace(cfg, progress=False)
+    return _success(_experiment(exp, quiet, None, tag, lines.put, None))
+
+
+def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
+                  ) -> dict[str, list[float]]:
+    """Every experiment in a ``spawn`` process of its own, ``jobs`` at a time, the bar
+    following their metrics files; an experiment that fails does not stop the others, and
+    the first failure is raised once all have ended."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from queue import Empty
+
+    from textile_mjx import compile_cache
+
+    def drain():
+        while True:
+            try:
+                log(lines.get_nowait())
+            except Empty:
+                return
+
+    ctx = multiprocessing.get_context("spawn")
+    cache = compile_cache.folder()
+    success, failed = {}, {}
+    with ctx.Manager() as manager, ProcessPoolExecutor(min(jobs, len(exps)),
+                                                       mp_context=ctx) as ex:
+        lines = manager.Queue()
+        futures = {ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines,
+                             None if cache is None else str(cache)): exp
+                   for k, exp in enumerate(exps, 1)}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+            drain()
+            for fut in done:
+                name = futures[fut].name
+                try:
+                    success[name] = fut.result()
+                except Exception as err:  # noqa: BLE001  (raised below, after the others)
+                    failed[name] = err
+                    log(f"{name}: failed: {type(err).__name__}: {err}")
+            if bar is not None:
+                bar.n = _steps_done(cfg, exps)
+                bar.refresh()
+        drain()
+    if failed:
+        raise next(iter(failed.values()))
+    return {e.name: success[e.name] for e in exps}
 
 
 def reproduce(cfg: ReproduceConfig, backend: str | None = None,
@@ -252,22 +341,27 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
         from tqdm import tqdm
 
         log = tqdm.write
+    os.environ.setdefault(*SHARED_CARD)  # the runs' processes inherit it
     profile, exps = plan(cfg, backend)
+    jobs = default_jobs(backend) if cfg.jobs is None else cfg.jobs
     for exp in exps:  # a folder of another configuration is an error before anything trains
         run_state(cfg.out / "runs" / exp.name / RUN_ID, exp)
     changed = [e for e in cfg.experiments if profiles.load_profile(profile).of(e)]
     log(f"reproduce: {len(exps)} experiment(s) x {cfg.seeds} seed(s), profile {profile} "
         f"({'changing ' + ', '.join(changed) if changed else 'the files as they are'}), "
-        f"into {cfg.out}")
+        f"{min(jobs, len(exps))} at a time, into {cfg.out}")
     (cfg.out / "runs").mkdir(parents=True, exist_ok=True)
     bar = _bar(cfg, exps)
     pool = workers.pool(cfg.workers)
     t0 = time.time()
     try:
-        success = {}
-        for k, exp in enumerate(exps, 1):
-            ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
-            success[exp.name] = _success(ev)
+        if jobs > 1 and len(exps) > 1:
+            success = _side_by_side(exps, cfg, jobs, log, bar)
+        else:
+            success = {}
+            for k, exp in enumerate(exps, 1):
+                ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
+                success[exp.name] = _success(ev)
         _baselines(cfg, exps, pool, log)
     finally:
         if bar is not None:

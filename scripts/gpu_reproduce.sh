@@ -1,0 +1,49 @@
+#!/usr/bin/env bash
+# The whole paper on one GPU (`python -m textile_mjx reproduce --profile gpu`) on a machine that
+# has jax with CUDA but no package index (the other dependencies install from .whl/):
+#
+#   OUT=dir [SEEDS=5] [WAIT=560] [ARGS=...] bash scripts/gpu_reproduce.sh
+#
+# The reproduce runs in a process session of its own (setsid) in $REP (default
+# /tmp/reproduce), so it outlives a command cut short; this script waits for it at most WAIT
+# seconds, and a second call on the same machine waits for the same process again (or resumes
+# it, if it is gone unfinished). Every 30 s and at the end, $OUT gets: reproduce.log, the
+# report and each run's small files (metrics, experiment, eval; no checkpoints or policies)
+# as report.tgz, and the card's memory and utilisation every 5 s (smi.csv).
+set -u
+OUT=${OUT:-gpu-out}; REP=${REP:-/tmp/reproduce}; WAIT=${WAIT:-560}; SEEDS=${SEEDS:-5}
+mkdir -p "$OUT" "$REP"
+SITE=${SITE:-/tmp/textile-site}
+[ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" \
+  .whl/*.whl 2>&1 | grep -v WARNING
+export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+nvidia-smi --query-gpu=timestamp,memory.used,utilization.gpu --format=csv,noheader -l 5 \
+  >>"$REP/smi.csv" 2>/dev/null &
+SMI=$!
+
+if ! pgrep -f "textile_mjx reproduce" >/dev/null; then
+  echo "start $(date -u +%T)" | tee -a "$REP/reproduce.log"
+  setsid nohup bash -c "start=\$(date +%s.%N); python3 -m textile_mjx reproduce --seeds $SEEDS \
+    --profile gpu --out $REP --no-progress ${ARGS:-}; rc=\$?; end=\$(date +%s.%N); \
+    echo \"reproduce exit \$rc after \$(python3 -c \"print(round(\$end - \$start, 1))\") s\"" \
+    >>"$REP/reproduce.log" 2>&1 < /dev/null &
+  sleep 2
+fi
+
+snapshot() {
+  grep -v -i warp "$REP/reproduce.log" >"$OUT/reproduce.log" 2>/dev/null
+  cp "$REP/smi.csv" "$OUT/smi.csv" 2>/dev/null
+  (cd "$REP" && tar czf "$OUT/.report.tgz" --exclude=checkpoints --exclude=policy \
+    --exclude='*.log' --exclude=smi.csv . 2>/dev/null) && mv "$OUT/.report.tgz" "$OUT/report.tgz"
+}
+t0=$(date +%s)
+while pgrep -f "textile_mjx reproduce" >/dev/null && [ $(( $(date +%s) - t0 )) -lt "$WAIT" ]; do
+  sleep 10
+  [ $(( ($(date +%s) - t0) % 30 )) -lt 10 ] && snapshot
+done
+snapshot
+kill $SMI 2>/dev/null
+tail -40 "$OUT/reproduce.log"
+pgrep -f "textile_mjx reproduce" >/dev/null && echo "still running after ${WAIT} s"
+exit 0
