@@ -35,29 +35,32 @@ snapshot() {
 SNAP=$!
 
 pids=()
+declare -A seen=()  # an experiment given twice trains into gpu, gpu-2, ... (its own log each)
 for spec in "$@"; do
   IFS=: read -r exp seeds extra <<<"$spec"
+  seen[$exp]=$(( ${seen[$exp]:-0} + 1 ))
+  id=gpu; log=$exp; [ "${seen[$exp]}" -gt 1 ] && id=gpu-${seen[$exp]} && log=$exp-${seen[$exp]}
   sets=(--set "run.time_limit_s=$LIMIT")
   if [ -n "${extra:-}" ]; then
     IFS=, read -r -a kvs <<<"$extra"
     for kv in "${kvs[@]}"; do sets+=(--set "$kv"); done
   fi
   echo "start $(date -u +%T) $exp seeds=$seeds ${sets[*]}"
-  python3 -m textile_mjx train "$exp" --seeds "$seeds" --runs-dir "$RUNS" --run-id gpu \
-    --no-progress "${sets[@]}" >"$LOGS/$exp.log" 2>&1 &
+  python3 -m textile_mjx train "$exp" --seeds "$seeds" --runs-dir "$RUNS" --run-id "$id" \
+    --no-progress "${sets[@]}" >"$LOGS/$log.log" 2>&1 &
   pids+=($!)
 done
 for p in "${pids[@]}"; do wait "$p"; echo "run $p exit $?"; done
 kill "$SNAP" 2>/dev/null
 snapshot
-du -sh "$RUNS"/*/gpu 2>/dev/null
+du -sh "$RUNS"/*/gpu* 2>/dev/null
 for f in "$LOGS"/*.log; do echo "== $f"; grep -v -i warp "$f" | tail -6; done
 if [ $# -gt 1 ]; then
   note="$# runs trained side by side on the one card (textile_mjx train EXP --seeds N, the seeds vmapped in one program per run, run.time_limit_s=$LIMIT), so the wall-clock and env steps/s of each are those of a shared GPU."
 else
   note="one run alone on the card (textile_mjx train EXP --seeds N, the seeds vmapped in one program, run.time_limit_s=$LIMIT)."
 fi
-ls -d "$RUNS"/*/gpu >/dev/null 2>&1 && python3 -m textile_mjx.bench.training "$RUNS"/*/gpu \
+ls -d "$RUNS"/*/gpu* >/dev/null 2>&1 && python3 -m textile_mjx.bench.training "$RUNS"/*/gpu* \
   --out "$OUT/BENCHMARKS.md" --note "$note"
 
 # the profile runs last, alone on the card (a call cut short loses it first)
