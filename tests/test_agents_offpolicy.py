@@ -133,6 +133,7 @@ def test_defaults_follow_table_3():
     ("sac", {"optimizer": "sgd"}), ("td3", {"policy_delay": 0}), ("td3", {"n_critics": 0}),
     ("td3", {"target_noise": -0.1}), ("ddpg", {"action_noise": -1.0}),
     ("ddpg", {"batch_size": 0}), ("td3", {"hidden_sizes": ()}),
+    ("ddpg", {"critic_weight_decay": -0.01}),
 ])
 def test_bad_config_raises_named_error(name, changes):
     with pytest.raises(AgentConfigError):
@@ -398,6 +399,40 @@ def test_ddpg_updates_actor_every_step(point_env):
     p1, _, m = step(params, opt, _init_norm(point_env), b, jax.random.PRNGKey(6), 0)
     assert float(m["actor_updated"]) == 1.0 and not _leaves_close(p1.policy, params.policy)
     assert not _leaves_close(p1.target_q, params.target_q)
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "kfac"])
+def test_critic_weight_decay_adds_c_theta_to_the_critics_gradient(point_env, optimizer):
+    """The critics' step with critic_weight_decay = c is the undecayed optimizer's step on the
+    gradient + c theta (the L2 penalty c |theta|^2 / 2); the actor's optimizer is untouched."""
+    opts = KFAC if optimizer == "kfac" else {}
+    c = 0.3
+    t, params, _ = _td3_setup(point_env, "ddpg", critic_weight_decay=c, **opts)
+    plain, _, _ = _td3_setup(point_env, "ddpg", **opts)
+    q = params.q
+    grads = jax.tree_util.tree_map(lambda x: jnp.full_like(x, 0.01), q)
+    extra = {}
+    if optimizer == "kfac":
+        b = _batch(point_env, 16, jax.random.PRNGKey(5))
+        extra = td3.critic_kfac_factors(t, q, _trained_normalizer(point_env), b,
+                                        jax.random.PRNGKey(6))
+    decayed, _ = t.q_optimizer.update(grads, t.q_optimizer.init(q), q, **extra)
+    by_hand, _ = plain.q_optimizer.update(
+        jax.tree_util.tree_map(lambda g, x: g + c * x, grads, q), plain.q_optimizer.init(q), q,
+        **extra)
+    assert _leaves_close(decayed, by_hand, atol=1e-6)
+    undecayed, _ = plain.q_optimizer.update(grads, plain.q_optimizer.init(q), q, **extra)
+    assert not _leaves_close(decayed, undecayed)
+    pol = params.policy
+    g_pol = jax.tree_util.tree_map(lambda x: jnp.full_like(x, 0.01), pol)
+    extra_pol = {}
+    if optimizer == "kfac":
+        extra_pol = td3.actor_kfac_factors(t, pol, _trained_normalizer(point_env), b,
+                                           jax.random.PRNGKey(7))
+    assert _leaves_close(t.policy_optimizer.update(g_pol, t.policy_optimizer.init(pol), pol,
+                                                   **extra_pol)[0],
+                         plain.policy_optimizer.update(g_pol, plain.policy_optimizer.init(pol),
+                                                       pol, **extra_pol)[0], atol=1e-7)
 
 
 def test_target_smoothing_noise_is_clipped(point_env):

@@ -74,6 +74,9 @@ class TD3Config:
     min_replay_size: int = 1_000  # warm-up transitions with uniform random actions
     reward_scaling: float = 1.0
     max_grad_norm: float | None = None
+    # L2 penalty on the critics' parameters, c |theta|^2 / 2 added to their loss (its gradient
+    # c theta to theirs, before the optimizer); Lillicrap et al. (2016) use 1e-2 for DDPG
+    critic_weight_decay: float = 0.0
     normalize_observations: bool = True
     hidden_sizes: tuple[int, ...] = (256, 256)  # actor and each critic
     optimizer: str = "adam"  # adam | kfac (textile_mjx.optim)
@@ -82,7 +85,7 @@ class TD3Config:
 
     def __post_init__(self):
         offpolicy.check_offpolicy_config(self)  # policy_delay, n_critics: common.check_config
-        for name in ("action_noise", "target_noise", "target_noise_clip"):
+        for name in ("action_noise", "target_noise", "target_noise_clip", "critic_weight_decay"):
             if not getattr(self, name) >= 0:
                 raise common.AgentConfigError(f"{name} must be >= 0, got "
                                               f"{getattr(self, name)!r}")
@@ -151,6 +154,10 @@ class TD3:
                                                       cfg.max_grad_norm, **cfg.kfac)
         self.q_optimizer = common.make_optimizer(cfg.optimizer, cfg.learning_rate,
                                                  cfg.max_grad_norm, **cfg.kfac)
+        if cfg.critic_weight_decay:
+            self.q_optimizer = optax.chain(
+                optax.with_extra_args_support(optax.add_decayed_weights(cfg.critic_weight_decay)),
+                self.q_optimizer)
         self.env_steps_per_update = cfg.updates_per_call * cfg.num_envs
 
     # -------------------------------------------------------------------- Trainer protocol
