@@ -352,12 +352,14 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
         f"{min(jobs, len(exps))} at a time, into {cfg.out}")
     (cfg.out / "runs").mkdir(parents=True, exist_ok=True)
     bar = _bar(cfg, exps)
-    pool = workers.pool(cfg.workers)
+    side_by_side = jobs > 1 and len(exps) > 1
+    pool = None  # the replay/RRT workers, started when the parent needs them
     t0 = time.time()
     try:
-        if jobs > 1 and len(exps) > 1:
+        if side_by_side:
             success = _side_by_side(exps, cfg, jobs, log, bar)
-        else:
+        pool = workers.pool(cfg.workers)
+        if not side_by_side:
             success = {}
             for k, exp in enumerate(exps, 1):
                 ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
