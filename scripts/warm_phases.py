@@ -15,6 +15,7 @@ t0 = time.perf_counter()
 import jax  # noqa: E402
 
 from textile_mjx import compile_cache, experiments, programs, train  # noqa: E402
+from textile_mjx.agents import evaluation  # noqa: E402
 
 
 def main(name: str) -> None:
@@ -29,7 +30,8 @@ def main(name: str) -> None:
     state, metrics = jax.block_until_ready(built.update(state))
     marks.append(("first update", time.perf_counter()))
     params = built.trainer.policy_params(state)
-    jax.block_until_ready(built.evaluator(exp)(params, keys))
+    targets = evaluation.held_out_targets(built.env, exp.run.eval_episodes)
+    jax.block_until_ready(built.evaluator(exp)(params, keys, targets))
     marks.append((f"evaluation ({exp.run.eval_episodes} spools)", time.perf_counter()))
     import tempfile
     from pathlib import Path

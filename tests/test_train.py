@@ -130,6 +130,61 @@ def test_policy_is_saved_and_loads(tmp_path):
     assert _leaves_equal(jax.tree_util.tree_map(lambda x: x[1], moved.all_seeds), policy.params)
 
 
+def test_keep_best_saves_the_policy_the_validation_spools_rated_best(tmp_path):
+    """``run.keep_best``: the kept update per seed is the best (success, then return, the
+    earliest of equals) of the metrics rows; the saved policy rolls out on the validation spools
+    exactly as that row says, and ``final_eval`` is its roll-out on the held-out spools."""
+    from textile_mjx import load_policy
+    from textile_mjx.agents import evaluation
+
+    exp = _tiny("ppo", updates=4, eval_episodes=3, eval_every=1, keep_best=True)
+    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lambda *_: None)
+    rows = [r for r in _rows(result.run_dir) if "eval/success_per_seed" in r]
+    assert [r["update"] for r in rows] == [1, 2, 3, 4]
+    selection = json.loads((result.run_dir / "selection.json").read_text())
+    kept = []
+    for seed in range(2):
+        score = [(r["eval/success_per_seed"][seed], r["eval/return_per_seed"][seed],
+                  -r["update"]) for r in rows]
+        kept.append(-max(score)[2])
+        assert selection["validation_return_per_seed"][seed] == pytest.approx(max(score)[1])
+    assert selection["update_per_seed"] == kept
+
+    built = programs.built(exp, 1)
+    keys = jax.random.split(jax.random.PRNGKey(exp.run.seed + 1), 2)
+    validation = evaluation.validation_targets(built.env, 3)
+    held_out = evaluation.held_out_targets(built.env, 3)
+    assert not np.allclose(validation, held_out)
+    params = load_policy(result.run_dir).all_seeds
+    ev = jax.device_get(built.evaluator(exp)(params, keys, validation))
+    by_update = {r["update"]: r for r in rows}
+    for seed in range(2):
+        row = by_update[kept[seed]]
+        assert float(ev["return"][seed]) == pytest.approx(row["eval/return_per_seed"][seed],
+                                                          rel=1e-6)
+    ev = jax.device_get(built.evaluator(exp)(params, keys, held_out))
+    np.testing.assert_allclose(result.final_eval["return"], ev["return"], rtol=1e-6)
+    assert selection["held_out"]["return"] == pytest.approx(result.final_eval["return"])
+
+    # resumed from update 2, the run keeps the same policies as the uninterrupted one
+    train.run(_tiny("ppo", updates=2, eval_episodes=3, eval_every=1, keep_best=True),
+              runs_dir=tmp_path / "b", progress=False, log=lambda *_: None)
+    resumed = train.run(exp, runs_dir=tmp_path / "b", resume=True, progress=False,
+                        log=lambda *_: None)
+    again = json.loads((resumed.run_dir / "selection.json").read_text())
+    assert again["update_per_seed"] == kept
+    assert _leaves_equal(load_policy(resumed.run_dir).all_seeds, params)
+
+
+def test_keep_best_needs_evaluations_and_a_boolean():
+    with pytest.raises(experiments.ExperimentError, match="eval_episodes >= 1"):
+        experiments.load("td3", {"run.keep_best": True, "run.eval_episodes": 0})
+    with pytest.raises(experiments.ExperimentError, match="true or false, got 'yes'"):
+        experiments.load("td3", {"run.keep_best": "yes"})
+    assert experiments.parse_overrides(["run.keep_best=true", "run.keep_best2=false"]) == {
+        "run.keep_best": True, "run.keep_best2": False}
+
+
 def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
     """A real SIGKILL mid-run; ``--resume`` finishes; metrics hold each update exactly once.
 

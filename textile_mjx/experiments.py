@@ -65,6 +65,10 @@ class RunConfig:
     seed: int = 0  # first seed; seed i of the run uses PRNGKey(seed) split ``seeds`` ways
     eval_every: int = 20  # updates between deterministic evaluations on held-out spools
     eval_episodes: int = 64  # held-out spool positions (fixed, see agents.common); 0: none
+    # True: the evaluations during training roll out on validation spools instead, the saved
+    # policy of each seed is the one they rated best, and the held-out spools judge it at the
+    # end (textile_mjx.train, "Keeping the best policy")
+    keep_best: bool = False
     checkpoint_every: int = 50  # updates between orbax checkpoints
     log_every: int = 1  # updates between metrics lines
     time_limit_s: int = 0  # stop (evaluate, checkpoint, save) after this wall time; 0: none
@@ -77,8 +81,13 @@ class RunConfig:
                                           and self.devices >= 1):
             raise ExperimentError(f"run.devices must be an integer >= 1 or 'all', "
                                   f"got {self.devices!r}")
+        if not isinstance(self.keep_best, bool):
+            raise ExperimentError(f"run.keep_best must be true or false, got {self.keep_best!r}")
+        if self.keep_best and self.eval_episodes == 0:
+            raise ExperimentError("run.keep_best picks the policy by its evaluations during "
+                                  "training: it needs run.eval_episodes >= 1")
         for f in dataclasses.fields(self):
-            if f.name == "devices":
+            if f.name in ("devices", "keep_best"):
                 continue
             value = getattr(self, f.name)
             minimum = 0 if f.name in ("seed", "eval_episodes", "time_limit_s") else 1
@@ -113,7 +122,8 @@ class Experiment:
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``["agent.learning_rate=1e-3", "run.seeds=2"]`` -> ``{"agent.learning_rate": 0.001, ...}``.
 
-    Values are Python literals where they parse (numbers, booleans, tuples), else strings.
+    Values are Python literals where they parse (numbers, booleans, tuples), TOML's ``true``
+    and ``false`` booleans, else strings.
     """
     out = {}
     for item in items:
@@ -124,7 +134,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         try:
             value = ast.literal_eval(text)
         except (ValueError, SyntaxError):
-            value = text
+            value = {"true": True, "false": False}.get(text.strip(), text)
         out[key.strip()] = value
     return out
 

@@ -51,7 +51,7 @@ class Built(NamedTuple):
     init: Any
     update: Any
     one_copy: Any
-    evaluators: dict  # held-out episodes -> evaluate(params, keys), built when first asked for
+    evaluators: dict  # episodes -> evaluate(params, keys, targets), built when first asked for
     key: str | None = None  # what the programs depend on (see :func:`built`)
 
     def evaluator(self, exp: experiments.Experiment):
@@ -88,14 +88,14 @@ def built(exp: experiments.Experiment, n_devices: int) -> Built:
 
 
 def evaluator(env, trainer, episodes: int, key: str | None = None):
-    """``evaluate(params, keys) -> metrics over seeds``: the deterministic policy of every
-    seed on the same ``episodes`` held-out spool positions, compiled once (and saved when
-    ``key``, the program key of :func:`built`, is given)."""
-    targets = evaluation.held_out_targets(env, episodes)
+    """``evaluate(params, keys, targets) -> metrics over seeds``: the deterministic policy of
+    every seed on the same ``episodes`` spool positions ``targets`` ``(episodes, 3)`` (the
+    held-out ones, ``evaluation.held_out_targets``, or the validation ones), compiled once for
+    both (and saved when ``key``, the program key of :func:`built`, is given)."""
 
-    def eval_one(params, key):
+    def eval_one(params, key, targets):
         policy = trainer.make_policy(params, deterministic=True)
         return evaluation.evaluate(env, policy, targets, key)
 
-    return SavedProgram(jax.vmap(eval_one), "eval_one",
+    return SavedProgram(jax.vmap(eval_one, in_axes=(0, 0, None)), "eval_one",
                         None if key is None else f"{key}\nepisodes={episodes}")

@@ -10,11 +10,14 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["EVAL_SEED", "actions_steps", "episode_keys", "evaluate", "held_out_targets",
-           "rollout_steps", "rollout_steps_from"]
+__all__ = ["EVAL_SEED", "VALIDATION_SEED", "actions_steps", "episode_keys", "evaluate",
+           "held_out_targets", "rollout_steps", "rollout_steps_from", "validation_targets"]
 
 #: Seed of the held-out evaluation set (training resets draw from the trainer's own key stream).
 EVAL_SEED = 20240607
+#: Seed of the validation set: the spools on which a ``run.keep_best`` run picks its policy,
+#: drawn apart from the held-out ones, which then judge the picked policy only.
+VALIDATION_SEED = 19700101
 
 
 def episode_keys(key: jax.Array, n: int) -> jax.Array:
@@ -31,6 +34,12 @@ def held_out_targets(env, n: int, seed: int = EVAL_SEED) -> jax.Array:
     episodes (during training) is a prefix of one on more (``textile_mjx eval``)."""
     region = getattr(env, "episode_region", env.cell.task.region_1)
     return jax.vmap(region.uniform)(episode_keys(jax.random.PRNGKey(seed), n))
+
+
+def validation_targets(env, n: int) -> jax.Array:
+    """``n`` validation episode points: :func:`held_out_targets` from ``VALIDATION_SEED``
+    (the same region, an independent draw; nested like the held-out set)."""
+    return held_out_targets(env, n, VALIDATION_SEED)
 
 
 def rollout_steps(env, policy: Callable, targets: jax.Array,

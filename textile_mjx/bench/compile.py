@@ -67,9 +67,17 @@ def _sizes(built, exp, state) -> dict:
 
     keys = jax.random.split(jax.random.PRNGKey(0), exp.run.seeds)
     params = built.trainer.policy_params(state)
+    from textile_mjx.agents import evaluation
+
+    evaluate = built.evaluator(exp)
+    try:  # evaluate(params, keys, targets)
+        targets = evaluation.held_out_targets(built.env, exp.run.eval_episodes)
+        lowered_eval = evaluate.lower(params, keys, targets)
+    except TypeError:  # a checkout from before the targets were an argument
+        lowered_eval = evaluate.lower(params, keys)
     lowered = {"init": jax.jit(jax.vmap(built.trainer.init)).lower(keys),
                "update": jax.jit(jax.vmap(built.trainer.update)).lower(state),
-               "eval_one": built.evaluator(exp).lower(params, keys)}
+               "eval_one": lowered_eval}
     return {k: v.as_text().count("\n") for k, v in lowered.items()}
 
 
