@@ -37,7 +37,7 @@ export XDG_CACHE_HOME=$(mktemp -d) JAX_COMPILATION_CACHE_DIR=
 for run in cold warm; do
   start=$(date +%s.%N)
   python3 -m textile_mjx train em_sac --seeds 1 --runs-dir "$OUT/runs" --run-id "$run" \
-    --no-progress ${TRAIN_ARGS:-} > "$OUT/train_$run.log" 2>&1
+    --no-progress --set run.keep_best=false ${TRAIN_ARGS:-} > "$OUT/train_$run.log" 2>&1
   end=$(date +%s.%N)
   python3 - "$OUT/runs/em_sac/$run/metrics.jsonl" "$start" "$end" "$run" <<'PY' | tee -a "$OUT/cold_start.txt"
 import json, sys

@@ -63,7 +63,7 @@ class RunConfig:
     total_steps: int = 200_000  # env steps per seed (rounded up to whole updates)
     seeds: int = 1
     seed: int = 0  # first seed; seed i of the run uses PRNGKey(seed) split ``seeds`` ways
-    eval_every: int = 20  # updates between deterministic evaluations on held-out spools
+    eval_every: int = 20  # updates between deterministic evaluations (see keep_best)
     eval_episodes: int = 64  # held-out spool positions (fixed, see agents.common); 0: none
     # True: the evaluations during training roll out on validation spools instead, the saved
     # policy of each seed is the one they rated best, and the held-out spools judge it at the

@@ -360,7 +360,7 @@ def _progress_bar(name: str, total: int, start: int):
 
 
 def _show(bar, row: dict) -> None:
-    """Live reward, training success and the latest held-out success on the progress bar."""
+    """Live reward, training success and the latest evaluation's success on the progress bar."""
     nan = float("nan")
     bar.set_postfix(reward=f"{row.get('step_reward', nan):.3f}",
                     success=f"{row.get('success_from_a', row.get('success', nan)):.2f}",

@@ -3,7 +3,7 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
 
     index.md                   the page: coverage, figures with captions, tables
     fig10_training_curves.png  training success and return, base vs EA (paper Fig. 10)
-    fig11_stability.png        held-out stability S over training (Fig. 11)
+    fig11_stability.png        stability S over training (Fig. 11)
     fig12_radar.png            radar chart of the held-out metrics (Fig. 12)
     fig13_paths.png            3-D TCP paths among the obstacles (Fig. 13)
     fig14_joint_angles.png     joint angles along those paths (Fig. 14)

@@ -109,7 +109,7 @@ def _ea_path_claims() -> list[Claim]:
     for a in algos:
         ea = display(f"ea_{a}")
         out.append(Claim(f"C11-{a}", "Fig. 11", f"S decreases during training ({ea})",
-                         "held-out S: last quarter minus first quarter of training < 0",
+                         "S during training: last quarter minus first quarter < 0",
                          decreases(f"ea_{a}")))
     out += _ea_vs_base(algos, [
         ("C12", "Fig. 12", "the EA version plans longer paths", "path_length_success", +1),

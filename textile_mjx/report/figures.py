@@ -193,7 +193,8 @@ def fig10_training_curves(groups: Groups, out: Path) -> FigureOut | None:
 
 
 def fig11_stability(groups: Groups, out: Path) -> FigureOut | None:
-    """Figure 11: held-out stability S over training, base / EA / EM per algorithm."""
+    """Figure 11: stability S over training (the evaluations during training), base / EA / EM
+    per algorithm."""
     names = [p + a for a in ALGOS for p in VARIANTS]
     have = [n for n in names if n in groups and groups[n].used
             and groups[n].curves("eval/stability") is not None]
@@ -204,15 +205,17 @@ def fig11_stability(groups: Groups, out: Path) -> FigureOut | None:
     kinds = _curve_panels(groups, axes, ("eval/stability",), tuple(VARIANTS))
     for col, algo in enumerate(ALGOS):
         axes[0][col].set_title(display(algo), loc="left")
-    axes[0][0].set_ylabel("held-out mean S (Eq. 12)")
+    axes[0][0].set_ylabel("mean S (Eq. 12), evaluation spools")
     fig.suptitle("Stability S of the solutions over training (cf. paper Fig. 11)")
     path = _save(fig, out / "fig11_stability.png")
     unit = ("one curve per seed" if kinds == ["per-seed"] else
-            "one curve per run: the runner logs the held-out S as the mean over a run's seeds, "
+            "one curve per run: the runner logs the S as the mean over a run's seeds, "
             "so a band (shown only with several runs of an experiment) spans runs")
     caption = (
-        "Mean stability S (Eq. 12, per step) of the deterministic policy on the held-out spool "
-        "positions, at every evaluation during training; lower S = more stable IK solutions. "
+        "Mean stability S (Eq. 12, per step) of the deterministic policy at every evaluation "
+        "during training, on the validation spool positions (runs with run.keep_best, which "
+        "pick their policy on them) or else the held-out ones; lower S = more stable IK "
+        "solutions. "
         f"Lines: mean of the curves after a trailing mean over 1/25 of the points; bands: "
         f"{BAND}; {unit}. Runs: {_sources(groups, names)}")
     return FigureOut(path, caption)

@@ -18,7 +18,7 @@ FIGURES = (
     ("fig10_training_curves.png", "Figure 10: training curves, base vs EA",
      "finished runs of a base or EA experiment"),
     ("fig11_stability.png", "Figure 11: stability S over training",
-     "finished runs with held-out evaluations during training (run.eval_episodes > 0)"),
+     "finished runs with evaluations during training (run.eval_episodes > 0)"),
     ("fig12_radar.png", "Figure 12: radar chart of the held-out metrics",
      "evaluated runs (eval.json)"),
     ("fig13_paths.png", "Figure 13: final paths among the obstacles",

@@ -8,8 +8,8 @@ Every claim compares values per seed (the unit of replication):
 * ``steps to 50% success``: the first env step at which a seed's training success rate (the
   trailing mean of Figure 10) reaches :data:`LEARNED`; a seed that never does counts as its
   budget (censored, so the number is a lower bound);
-* ``change of S``: on a held-out stability curve (Figure 11), the mean of its last quarter minus
-  the mean of its first quarter;
+* ``change of S``: on a stability curve over training (Figure 11), the mean of its last
+  quarter minus the mean of its first quarter;
 * ``error band``: the mean over training of the across-seed standard deviation of the training
   success rate (one number per experiment).
 
@@ -103,7 +103,8 @@ def steps_to_learn(er: ExperimentRuns) -> Values:
 
 
 def s_change(er: ExperimentRuns) -> Values:
-    """Per held-out stability curve: mean of its last quarter minus mean of its first quarter."""
+    """Per stability curve over training: mean of its last quarter minus mean of its first
+    quarter."""
     cs = er.curves("eval/stability")
     if cs is None:
         return Values(np.zeros(0))
@@ -265,7 +266,7 @@ def decreases(name: str) -> Callable:
     def check(groups: Groups) -> tuple[str, str]:
         vals, status, text = _gather(groups, (name,), s_change)
         if vals is None:
-            return status, text.replace("no values", "no held-out stability curve")
+            return status, text.replace("no values", "no stability curve over training")
         m = stats.mean_ci(vals[name].v)
         text = (f"change of S, last minus first quarter of training: "
                 f"{_side(name, vals[name])}, interval [{_g(m.lo)}, {_g(m.hi)}]")
