@@ -176,9 +176,20 @@ def test_keep_best_saves_the_policy_the_validation_spools_rated_best(tmp_path):
     assert _leaves_equal(load_policy(resumed.run_dir).all_seeds, params)
 
 
-def test_keep_best_needs_evaluations_and_a_boolean():
-    with pytest.raises(experiments.ExperimentError, match="eval_episodes >= 1"):
-        experiments.load("td3", {"run.keep_best": True, "run.eval_episodes": 0})
+def test_keep_best_without_evaluations_saves_the_last_policy_and_says_so(tmp_path):
+    exp = _tiny("ppo", updates=1)  # run.eval_episodes = 0; the file's run.keep_best = true
+    assert exp.run.keep_best and exp.run.eval_episodes == 0
+    lines = []
+    result = train.run(exp, runs_dir=tmp_path, progress=False, log=lines.append)
+    assert any("no evaluations to choose by, the last policy is saved" in ln for ln in lines)
+    assert not (result.run_dir / "selection.json").exists()
+    from textile_mjx import load_policy
+
+    last = programs.built(exp, 1).trainer.policy_params(result.state)
+    assert _leaves_equal(load_policy(result.run_dir).all_seeds, last)
+
+
+def test_keep_best_takes_a_boolean():
     with pytest.raises(experiments.ExperimentError, match="true or false, got 'yes'"):
         experiments.load("td3", {"run.keep_best": "yes"})
     assert experiments.parse_overrides(["run.keep_best=true", "run.keep_best2=false"]) == {

@@ -67,7 +67,8 @@ class RunConfig:
     eval_episodes: int = 64  # held-out spool positions (fixed, see agents.common); 0: none
     # True: the evaluations during training roll out on validation spools instead, the saved
     # policy of each seed is the one they rated best, and the held-out spools judge it at the
-    # end (textile_mjx.train, "Keeping the best policy")
+    # end (textile_mjx.train, "Keeping the best policy"); with eval_episodes = 0 there is
+    # nothing to choose by, and the last policy is saved (the run's log says so)
     keep_best: bool = False
     checkpoint_every: int = 50  # updates between orbax checkpoints
     log_every: int = 1  # updates between metrics lines
@@ -83,9 +84,6 @@ class RunConfig:
                                   f"got {self.devices!r}")
         if not isinstance(self.keep_best, bool):
             raise ExperimentError(f"run.keep_best must be true or false, got {self.keep_best!r}")
-        if self.keep_best and self.eval_episodes == 0:
-            raise ExperimentError("run.keep_best picks the policy by its evaluations during "
-                                  "training: it needs run.eval_episodes >= 1")
         for f in dataclasses.fields(self):
             if f.name in ("devices", "keep_best"):
                 continue

@@ -23,6 +23,7 @@ seed) instead of the held-out ones, and each seed keeps the policy params of its
 ranked by success, then return (the earliest of equals). That policy is saved and evaluated
 once on the held-out spools at the end, which took no part in the choice: the run's
 ``final_eval``. The kept params go into every checkpoint, so a resumed run keeps the same.
+Without evaluations (``run.eval_episodes = 0``) the last policy is saved, and the log says so.
 
 Resume (``resume=True``) continues the newest run of the experiment (or ``run_id``) from its
 latest checkpoint; metrics lines written after that checkpoint are dropped first, so the file
@@ -220,12 +221,16 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
     episodes = max(cfg.eval_episodes, 1)
     held_out = agents.evaluation.held_out_targets(built.env, episodes)
-    during = (agents.evaluation.validation_targets(built.env, episodes) if cfg.keep_best
+    keep_best = cfg.keep_best and cfg.eval_episodes > 0
+    if cfg.keep_best and not keep_best:
+        log(f"{exp.name}: run.keep_best with run.eval_episodes = 0: no evaluations to choose "
+            "by, the last policy is saved")
+    during = (agents.evaluation.validation_targets(built.env, episodes) if keep_best
               else held_out)  # the spools of the evaluations during training
 
     state = init(keys)
     best = _Best.start(jax.device_get(one_copy(trainer.policy_params(state)))) \
-        if cfg.keep_best else None
+        if keep_best else None
     manager = _checkpointer(run_dir)
     start = _resume_from(manager, run_dir, log) if resume else 0
     if start:
