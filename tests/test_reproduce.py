@@ -190,16 +190,17 @@ def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypa
     # the CPU profile is the files themselves; the GPU one changes the PPO family only
     assert profiles.load_profile("cpu").overrides == {}
     gpu = profiles.load_profile("gpu")
-    assert {n for n in experiments.EXPERIMENTS if gpu.of(n)} == {"ppo", "ea_ppo", "em_ppo"}
+    assert {n for n in experiments.EXPERIMENTS if gpu.of(n)} == {"ppo", "ea_ppo"}
     assert profiles.load("sac", "gpu") == experiments.load("sac")
-    exp = profiles.load("em_ppo", "gpu", {"run.total_steps": 4096, "agent.num_envs": 512})
+    assert profiles.load("em_ppo", "gpu") == experiments.load("em_ppo")  # GPU-sized already
+    exp = profiles.load("ea_ppo", "gpu", {"run.total_steps": 4096, "agent.num_envs": 512})
     assert (exp.agent.num_envs, exp.agent.batch_size, exp.run.total_steps) == (512, 1024, 4096)
     # train says which profile it took, first; explicit options win; a bad name is an error
     from textile_mjx import train
 
     trained = []
     monkeypatch.setattr(train, "run", lambda exp, **_: trained.append(exp))
-    assert cli.main(["train", "em_ppo", "--profile", "gpu", "--steps", "4096", "--no-progress",
+    assert cli.main(["train", "ea_ppo", "--profile", "gpu", "--steps", "4096", "--no-progress",
                      "--set", "agent.num_envs=512"]) == 0
     first = capsys.readouterr().out.splitlines()[0]
     assert first == ("profile: gpu (asked for): agent.batch_size, agent.num_envs, "

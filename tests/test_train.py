@@ -64,13 +64,15 @@ def test_every_experiment_file_loads_with_its_table3_values():
         assert exp.env == {"": "reach", "ea": "reach_ea", "em": "reach_em"}[
             name[:-len(algo)].rstrip("_")]
         lr, batch = table3[algo]
-        assert exp.agent.batch_size == batch
+        # em_ppo's K-FAC takes minibatches of 4096 (named in its file, measured in BENCHMARKS)
+        assert exp.agent.batch_size == (4096 if name == "em_ppo" else batch)
         assert exp.agent.gamma == 0.99
         if exp.agent.optimizer == "kfac":  # Table 3's rate is Adam's; K-FAC's step is KL-bound
             assert name.startswith("em_") and exp.agent.kfac.get("kl_clip", 0) > 0
         else:
             assert exp.agent.optimizer == "adam" and exp.agent.learning_rate == lr
-    assert experiments.load("em_sac").agent.optimizer == "kfac"  # the make train default
+    # every EM experiment takes Eq 27's natural gradient; em_sac is the make train default
+    assert all(experiments.load(f"em_{a}").agent.optimizer == "kfac" for a in table3)
     assert experiments.load("ppo").agent.num_envs * experiments.load("ppo").agent.unroll_length \
         == 2048
 
