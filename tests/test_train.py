@@ -236,7 +236,7 @@ def test_kill_9_then_resume_leaves_no_gap_or_duplicate(tmp_path):
 
 
 # The default suite runs six of the twelve: every algorithm on the EM task with its file's
-# optimizer (K-FAC; Adam for PPO), and PPO and SAC on the base task with Adam; the other six (the
+# optimizer (K-FAC), and PPO and SAC on the base task with Adam; the other six (the
 # same trainers with Adam on the base or EA task, whose env variants tests/test_envs.py covers)
 # run under `make test-slow`. The tests above build the tiny PPO program first (each run keeps
 # the last four programs it built), so the PPO smoke run reuses it.
