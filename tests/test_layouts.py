@@ -1,0 +1,132 @@
+"""Cell layouts: the seeded draw keeps its ranges, and the JAX clearance on a layout is native
+MuJoCo's ``mj_geomDistance`` on the same layout built in the MJCF model."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from textile_mjx import collision, layouts, native, scene
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return scene.load_scene()
+
+
+@pytest.fixture(scope="module")
+def cm(cell):
+    return collision.build(cell)
+
+
+def _draw(cm, n, cfg=None, seed=0):
+    cfg = layouts.LayoutConfig() if cfg is None else cfg
+    table, slots = layouts.table(cm), len(layouts.slots(cm))
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    spool_xy = jax.random.uniform(jax.random.PRNGKey(seed + 1), (n, 2), minval=jnp.array(
+        [0.6, -1.4]), maxval=jnp.array([0.9, -1.2]))  # Region 1
+    fn = jax.jit(jax.vmap(lambda k, p: layouts.sample(k, cfg, table, p, slots)))
+    return fn(keys, spool_xy), np.asarray(spool_xy), table
+
+
+def test_a_drawn_layout_stands_on_the_table_clear_of_the_spool(cm):
+    cfg = layouts.LayoutConfig(min_boxes=1, max_boxes=4)
+    lay, spool_xy, table = _draw(cm, 512, cfg)
+    center, half, yaw, active = (np.asarray(a) for a in lay)
+    count = active.sum(1)
+    assert count.min() >= 1 and count.max() == 4 and set(np.unique(count)) == {1, 2, 3, 4}
+    on = active
+    np.testing.assert_allclose((center[..., 2] - half[..., 2])[on], table.top, atol=1e-6)
+    assert np.all((half[on] >= np.array(cfg.half_lo) - 1e-7)
+                  & (half[on] <= np.array(cfg.half_hi) + 1e-7))
+    # every corner of every footprint on the table top (float64 corners, independent of the code)
+    c, s = np.cos(yaw), np.sin(yaw)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            x = center[..., 0] + c * sx * half[..., 0] - s * sy * half[..., 1]
+            y = center[..., 1] + s * sx * half[..., 0] + c * sy * half[..., 1]
+            assert np.all((x[on] >= table.lo[0] - 1e-6) & (x[on] <= table.hi[0] + 1e-6))
+            assert np.all((y[on] >= table.lo[1] - 1e-6) & (y[on] <= table.hi[1] + 1e-6))
+    # the spool's axis at least its radius + spool_gap from every footprint: sampled points
+    u = np.linspace(-1, 1, 41)
+    gx, gy = np.meshgrid(u, u)
+    for i, k in zip(*np.nonzero(on), strict=True):
+        px = center[i, k, 0] + c[i, k] * gx * half[i, k, 0] - s[i, k] * gy * half[i, k, 1]
+        py = center[i, k, 1] + s[i, k] * gx * half[i, k, 0] + c[i, k] * gy * half[i, k, 1]
+        gap = np.hypot(px - spool_xy[i, 0], py - spool_xy[i, 1]).min()
+        assert gap >= table.spool_radius + cfg.spool_gap - 1e-5
+    # boxes left out are parked; the same key draws the same layout
+    np.testing.assert_allclose(center[~on], np.broadcast_to(layouts.PARK, center[~on].shape))
+    again, _, _ = _draw(cm, 512, cfg)
+    assert all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(again, lay,
+                                                                            strict=True))
+
+
+def test_the_paper_layout_is_the_cell(cm):
+    same = layouts.clearance_model(cm, layouts.paper_layout(cm))
+    for name in ("box_center", "box_half", "box_rot"):
+        np.testing.assert_allclose(np.asarray(getattr(same, name)), getattr(cm, name), atol=1e-6)
+
+
+def test_clearance_on_a_layout_is_mujocos_on_the_same_layout(cell, cm):
+    """Per slot box, the exact clearance equals ``mj_geomDistance`` over the arm's collision
+    geoms in the MJCF model with the layout's geoms; the certified d_min equals the exact one.
+    Arm configurations: the tool over every drawn box and over the spool (native mink IK)."""
+    lay, spool_xy, table = _draw(cm, 3, layouts.LayoutConfig(min_boxes=3), seed=4)
+    ik = native.MinkFollower(cell)
+    slot_obstacles = [int(cm.box_obstacle[i]) for i in layouts.slots(cm)]
+    def both(one, xpos, xmat, spool):  # one program for every layout (the boxes traced)
+        moved = layouts.clearance_model(cm, one)
+        return (collision.clearance(moved, xpos, xmat, spool),
+                collision.clearance_certified(moved, xpos, xmat, spool))
+
+    both = jax.jit(both)
+    checked = 0
+    for n in range(3):
+        one = layouts.Layout(*(a[n] for a in lay))
+        model = layouts.mujoco_model(cell.model, cm, one)
+        data = mujoco.MjData(model)
+        spool = np.array([*spool_xy[n], table.top])
+        data.mocap_pos[cell.ids.spool_mocap] = spool
+        active = np.asarray(one.active)
+        targets = [np.asarray(one.center)[k] + [0, 0, np.asarray(one.half)[k, 2] + h]
+                   for k in np.flatnonzero(active) for h in (0.05, 0.15)]
+        targets.append(spool + [0, 0, 0.32])
+        q = cell.task.home_qpos
+        for target in targets:
+            q, _ = ik.reach(target, q)
+            data.qpos[cell.ids.arm_qpos] = q
+            mujoco.mj_kinematics(model, data)
+            xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
+            spool_pos = jnp.asarray(data.xpos[cell.ids.spool_body])
+            exact, fast = both(one, xpos, xmat, spool_pos)
+            assert float(fast.d_min) == pytest.approx(float(exact.d_min), abs=1e-6)
+            per = np.asarray(exact.per_obstacle)
+            for k, o in enumerate(slot_obstacles):
+                g = cm.obstacle_geoms[o][0]
+                if not active[k]:
+                    assert per[o] > 5.0  # parked below the floor
+                    continue
+                ref = min(mujoco.mj_geomDistance(model, data, int(a), g, 10.0, None)
+                          for a in cell.ids.arm_collision_geoms)
+                if ref > 0:  # separated pairs: exact (deep penetrations differ, see clearance)
+                    assert per[o] == pytest.approx(ref, abs=1e-5), (n, k)
+                    checked += 1
+    assert checked >= 20
+
+
+def test_bad_layout_ranges_are_named_errors(cm):
+    for bad in ({"min_boxes": 3, "max_boxes": 2}, {"max_boxes": 0}, {"half_lo": (0.1, 0.1, 0.1),
+                "half_hi": (0.05, 0.1, 0.1)}, {"spool_gap": -0.1}, {"candidates": 0}):
+        with pytest.raises(layouts.LayoutConfigError):
+            layouts.LayoutConfig(**bad)
+    table = layouts.table(cm)
+    with pytest.raises(layouts.LayoutConfigError, match="obstacle boxes"):
+        layouts.sample(jax.random.PRNGKey(0), layouts.LayoutConfig(max_boxes=5), table,
+                       jnp.zeros(2), 4)
+    with pytest.raises(layouts.LayoutConfigError, match="does not fit on the table"):
+        layouts.sample(jax.random.PRNGKey(0), layouts.LayoutConfig(half_hi=(0.5, 0.5, 0.1)),
+                       table, jnp.zeros(2), 4)
