@@ -561,7 +561,7 @@ def test_report_from_a_tiny_cpu_training_run(tmp_path, algo, train_evals, figure
     for f in set(_ALL_FIGURES) - set(figures):
         assert not (out / f).exists() and f"({f})" not in page
     if "fig11_stability.png" not in figures:
-        assert "*Not drawn: no finished runs with held-out evaluations during training" in page
+        assert "*Not drawn: no finished runs with evaluations during training" in page
     ev = json.loads((result.run_dir / "eval.json").read_text())
     assert ev["episodes"] == 2 and len(ev["seeds"]) == 2
     csv_rows = {r["metric"]: r for r in csv.DictReader(io.StringIO(
