@@ -153,6 +153,8 @@ def test_keep_best_saves_the_policy_the_validation_spools_rated_best(tmp_path):
     assert selection["update_per_seed"] == kept
 
     built = programs.built(exp, 1)
+    # one compiled evaluator served the validation spools and the final held-out ones
+    assert built.evaluator(exp)._cache_size() == 1
     keys = jax.random.split(jax.random.PRNGKey(exp.run.seed + 1), 2)
     validation = evaluation.validation_targets(built.env, 3)
     held_out = evaluation.held_out_targets(built.env, 3)

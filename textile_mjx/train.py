@@ -277,7 +277,10 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
     if best is None:
         save_policy(run_dir / "policy", exp, one_copy(trainer.policy_params(state)))
     else:
-        final = jax.device_get(evaluate(best.params, eval_keys, held_out))
+        like = one_copy(trainer.policy_params(state))  # on the device as the live params, so
+        kept = jax.tree_util.tree_map(  # the evaluator's program serves them as compiled
+            lambda x, y: jax.device_put(x, y.sharding), best.params, like)
+        final = jax.device_get(evaluate(kept, eval_keys, held_out))
         last_eval = {k: np.asarray(v).tolist() for k, v in final.items()}
         save_policy(run_dir / "policy", exp, best.params)
         _write_selection(run_dir, best, steps_per_update, last_eval, episodes)
