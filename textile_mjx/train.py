@@ -8,22 +8,18 @@ devices when more than one (:mod:`textile_mjx.parallel`), and writes under
     experiment.json   the validated experiment (algorithm, env, all three configs)
     metrics.jsonl     one line per logged update: update, env_steps (per seed), wall time, the
                       training metrics (mean over seeds, and ``<key>_per_seed`` lists), and the
-                      held-out evaluation (``eval/...``) on evaluation updates
+                      evaluation (``eval/...``) on evaluation updates
     events.*          the same scalars as TensorBoard events
     checkpoints/      orbax checkpoints of the whole training state every ``checkpoint_every``
                       updates (the last 3 kept) and at the end
     policy/           the final policy of every seed (normalizer + policy params) and what is
                       needed to rebuild it: :func:`load_policy`
-    selection.json    with ``run.keep_best`` only: which update's policy each seed kept, its
-                      validation and held-out evaluations
+    selection.json    with ``run.keep_best`` only (:mod:`textile_mjx.selection`): which
+                      update's policy each seed kept, its validation and held-out evaluations
 
-Keeping the best policy (``run.keep_best``): the evaluations during training then roll out on
-validation spools (:func:`textile_mjx.agents.evaluation.validation_targets`, a draw of their own
-seed) instead of the held-out ones, and each seed keeps the policy params of its best one,
-ranked by success, then return (the earliest of equals). That policy is saved and evaluated
-once on the held-out spools at the end, which took no part in the choice: the run's
-``final_eval``. The kept params go into every checkpoint, so a resumed run keeps the same.
-Without evaluations (``run.eval_episodes = 0``) the last policy is saved, and the log says so.
+With ``run.keep_best`` the evaluations during training are on validation spools and each seed
+keeps the policy of its best one (:mod:`textile_mjx.selection`), which the held-out spools then
+judge (the run's ``final_eval``).
 
 Resume (``resume=True``) continues the newest run of the experiment (or ``run_id``) from its
 latest checkpoint; metrics lines written after that checkpoint are dropped first, so the file
@@ -50,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from textile_mjx import agents, compile_cache, experiments, parallel
+from textile_mjx import agents, compile_cache, experiments, parallel, selection
 from textile_mjx.programs import built as _built
 
 __all__ = ["LoadedPolicy", "RunResult", "load_policy", "run"]
@@ -219,26 +215,16 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         log(f"{exp.name}: data-parallel over {n_devices} {jax.default_backend()} devices")
     evaluate, eval_keys = built.evaluator(exp), jax.random.split(
         jax.random.PRNGKey(cfg.seed + 1), cfg.seeds)
-    episodes = max(cfg.eval_episodes, 1)
-    held_out = agents.evaluation.held_out_targets(built.env, episodes)
-    keep_best = cfg.keep_best and cfg.eval_episodes > 0
-    if cfg.keep_best and not keep_best:
-        log(f"{exp.name}: run.keep_best with run.eval_episodes = 0: no evaluations to choose "
-            "by, the last policy is saved")
-    during = (agents.evaluation.validation_targets(built.env, episodes) if keep_best
-              else held_out)  # the spools of the evaluations during training
+    held_out, during, keep_best = _spools(exp, built.env, log)
 
     state = init(keys)
-    best = _Best.start(jax.device_get(one_copy(trainer.policy_params(state)))) \
+    best = selection.Kept.start(jax.device_get(one_copy(trainer.policy_params(state)))) \
         if keep_best else None
     manager = _checkpointer(run_dir)
     start = _resume_from(manager, run_dir, log) if resume else 0
     if start:
-        if best is None:
-            state = _restore(manager, start, state)
-        else:
-            saved = _restore(manager, start, {"state": state, "best": best._asdict()})
-            state, best = saved["state"], _Best(**jax.device_get(saved["best"]))
+        saved = _restore(manager, start, selection.checkpoint(state, best))
+        state, best = selection.from_checkpoint(saved, best)
     metrics_log = _Metrics(run_dir, keep_through=start if resume else None)
     bar = _progress_bar(exp.name, n_updates, start) if progress else None
     last_eval: dict = {}
@@ -269,74 +255,50 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
             bar.update(1)
         if u % cfg.checkpoint_every == 0 or u == n_updates:
             metrics_log.flush()
-            _save(manager, u, state if best is None
-                  else {"state": state, "best": best._asdict()})
+            _save(manager, u, selection.checkpoint(state, best))
     if bar is not None:
         bar.close()
     metrics_log.close()
+    last = one_copy(trainer.policy_params(state))
     if best is None:
-        save_policy(run_dir / "policy", exp, one_copy(trainer.policy_params(state)))
-    else:
-        like = one_copy(trainer.policy_params(state))  # on the device as the live params, so
-        kept = jax.tree_util.tree_map(  # the evaluator's program serves them as compiled
-            lambda x, y: jax.device_put(x, y.sharding), best.params, like)
-        final = jax.device_get(evaluate(kept, eval_keys, held_out))
-        last_eval = {k: np.asarray(v).tolist() for k, v in final.items()}
-        save_policy(run_dir / "policy", exp, best.params)
-        _write_selection(run_dir, best, steps_per_update, last_eval, episodes)
+        save_policy(run_dir / "policy", exp, last)
+    else:  # the kept policies, judged on the held-out spools
+        def judge(params):
+            return evaluate(params, eval_keys, held_out)
+
+        last_eval = _kept_final(run_dir, exp, best, last, judge, steps_per_update)
     result = RunResult(run_dir, u, u * steps_per_update, last_eval, time.time() - t0, state,
                        _cache_delta(cache_before, compile_cache.stats()))
     log(summary(exp, result))
     if best is not None:
-        log(f"  kept policies (run.keep_best; selection.json): updates "
-            f"{', '.join(map(str, best.update.tolist()))} of {u}, validation success "
-            f"{', '.join(f'{x:.2f}' for x in best.success.tolist())}")
+        log(best.summary(u))
     return result
 
 
-class _Best(NamedTuple):
-    """Per seed, the policy of the best evaluation on the validation spools so far: its params
-    (the policy pytree, seeds first, on the host), success, return and update (0: none yet)."""
-
-    params: Any
-    success: np.ndarray  # (seeds,)
-    ret: np.ndarray  # (seeds,)
-    update: np.ndarray  # (seeds,) int
-
-    @classmethod
-    def start(cls, params) -> _Best:
-        n = jax.tree_util.tree_leaves(params)[0].shape[0]
-        return cls(params, np.full(n, -np.inf, np.float32), np.full(n, -np.inf, np.float32),
-                   np.zeros(n, np.int32))
-
-    def offer(self, update: int, params, ev: dict) -> _Best:
-        """Keep, for each seed whose evaluation ``ev`` (success and return over seeds) beats its
-        kept one (more success, or as much and more return), ``params`` of ``update``."""
-        s = np.asarray(ev["success"], np.float32)
-        r = np.asarray(ev["return"], np.float32)
-        better = (s > self.success) | ((s == self.success) & (r > self.ret))
-
-        def pick(new, old):
-            mask = better.reshape((-1,) + (1,) * (np.ndim(new) - 1))
-            return np.where(mask, np.asarray(new), np.asarray(old))
-
-        return _Best(jax.tree_util.tree_map(pick, params, self.params),
-                     np.where(better, s, self.success), np.where(better, r, self.ret),
-                     np.where(better, np.int32(update), self.update))
+def _spools(exp: experiments.Experiment, env, log):
+    """``(held-out, during, keep_best)``: the held-out spools, those of the evaluations during
+    training (the validation ones with ``run.keep_best``) and whether the run keeps its best
+    policies (not without evaluations: then the log says so)."""
+    cfg, episodes = exp.run, max(exp.run.eval_episodes, 1)
+    held_out = agents.evaluation.held_out_targets(env, episodes)
+    keep_best = cfg.keep_best and cfg.eval_episodes > 0
+    if cfg.keep_best and not keep_best:
+        log(f"{exp.name}: run.keep_best with run.eval_episodes = 0: no evaluations to choose "
+            "by, the last policy is saved")
+    during = agents.evaluation.validation_targets(env, episodes) if keep_best else held_out
+    return held_out, during, keep_best
 
 
-def _write_selection(run_dir: Path, best: _Best, steps_per_update: int, held_out: dict,
-                     episodes: int) -> None:
-    if not _primary():
-        return
-    doc = {"spools": episodes, "validation_seed": agents.evaluation.VALIDATION_SEED,
-           "held_out_seed": agents.evaluation.EVAL_SEED,
-           "update_per_seed": best.update.tolist(),
-           "env_steps_per_seed": (best.update * steps_per_update).tolist(),
-           "validation_success_per_seed": best.success.tolist(),
-           "validation_return_per_seed": best.ret.tolist(),
-           "held_out": held_out}
-    (run_dir / "selection.json").write_text(json.dumps(doc, indent=2) + "\n")
+def _kept_final(run_dir: Path, exp: experiments.Experiment, best: selection.Kept, last,
+                evaluate, steps_per_update: int) -> dict:
+    """Save the kept policies, evaluate them (``evaluate(params)``, the held-out spools) and
+    write ``selection.json``; their evaluation as lists over seeds."""
+    final = jax.device_get(evaluate(best.on_device_of(last)))
+    final = {k: np.asarray(v).tolist() for k, v in final.items()}
+    save_policy(run_dir / "policy", exp, best.params)
+    if _primary():
+        best.write(run_dir, steps_per_update, final)
+    return final
 
 
 def _log_cache(exp: experiments.Experiment, log) -> compile_cache.CacheStats:
