@@ -8,8 +8,9 @@
 # /tmp/reproduce), so it outlives a command cut short; this script waits for it at most WAIT
 # seconds, and a second call on the same machine waits for the same process again (or resumes
 # it, if it is gone unfinished). Every 30 s and at the end, $OUT gets: reproduce.log, the
-# report and each run's small files (metrics, experiment, eval; no checkpoints or policies)
-# as report.tgz, and the card's memory and utilisation every 5 s (smi.csv).
+# report as report.tgz, each run's small files (metrics, selection, experiment, and
+# baselines.json) as runs.tgz, the eval.json files as evals.tgz (no checkpoints or policies),
+# and the card's memory and utilisation every 5 s (smi.csv).
 set -u
 OUT=${OUT:-gpu-out}; REP=${REP:-/tmp/reproduce}; WAIT=${WAIT:-560}; SEEDS=${SEEDS:-5}
 mkdir -p "$OUT" "$REP"
@@ -31,11 +32,16 @@ if ! pgrep -f "textile_mjx reproduce" >/dev/null; then
   sleep 2
 fi
 
-snapshot() {
+snapshot() {  # each archive under the 16 MiB a returned file may have
   grep -v -i warp "$REP/reproduce.log" >"$OUT/reproduce.log" 2>/dev/null
   cp "$REP/smi.csv" "$OUT/smi.csv" 2>/dev/null
-  (cd "$REP" && tar czf "$OUT/.report.tgz" --exclude=checkpoints --exclude=policy \
-    --exclude='*.log' --exclude=smi.csv . 2>/dev/null) && mv "$OUT/.report.tgz" "$OUT/report.tgz"
+  (cd "$REP" && tar czf "$OUT/.report.tgz" --exclude=runs --exclude='*.log' --exclude=smi.csv . \
+    2>/dev/null) && mv "$OUT/.report.tgz" "$OUT/report.tgz"
+  (cd "$REP" && { find runs -maxdepth 1 -name '*.json'; find runs -mindepth 3 -maxdepth 3 \
+    \( -name metrics.jsonl -o -name selection.json -o -name experiment.json \); } \
+    | tar czf "$OUT/.runs.tgz" -T - 2>/dev/null) && mv "$OUT/.runs.tgz" "$OUT/runs.tgz"
+  (cd "$REP" && find runs -name eval.json | tar czf "$OUT/.evals.tgz" -T - 2>/dev/null) \
+    && mv "$OUT/.evals.tgz" "$OUT/evals.tgz"
 }
 t0=$(date +%s)
 while pgrep -f "textile_mjx reproduce" >/dev/null && [ $(( $(date +%s) - t0 )) -lt "$WAIT" ]; do

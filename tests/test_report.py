@@ -509,6 +509,11 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
                 if x.startswith("- **EM-SAC**"))
     assert ("time per query [ms], 20: straight-line IK 12.5 (success 0), RRT-Connect (OMPL) "
             "12.5;") in line
+    # what ran beside the planners, when something did, closes the caption's measuring sentence
+    assert "; the planners ran" not in base
+    slow["beside"] = "the planners ran while 12 experiment(s) trained on the same machine"
+    shared = baselines.comparison_markdown(slow, runs.discover(tmp_path / "runs"))
+    assert "; the planners ran while 12 experiment(s) trained on the same machine." in shared
     page = (out / "index.md").read_text()
     assert "![Figure 15 (beyond the paper): baselines against EM-SAC](fig15_baseline_paths.png)" \
         in page

@@ -19,10 +19,13 @@ episodes (native-checked when asked), the baselines when ``baselines.json`` does
 every policy; the report is rebuilt every time (it reads only those files).
 
 Processes: on an accelerator the experiments train side by side, each in a process of its own
-that also evaluates it (``jobs``; :func:`default_jobs`), sharing the card and the compile
-cache; on a CPU they train one after the other. The parent's native replays and the
-baselines' RRT-Connect queries share one pool of worker processes on a machine with more than
-two cores (:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
+that also evaluates it and times its policy for the baselines' table (``jobs``;
+:func:`default_jobs`), sharing the card and the compile cache, and the baselines' planners run
+in one more process meanwhile (their time per query is then measured on a shared machine, which
+``baselines.json`` says under ``beside``); on a CPU everything runs one after the other. The
+native replays and the RRT-Connect queries outside the training processes use a pool of
+worker processes on a machine with more than two cores (:mod:`textile_mjx.evaluate.workers`;
+the numbers are those of the serial code).
 """
 
 from __future__ import annotations
@@ -202,32 +205,63 @@ def _experiment(exp, cfg: ReproduceConfig, pool, tag: str, log, bar) -> dict:
     return ev
 
 
-def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log) -> None:
-    """``OUT/runs/baselines.json``: the planners on the held-out spools (unless done), and the
-    trained policies of segment 1 timed the same way (those not timed yet)."""
-    from textile_mjx import envs
+def _baselines_file(cfg: ReproduceConfig) -> Path:
+    return cfg.out / "runs" / "baselines.json"
+
+
+def _planned(cfg: ReproduceConfig) -> dict | None:
+    """``baselines.json`` when it holds every planner on the asked number of spools."""
     from textile_mjx.baselines import compare
 
-    path = cfg.out / "runs" / "baselines.json"
     try:
-        result = json.loads(path.read_text())
-        if result["episodes"] != cfg.episodes or set(result["planners"]) != set(compare.PLANNERS):
-            result = None
+        result = json.loads(_baselines_file(cfg).read_text())
+        ok = result["episodes"] == cfg.episodes and set(result["planners"]) == set(compare.PLANNERS)
     except (OSError, ValueError, KeyError, TypeError):
-        result = None
+        return None
+    return result if ok else None
+
+
+def _plan_baselines(cfg: ReproduceConfig, pool, log, beside: str | None = None) -> dict:
+    """The planners on the held-out spools, written to ``baselines.json`` (its policies kept
+    when the file has some); ``beside`` says what ran on the machine meanwhile."""
+    from textile_mjx.baselines import compare
+
+    log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out spools")
+    result = compare.compare("reach_em", cfg.episodes, compare.PLANNERS,
+                             native_check=cfg.native, workers=pool if pool else 0, log=log)
+    if beside is not None:
+        result["beside"] = beside
+    result["policies"] = {}
+    compare.write(result, _baselines_file(cfg))
+    return result
+
+
+def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log,
+               timed: dict[str, dict] | None = None) -> None:
+    """``OUT/runs/baselines.json``: the planners on the held-out spools (unless done), and the
+    trained policies of segment 1 timed the same way (those not in the file or ``timed``)."""
+    from textile_mjx.baselines import compare
+
+    path = _baselines_file(cfg)
+    result = before = _planned(cfg)
     if result is None:
-        log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out spools")
-        result = compare.compare("reach_em", cfg.episodes, compare.PLANNERS,
-                                 native_check=cfg.native, workers=pool if pool else 0, log=log)
-    timed = result.get("policies", {})
+        result = _plan_baselines(cfg, pool, log)
+    timed = {**result.get("policies", {}), **(timed or {})}
     todo = [cfg.out / "runs" / e.name / RUN_ID for e in exps
-            if e.name not in timed and envs.default_config(e.env, **e.env_overrides).segment == 1]
-    if todo or not path.is_file():
+            if e.name not in timed and _segment_1(e)]
+    if todo or before is None or timed != result.get("policies"):
         result["policies"] = {**timed, **compare.time_policies(todo, cfg.episodes)}
         compare.write(result, path)
         log(f"baselines: wrote {path}")
     else:
         log(f"baselines: done before ({path})")
+
+
+def _segment_1(exp) -> bool:
+    """Whether ``exp`` plans A -> B, the baselines' query (its policy is timed beside them)."""
+    from textile_mjx import envs
+
+    return envs.default_config(exp.env, **exp.env_overrides).segment == 1
 
 
 def _steps_done(cfg: ReproduceConfig, exps: Sequence) -> int:
@@ -264,22 +298,51 @@ def default_jobs(backend: str | None = None) -> int:
     return 1 if backend == "cpu" else ALL_JOBS
 
 
-def _job(exp, cfg: ReproduceConfig, tag: str, lines, cache: str | None) -> list[float]:
-    """One experiment in a process of its own: train, evaluate (the native replay in this
-    process); its log lines go to ``lines`` (a queue the parent prints)."""
+def _enable_cache(cache: str | None) -> None:
     if cache is not None:
         from textile_mjx.compile_cache import enable_compile_cache
 
         enable_compile_cache(cache)
+
+
+def _job(exp, cfg: ReproduceConfig, tag: str, lines, cache: str | None, time_it: bool
+         ) -> tuple[list[float], dict | None]:
+    """One experiment in a process of its own: train, evaluate (the native replay in this
+    process) and, when ``time_it``, time its policy as the baselines are timed (while the card
+    is still shared); its log lines go to ``lines`` (a queue the parent prints). Returns the
+    held-out success per seed and the timing (or None)."""
+    from textile_mjx.baselines import compare
+
+    _enable_cache(cache)
     quiet = dataclasses.replace(cfg, progress=False)
-    return _success(_experiment(exp, quiet, None, tag, lines.put, None))
+    success = _success(_experiment(exp, quiet, None, tag, lines.put, None))
+    if not time_it:
+        return success, None
+    return success, compare.time_policies([cfg.out / "runs" / exp.name / RUN_ID],
+                                          cfg.episodes)[exp.name]
+
+
+def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str) -> None:
+    """The baselines' planners in a process of their own beside the training (their
+    RRT-Connect queries and native replays in a pool of ``cfg.workers`` processes)."""
+    from textile_mjx.evaluate import workers
+
+    _enable_cache(cache)
+    pool = workers.pool(cfg.workers)
+    try:
+        _plan_baselines(cfg, pool, lines.put, beside)
+    finally:
+        if pool is not None:
+            pool.shutdown()
 
 
 def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
-                  ) -> dict[str, list[float]]:
-    """Every experiment in a ``spawn`` process of its own, ``jobs`` at a time, the bar
-    following their metrics files; an experiment that fails does not stop the others, and
-    the first failure is raised once all have ended."""
+                  ) -> tuple[dict[str, list[float]], dict[str, dict]]:
+    """Every experiment in a ``spawn`` process of its own, ``jobs`` at a time, and the
+    baselines' planners (unless done) in one more, the bar following the metrics files; a job
+    that fails does not stop the others, and the first failure is raised once all have ended.
+    Returns each experiment's held-out success per seed and the policies timed in their jobs
+    (those of segment 1 that ``baselines.json`` does not time yet)."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from queue import Empty
@@ -295,31 +358,47 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
 
     ctx = multiprocessing.get_context("spawn")
     cache = compile_cache.folder()
-    success, failed = {}, {}
-    with ctx.Manager() as manager, ProcessPoolExecutor(min(jobs, len(exps)),
+    cache = None if cache is None else str(cache)
+    planned = _planned(cfg)
+    timed = set() if planned is None else set(planned.get("policies", {}))
+    at_once = min(jobs, len(exps))
+    success, timing, failed = {}, {}, {}
+    with ctx.Manager() as manager, ProcessPoolExecutor(at_once + (planned is None),
                                                        mp_context=ctx) as ex:
         lines = manager.Queue()
-        futures = {ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines,
-                             None if cache is None else str(cache)): exp
-                   for k, exp in enumerate(exps, 1)}
+        futures = {}
+        if planned is None:  # first, so that it starts at once
+            beside = (f"the planners ran while {len(exps)} experiment(s) trained on the same "
+                      f"machine, {at_once} at a time; the policies were timed in their own "
+                      "processes after their evaluation, the card still shared")
+            futures[ex.submit(_planners_job, cfg, lines, cache, beside)] = "baselines"
+        for k, exp in enumerate(exps, 1):
+            time_it = exp.name not in timed and _segment_1(exp)
+            futures[ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines, cache,
+                              time_it)] = exp.name
         pending = set(futures)
         while pending:
             done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
             drain()
             for fut in done:
-                name = futures[fut].name
+                name = futures[fut]
                 try:
-                    success[name] = fut.result()
+                    out = fut.result()
                 except Exception as err:  # noqa: BLE001  (raised below, after the others)
                     failed[name] = err
                     log(f"{name}: failed: {type(err).__name__}: {err}")
+                    continue
+                if name != "baselines":
+                    success[name] = out[0]
+                    if out[1] is not None:
+                        timing[name] = out[1]
             if bar is not None:
                 bar.n = _steps_done(cfg, exps)
                 bar.refresh()
         drain()
     if failed:
         raise next(iter(failed.values()))
-    return {e.name: success[e.name] for e in exps}
+    return {e.name: success[e.name] for e in exps}, timing
 
 
 def reproduce(cfg: ReproduceConfig, backend: str | None = None,
@@ -355,16 +434,17 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
     side_by_side = jobs > 1 and len(exps) > 1
     pool = None  # the replay/RRT workers, started when the parent needs them
     t0 = time.time()
+    timed: dict[str, dict] = {}
     try:
         if side_by_side:
-            success = _side_by_side(exps, cfg, jobs, log, bar)
+            success, timed = _side_by_side(exps, cfg, jobs, log, bar)
         pool = workers.pool(cfg.workers)
         if not side_by_side:
             success = {}
             for k, exp in enumerate(exps, 1):
                 ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
                 success[exp.name] = _success(ev)
-        _baselines(cfg, exps, pool, log)
+        _baselines(cfg, exps, pool, log, timed)
     finally:
         if bar is not None:
             bar.close()

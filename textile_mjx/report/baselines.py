@@ -101,7 +101,7 @@ def comparison_markdown(data: dict, groups: dict) -> str:
         "compile excluded; batched methods divide the batch's time by its size (policies: one "
         f"deterministic rollout of a seed's policy). Measured on {machine.get('processor', '?')} "
         f"({', '.join(machine.get('devices', []))}), jax {machine.get('jax', '?')}, "
-        f"{data.get('created', '?')}.",
+        f"{data.get('created', '?')}" + (f"; {data['beside']}." if data.get("beside") else "."),
     ]
     for name, rec in data["planners"].items():
         nat = rec.get("native", {})
