@@ -135,6 +135,35 @@ def test_trajopt_input_errors():
         compare.compare(planners=("dijkstra",))
 
 
+def test_a_held_back_trajopt_is_compiled_first_and_planned_after_the_wait(monkeypatch):
+    """With ``wait_for_device`` the accelerator's planner compiles before the others plan and
+    plans after the wait returns; the result keeps the order of ``planners``."""
+    events = []
+    monkeypatch.setattr(trajopt, "prepare", lambda *a, **k: events.append("compile"))
+    monkeypatch.setattr(compare, "_run_planner",
+                        lambda name, *a, **k: events.append(name) or {"name": name})
+    out = compare.compare(episodes=1, planners=("trajopt", "straight_line", "rrt_connect"),
+                          native_check=False, wait_for_device=lambda: events.append("wait"))
+    assert events == ["compile", "straight_line", "rrt_connect", "wait", "trajopt"]
+    assert list(out["planners"]) == ["trajopt", "straight_line", "rrt_connect"]
+    events.clear()  # nothing to hold without trajopt, and nothing held without a wait
+    compare.compare(episodes=1, planners=("via_point",), native_check=False,
+                    wait_for_device=lambda: events.append("wait"))
+    compare.compare(episodes=1, planners=("trajopt", "via_point"), native_check=False)
+    assert events == ["via_point", "trajopt", "via_point"]
+
+
+def test_a_prepared_trajopt_solver_is_the_one_optimise_runs(env, targets):
+    """``prepare`` compiles what ``optimise`` then runs (no second compile; its
+    ``compile_seconds`` is the first's)."""
+    cfg = trajopt.TrajOptConfig(horizon=3, iterations=2, heights=(0.0,))
+    compile_s = trajopt.prepare(env, targets, cfg=cfg)
+    cached = dict(trajopt._SOLVERS)
+    res = trajopt.optimise(env, targets, cfg=cfg)
+    assert trajopt._SOLVERS == cached and res.compile_seconds == compile_s > 0
+    assert res.actions.shape == (N, 3, 3) and np.isfinite(res.objective).all()
+
+
 @pytest.mark.slow
 def test_trajopt_improves_and_finds_feasible_paths(env, targets):
     cfg = trajopt.TrajOptConfig(iterations=40)

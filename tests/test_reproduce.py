@@ -53,7 +53,8 @@ class Fakes:
         (Path(run_dir) / "eval.json").write_text(json.dumps(ev))
         return ev
 
-    def compare(self, env, episodes, planners, native_check, workers, log):
+    def compare(self, env, episodes, planners, native_check, workers, log, wait_for_device):
+        assert wait_for_device is None  # one after the other: nothing shares the card
         self.calls.append(("baselines",))
         return {"episodes": episodes, "planners": {p: {} for p in planners}}
 
@@ -187,14 +188,16 @@ def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypa
     assert reproduce.default_jobs("gpu") == reproduce.ALL_JOBS == len(experiments.EXPERIMENTS)
     with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
         profiles.pick("h100", backend="cpu")
-    # the CPU profile is the files themselves; the GPU one changes the PPO family only
+    # the CPU profile is the files themselves; the GPU one changes the PPO and DDPG families
     assert profiles.load_profile("cpu").overrides == {}
     gpu = profiles.load_profile("gpu")
-    assert {n for n in experiments.EXPERIMENTS if gpu.of(n)} == {"ppo", "ea_ppo"}
+    assert {n for n in experiments.EXPERIMENTS if gpu.of(n)} == {"ppo", "ea_ppo", "ddpg",
+                                                                  "ea_ddpg", "em_ddpg"}
+    assert {gpu.of(n)["agent.tau"] for n in ("ddpg", "ea_ddpg", "em_ddpg")} == {0.001}
     assert profiles.load("sac", "gpu") == experiments.load("sac")
     assert profiles.load("em_ppo", "gpu") == experiments.load("em_ppo")  # GPU-sized already
     exp = profiles.load("ea_ppo", "gpu", {"run.total_steps": 4096, "agent.num_envs": 512})
-    assert (exp.agent.num_envs, exp.agent.batch_size, exp.run.total_steps) == (512, 1024, 4096)
+    assert (exp.agent.num_envs, exp.agent.batch_size, exp.run.total_steps) == (512, 256, 4096)
     # train says which profile it took, first; explicit options win; a bad name is an error
     from textile_mjx import train
 
@@ -204,9 +207,10 @@ def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypa
                      "--set", "agent.num_envs=512"]) == 0
     first = capsys.readouterr().out.splitlines()[0]
     assert first == ("profile: gpu (asked for): agent.batch_size, agent.num_envs, "
-                     "run.total_steps from the profile, explicit options winning")
+                     "run.eval_every, run.total_steps from the profile, explicit options "
+                     "winning")
     assert (trained[0].agent.num_envs, trained[0].agent.batch_size,
-            trained[0].run.total_steps) == (512, 1024, 4096)
+            trained[0].run.total_steps, trained[0].run.eval_every) == (512, 256, 4096, 12)
     assert cli.main(["train", "em_ppo", "--no-progress"]) == 0  # this CPU: the file
     assert capsys.readouterr().out.splitlines()[0] == (
         "profile: cpu (this device's): the experiment file as it is")

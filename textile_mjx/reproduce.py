@@ -221,14 +221,17 @@ def _planned(cfg: ReproduceConfig) -> dict | None:
     return result if ok else None
 
 
-def _plan_baselines(cfg: ReproduceConfig, pool, log, beside: str | None = None) -> dict:
+def _plan_baselines(cfg: ReproduceConfig, pool, log, beside: str | None = None,
+                    wait_for_device: Callable[[], Any] | None = None) -> dict:
     """The planners on the held-out spools, written to ``baselines.json`` (its policies kept
-    when the file has some); ``beside`` says what ran on the machine meanwhile."""
+    when the file has some); ``beside`` says what ran on the machine meanwhile, and
+    ``wait_for_device`` holds trajectory optimisation back (``compare.compare``)."""
     from textile_mjx.baselines import compare
 
     log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out spools")
     result = compare.compare("reach_em", cfg.episodes, compare.PLANNERS,
-                             native_check=cfg.native, workers=pool if pool else 0, log=log)
+                             native_check=cfg.native, workers=pool if pool else 0, log=log,
+                             wait_for_device=wait_for_device)
     if beside is not None:
         result["beside"] = beside
     result["policies"] = {}
@@ -322,15 +325,22 @@ def _job(exp, cfg: ReproduceConfig, tag: str, lines, cache: str | None, time_it:
                                           cfg.episodes)[exp.name]
 
 
-def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str) -> None:
+def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str,
+                  trained=None) -> None:
     """The baselines' planners in a process of their own beside the training (their
-    RRT-Connect queries and native replays in a pool of ``cfg.workers`` processes)."""
+    RRT-Connect queries and native replays in a pool of ``cfg.workers`` processes); with
+    ``trained`` (an event), trajectory optimisation, compiled at the start, plans once it is
+    set, so that its batch has the card to itself."""
     from textile_mjx.evaluate import workers
+
+    def wait():
+        lines.put("baselines: trajopt compiled, waiting for the experiments to end")
+        trained.wait()
 
     _enable_cache(cache)
     pool = workers.pool(cfg.workers)
     try:
-        _plan_baselines(cfg, pool, lines.put, beside)
+        _plan_baselines(cfg, pool, lines.put, beside, None if trained is None else wait)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -366,12 +376,14 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
     with ctx.Manager() as manager, ProcessPoolExecutor(at_once + (planned is None),
                                                        mp_context=ctx) as ex:
         lines = manager.Queue()
+        trained = manager.Event()
         futures = {}
         if planned is None:  # first, so that it starts at once
             beside = (f"the planners ran while {len(exps)} experiment(s) trained on the same "
-                      f"machine, {at_once} at a time; the policies were timed in their own "
+                      f"machine, {at_once} at a time, trajectory optimisation (compiled "
+                      "meanwhile) once they had ended; the policies were timed in their own "
                       "processes after their evaluation, the card still shared")
-            futures[ex.submit(_planners_job, cfg, lines, cache, beside)] = "baselines"
+            futures[ex.submit(_planners_job, cfg, lines, cache, beside, trained)] = "baselines"
         for k, exp in enumerate(exps, 1):
             time_it = exp.name not in timed and _segment_1(exp)
             futures[ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines, cache,
@@ -380,6 +392,9 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
         while pending:
             done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
             drain()
+            if not trained.is_set() and pending <= {f for f, n in futures.items()
+                                                     if n == "baselines"}:
+                trained.set()  # every experiment has ended (or failed)
             for fut in done:
                 name = futures[fut]
                 try:

@@ -249,7 +249,8 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
             native_check: bool = True, via_height: float = 0.15,
             trajopt_cfg: TrajOptConfig | None = None, rrt_time_limit: float = 1.0,
             log: Callable[[str], Any] | None = None,
-            workers: int | Executor | None = None) -> dict:
+            workers: int | Executor | None = None,
+            wait_for_device: Callable[[], Any] | None = None) -> dict:
     """Plan and score every planner of ``planners`` on ``episodes`` held-out spools.
 
     Args:
@@ -285,10 +286,21 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     log = log or (lambda _msg: None)
     given = isinstance(workers, Executor)
     pool = workers if given else replay_pool(workers)
+    held = wait_for_device is not None and "trajopt" in planners
+    order = [p for p in planners if not held or p != "trajopt"] + ["trajopt"] * held
     try:
-        out = {name: _run_planner(name, env, targets, key, native_check, pool, log,
-                                  via_height=via_height, trajopt_cfg=trajopt_cfg,
-                                  rrt_time_limit=rrt_time_limit) for name in planners}
+        if held:
+            from textile_mjx.baselines import trajopt
+
+            trajopt.prepare(env, targets, key, trajopt_cfg)
+        out = {}
+        for name in order:
+            if held and name == "trajopt":
+                wait_for_device()
+            out[name] = _run_planner(name, env, targets, key, native_check, pool, log,
+                                     via_height=via_height, trajopt_cfg=trajopt_cfg,
+                                     rrt_time_limit=rrt_time_limit)
+        out = {name: out[name] for name in planners}
     finally:
         if pool is not None and not given:
             pool.shutdown()

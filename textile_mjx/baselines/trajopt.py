@@ -37,7 +37,7 @@ import optax
 
 from textile_mjx.baselines.straight import BaselineInputError, start_states, via_point_plans
 
-__all__ = ["TrajOptConfig", "TrajOptResult", "optimise"]
+__all__ = ["TrajOptConfig", "TrajOptResult", "optimise", "prepare"]
 
 
 class TrajOptConfig(NamedTuple):
@@ -140,13 +140,10 @@ def _solver(env, cfg: TrajOptConfig):
 _SOLVERS: dict = {}
 
 
-def optimise(env, targets, key: jax.Array | None = None,
-             cfg: TrajOptConfig | None = None) -> TrajOptResult:
-    """Optimise one path per target B ``(N, 3)`` [m] from the held-out start states of ``key``
-    (default: the key :func:`textile_mjx.evaluate.rollout` uses), all in one batch."""
+def _problems(env, targets, key, cfg: TrajOptConfig):
+    """The batch of ``N x S`` problems: start states repeated per start, initial guesses."""
     from textile_mjx.evaluate.rollouts import _check_targets, _default_key
 
-    cfg = cfg or TrajOptConfig()
     cfg.check()
     targets = _check_targets(targets)
     key = _default_key() if key is None else key
@@ -155,13 +152,35 @@ def optimise(env, targets, key: jax.Array | None = None,
     u0 = via_point_plans(np.asarray(states.info["tcp"]), np.asarray(targets), cfg.heights,
                          cfg.horizon, env.cfg.max_step).astype(np.float32)
     flat = jax.tree_util.tree_map(lambda x: jnp.repeat(x, s, axis=0), states)
-    u0 = jnp.asarray(u0.reshape(n * s, cfg.horizon, 3))
-    solver_key = (id(env), cfg, n * s)
-    t0 = time.perf_counter()
+    return jnp.asarray(u0.reshape(n * s, cfg.horizon, 3)), flat, n, s
+
+
+def _compiled(env, cfg: TrajOptConfig, u0, flat):
+    """The solver of this env, settings and batch size, compiled once: ``(solve, compile s)``."""
+    solver_key = (id(env), cfg, u0.shape[0])
     if solver_key not in _SOLVERS:
-        _SOLVERS[solver_key] = (env, _solver(env, cfg).lower(u0, flat).compile())
-    compile_s = time.perf_counter() - t0
-    solve = _SOLVERS[solver_key][1]
+        t0 = time.perf_counter()
+        solve = _solver(env, cfg).lower(u0, flat).compile()
+        _SOLVERS[solver_key] = (env, solve, time.perf_counter() - t0)
+    return _SOLVERS[solver_key][1:]
+
+
+def prepare(env, targets, key: jax.Array | None = None,
+            cfg: TrajOptConfig | None = None) -> float:
+    """Compile the solver :func:`optimise` will use for these arguments, without solving;
+    returns the compile seconds (e.g. to compile while the accelerator is still busy)."""
+    cfg = cfg or TrajOptConfig()
+    return _compiled(env, cfg, *_problems(env, targets, key, cfg)[:2])[1]
+
+
+def optimise(env, targets, key: jax.Array | None = None,
+             cfg: TrajOptConfig | None = None) -> TrajOptResult:
+    """Optimise one path per target B ``(N, 3)`` [m] from the held-out start states of ``key``
+    (default: the key :func:`textile_mjx.evaluate.rollout` uses), all in one batch
+    (``compile_seconds``: that of the first call with these arguments, :func:`prepare`'s)."""
+    cfg = cfg or TrajOptConfig()
+    u0, flat, n, s = _problems(env, targets, key, cfg)
+    solve, compile_s = _compiled(env, cfg, u0, flat)
     t0 = time.perf_counter()
     u, j, ok, j0, hist = jax.block_until_ready(solve(u0, flat))
     plan_s = time.perf_counter() - t0
