@@ -9,8 +9,8 @@
 # seconds, and a second call on the same machine waits for the same process again (or resumes
 # it, if it is gone unfinished). Every 30 s and at the end, $OUT gets: reproduce.log, the
 # report as report.tgz, each run's small files (metrics, selection, experiment, and
-# baselines.json) as runs.tgz, the eval.json files as evals.tgz (no checkpoints or policies),
-# and the card's memory and utilisation every 5 s (smi.csv).
+# baselines.json) as runs.tgz, each experiment's eval.json files as evals-<experiment>.tgz (no
+# checkpoints or policies), and the card's memory and utilisation every 5 s (smi.csv).
 set -u
 OUT=${OUT:-gpu-out}; REP=${REP:-/tmp/reproduce}; WAIT=${WAIT:-560}; SEEDS=${SEEDS:-5}
 mkdir -p "$OUT" "$REP"
@@ -40,8 +40,11 @@ snapshot() {  # each archive under the 16 MiB a returned file may have
   (cd "$REP" && { find runs -maxdepth 1 -name '*.json'; find runs -mindepth 3 -maxdepth 3 \
     \( -name metrics.jsonl -o -name selection.json -o -name experiment.json \); } \
     | tar czf "$OUT/.runs.tgz" -T - 2>/dev/null) && mv "$OUT/.runs.tgz" "$OUT/runs.tgz"
-  (cd "$REP" && find runs -name eval.json | tar czf "$OUT/.evals.tgz" -T - 2>/dev/null) \
-    && mv "$OUT/.evals.tgz" "$OUT/evals.tgz"
+  for d in "$REP"/runs/*/; do  # one archive per experiment: all twelve in one pass 16 MiB
+    e=$(basename "$d")
+    (cd "$REP" && find "runs/$e" -name eval.json | tar czf "$OUT/.evals-$e.tgz" -T - \
+      2>/dev/null) && mv "$OUT/.evals-$e.tgz" "$OUT/evals-$e.tgz"
+  done
 }
 t0=$(date +%s)
 while pgrep -f "textile_mjx reproduce" >/dev/null && [ $(( $(date +%s) - t0 )) -lt "$WAIT" ]; do

@@ -47,7 +47,10 @@ COLUMNS = (
 BETTER = {"success": 1, "collision": -1, "native_collision": -1,
           "min_clearance_obstacles_success": 1, "path_length_success": -1, "f1_success": -1,
           "f2_success": -1, "f4_success": -1}
-EXPERIMENTS = ("em_sac", "em_ppo", "ea_sac", "sac", "em_ddpg", "ddpg")
+#: the policies' rows, in this order where evaluated: the twelve experiments of segment 1, the EM
+#: versions first, then EA, then the base ones
+EXPERIMENTS = ("em_sac", "em_ppo", "em_ddpg", "em_td3", "ea_sac", "ea_ppo", "ea_ddpg", "ea_td3",
+               "sac", "ppo", "ddpg", "td3")
 
 
 def load(path: Path) -> dict | None:
