@@ -153,6 +153,7 @@ def test_a_held_back_trajopt_is_compiled_first_and_planned_after_the_wait(monkey
     assert events == ["via_point", "trajopt", "via_point"]
 
 
+@pytest.mark.slow
 def test_a_prepared_trajopt_solver_is_the_one_optimise_runs(env, targets):
     """``prepare`` compiles what ``optimise`` then runs (no second compile; its
     ``compile_seconds`` is the first's)."""

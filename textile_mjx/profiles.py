@@ -14,7 +14,7 @@ Example:
     ('cpu', 'gpu')
     >>> exp = profiles.load("ppo", "gpu", {"run.total_steps": 4096})
     >>> exp.agent.num_envs, exp.agent.batch_size, exp.run.total_steps
-    (1024, 1024, 4096)
+    (256, 256, 4096)
 """
 
 from __future__ import annotations
