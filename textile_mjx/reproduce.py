@@ -21,11 +21,12 @@ every policy; the report is rebuilt every time (it reads only those files).
 Processes: on an accelerator the experiments train side by side, each in a process of its own
 that also evaluates it and times its policy for the baselines' table (``jobs``;
 :func:`default_jobs`), sharing the card and the compile cache, and the baselines' planners run
-in one more process meanwhile (their time per query is then measured on a shared machine, which
-``baselines.json`` says under ``beside``); on a CPU everything runs one after the other. The
-native replays and the RRT-Connect queries outside the training processes use a pool of
-worker processes on a machine with more than two cores (:mod:`textile_mjx.evaluate.workers`;
-the numbers are those of the serial code).
+in one more process meanwhile, trajectory optimisation (compiled at the start) once every
+experiment has ended, so that its batch has the card to itself (their time per query is then
+measured on a shared machine, which ``baselines.json`` says under ``beside``); on a CPU
+everything runs one after the other. The native replays and the RRT-Connect queries outside
+the training processes use a pool of worker processes on a machine with more than two cores
+(:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
 """
 
 from __future__ import annotations
