@@ -347,6 +347,14 @@ def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str,
             pool.shutdown()
 
 
+def _beside(n: int, at_once: int) -> str:
+    """``baselines.json``'s ``beside`` when the planners run beside ``n`` experiments."""
+    return (f"the planners ran while {n} experiment(s) trained on the same machine, {at_once} "
+            "at a time, trajectory optimisation (compiled meanwhile) once they had ended; the "
+            "policies were timed in their own processes after their evaluation, the card still "
+            "shared")
+
+
 def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
                   ) -> tuple[dict[str, list[float]], dict[str, dict]]:
     """Every experiment in a ``spawn`` process of its own, ``jobs`` at a time, and the
@@ -380,11 +388,8 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
         trained = manager.Event()
         futures = {}
         if planned is None:  # first, so that it starts at once
-            beside = (f"the planners ran while {len(exps)} experiment(s) trained on the same "
-                      f"machine, {at_once} at a time, trajectory optimisation (compiled "
-                      "meanwhile) once they had ended; the policies were timed in their own "
-                      "processes after their evaluation, the card still shared")
-            futures[ex.submit(_planners_job, cfg, lines, cache, beside, trained)] = "baselines"
+            futures[ex.submit(_planners_job, cfg, lines, cache, _beside(len(exps), at_once),
+                              trained)] = "baselines"
         for k, exp in enumerate(exps, 1):
             time_it = exp.name not in timed and _segment_1(exp)
             futures[ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines, cache,

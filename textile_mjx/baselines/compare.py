@@ -244,6 +244,23 @@ _PLANNER_FNS = {"straight_line": _plan_straight, "via_point": _plan_via_point,
                 "trajopt": _plan_trajopt, "rrt_connect": _plan_rrt}
 
 
+def _plan_all(planners, env, targets, key, native_check, pool, log, wait_for_device,
+              **settings) -> dict:
+    """Every planner's entry, in the order of ``planners``; with ``wait_for_device``, trajopt
+    compiled first and planned last, after the wait."""
+    held = wait_for_device is not None and "trajopt" in planners
+    out = {}
+    if held:
+        from textile_mjx.baselines import trajopt
+
+        trajopt.prepare(env, targets, key, settings["trajopt_cfg"])
+    for name in [p for p in planners if not held or p != "trajopt"] + ["trajopt"] * held:
+        if held and name == "trajopt":
+            wait_for_device()
+        out[name] = _run_planner(name, env, targets, key, native_check, pool, log, **settings)
+    return {name: out[name] for name in planners}
+
+
 def compare(env_name: str = "reach_em", episodes: int = 100,
             planners: Sequence[str] = PLANNERS, *, key: jax.Array | None = None,
             native_check: bool = True, via_height: float = 0.15,
@@ -286,21 +303,10 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     log = log or (lambda _msg: None)
     given = isinstance(workers, Executor)
     pool = workers if given else replay_pool(workers)
-    held = wait_for_device is not None and "trajopt" in planners
-    order = [p for p in planners if not held or p != "trajopt"] + ["trajopt"] * held
     try:
-        if held:
-            from textile_mjx.baselines import trajopt
-
-            trajopt.prepare(env, targets, key, trajopt_cfg)
-        out = {}
-        for name in order:
-            if held and name == "trajopt":
-                wait_for_device()
-            out[name] = _run_planner(name, env, targets, key, native_check, pool, log,
-                                     via_height=via_height, trajopt_cfg=trajopt_cfg,
-                                     rrt_time_limit=rrt_time_limit)
-        out = {name: out[name] for name in planners}
+        out = _plan_all(planners, env, targets, key, native_check, pool, log, wait_for_device,
+                        via_height=via_height, trajopt_cfg=trajopt_cfg,
+                        rrt_time_limit=rrt_time_limit)
     finally:
         if pool is not None and not given:
             pool.shutdown()
