@@ -249,15 +249,16 @@ def _plan_all(planners, env, targets, key, native_check, pool, log, wait_for_dev
     """Every planner's entry, in the order of ``planners``; with ``wait_for_device``, trajopt
     compiled first and planned last, after the wait."""
     held = wait_for_device is not None and "trajopt" in planners
-    out = {}
     if held:
         from textile_mjx.baselines import trajopt
 
         trajopt.prepare(env, targets, key, settings["trajopt_cfg"])
-    for name in [p for p in planners if not held or p != "trajopt"] + ["trajopt"] * held:
-        if held and name == "trajopt":
-            wait_for_device()
-        out[name] = _run_planner(name, env, targets, key, native_check, pool, log, **settings)
+    run = lambda name: _run_planner(name, env, targets, key, native_check, pool, log,  # noqa: E731
+                                    **settings)
+    out = {name: run(name) for name in planners if not (held and name == "trajopt")}
+    if held:
+        wait_for_device()
+        out["trajopt"] = run("trajopt")
     return {name: out[name] for name in planners}
 
 
