@@ -10,6 +10,7 @@ tests run the real commands with tiny budgets.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -24,7 +25,7 @@ class Fakes:
     """Recording stand-ins of train.run, evaluate_run, compare, time_policies, build_report."""
 
     def __init__(self, fail_on: str | None = None):
-        self.fail_on, self.calls = fail_on, []
+        self.fail_on, self.calls, self.dropped = fail_on, [], []
 
     def train(self, exp, runs_dir, resume, run_id, progress, log):
         self.calls.append(("train", exp.name, resume))
@@ -75,6 +76,8 @@ class Fakes:
         monkeypatch.setattr(compare, "compare", self.compare)
         monkeypatch.setattr(compare, "time_policies", self.time_policies)
         monkeypatch.setattr(report, "build_report", self.report)
+        monkeypatch.setattr(reproduce, "_drop_compiled",
+                            lambda: self.dropped.append(len(self.calls)))
         return self
 
 
@@ -92,6 +95,7 @@ def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch)
     first, second, third = experiments.EXPERIMENTS[:3]
     assert fakes.calls == [("train", first, False), ("eval", first),
                            ("train", second, False), ("eval", second), ("train", third, False)]
+    assert fakes.dropped == [2, 4]  # the compiled programs go after each experiment
     assert lines[0].startswith("reproduce: 12 experiment(s) x 2 seed(s), profile cpu")
     assert "1 at a time" in lines[0]
     assert lines[1] == f"[1/12] {first}: training 2 seed(s) x 1,000,000 env steps (ppo, reach)"
@@ -120,6 +124,37 @@ def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch)
     reproduce.reproduce(_cfg(tmp_path, experiments=(first,), episodes=4), backend="cpu",
                         log=lines.append)
     assert fakes.calls == [("eval", first), ("baselines",), ("time", (first,)), ("report",)]
+
+
+_MAPPINGS = """
+import sys
+import jax, jax.numpy as jnp
+from textile_mjx import reproduce
+def mappings():
+    with open("/proc/self/maps") as f:
+        return sum(1 for _ in f)
+before = mappings()
+for k in range(10):
+    def f(x, k=k):
+        for i in range(60):
+            x = jnp.sort(jnp.sin(x * (k + i)) @ x.T, axis=i % 2) + jnp.cumsum(x, axis=0)
+        return x
+    jax.jit(f)(jnp.ones((8, 8))).block_until_ready()
+compiled = mappings()
+reproduce._drop_compiled()
+print(before, compiled, mappings())
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").is_file(), reason="needs Linux's /proc")
+def test_dropping_the_compiled_programs_gives_their_memory_mappings_back():
+    """What keeps the CPU reproduce's one process under ``vm.max_map_count``."""
+    out = subprocess.run([sys.executable, "-c", _MAPPINGS], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    before, compiled, dropped = map(int, out.stdout.split())
+    assert compiled - before > 150  # ten programs' code and data
+    assert dropped - before < (compiled - before) / 2
 
 
 def test_run_state_is_read_off_the_files(tmp_path):

@@ -24,7 +24,8 @@ that also evaluates it and times its policy for the baselines' table (``jobs``;
 in one more process meanwhile, trajectory optimisation (compiled at the start) once every
 experiment has ended, so that its batch has the card to itself (their time per query is then
 measured on a shared machine, which ``baselines.json`` says under ``beside``); on a CPU
-everything runs one after the other. The native replays and the RRT-Connect queries outside
+everything runs one after the other in one process, which drops its compiled programs after
+each experiment (:func:`_drop_compiled`). The native replays and the RRT-Connect queries outside
 the training processes use a pool of worker processes on a machine with more than two cores
 (:mod:`textile_mjx.evaluate.workers`; the numbers are those of the serial code).
 """
@@ -204,6 +205,16 @@ def _experiment(exp, cfg: ReproduceConfig, pool, tag: str, log, bar) -> dict:
                                workers=pool if pool is not None else 0)
     log(f"{tag} {exp.name}: {_line(ev, time.time() - t0)}")
     return ev
+
+
+def _drop_compiled() -> None:
+    """Drop every program JAX compiled so far in this process (``jax.clear_caches``): on the
+    CPU each experiment's executables keep about 4,000 memory mappings, and the twelve and
+    trajectory optimisation in one process pass Linux's default limit of 65,530
+    (``vm.max_map_count``), where LLVM's next compile aborts the process."""
+    import jax
+
+    jax.clear_caches()
 
 
 def _baselines_file(cfg: ReproduceConfig) -> Path:
@@ -465,6 +476,7 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
             for k, exp in enumerate(exps, 1):
                 ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
                 success[exp.name] = _success(ev)
+                _drop_compiled()
         _baselines(cfg, exps, pool, log, timed)
     finally:
         if bar is not None:
