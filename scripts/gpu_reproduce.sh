@@ -2,8 +2,10 @@
 # The whole paper on one GPU (`python -m textile_mjx reproduce --profile gpu`) on a machine that
 # has jax with CUDA but no package index (the other dependencies install from .whl/):
 #
-#   OUT=dir [SEEDS=5] [WAIT=560] [ARGS=...] bash scripts/gpu_reproduce.sh
+#   OUT=dir [SEEDS=5] [WAIT=560] [MPS=1] [ARGS=...] bash scripts/gpu_reproduce.sh
 #
+# MPS=1 starts the CUDA Multi-Process Service first (nvidia-cuda-mps-control -d), so that the
+# kernels of the experiments' processes run on the card at once instead of in turns.
 # The reproduce runs in a process session of its own (setsid) in $REP (default
 # /tmp/reproduce), so it outlives a command cut short; this script waits for it at most WAIT
 # seconds, and a second call on the same machine waits for the same process again (or resumes
@@ -22,6 +24,14 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
 nvidia-smi --query-gpu=timestamp,memory.used,utilization.gpu --format=csv,noheader -l 5 \
   >>"$REP/smi.csv" 2>/dev/null &
 SMI=$!
+
+if [ "${MPS:-0}" = 1 ]; then
+  export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
+  mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
+  pgrep -x nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d \
+    || { echo "MPS=1: nvidia-cuda-mps-control could not start"; exit 1; }
+  echo "MPS on ($CUDA_MPS_PIPE_DIRECTORY)" | tee -a "$REP/reproduce.log"
+fi
 
 if ! pgrep -f "textile_mjx reproduce" >/dev/null; then
   echo "start $(date -u +%T)" | tee -a "$REP/reproduce.log"
