@@ -308,3 +308,11 @@ def test_make_reproduce_all_twelve_with_tiny_budgets(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     _files(tmp_path, experiments.EXPERIMENTS)
     assert "profile cpu (the files as they are)" in done.stdout
+
+
+def test_the_multi_process_service_is_found_by_its_control_pipe(tmp_path):
+    env = {"CUDA_MPS_PIPE_DIRECTORY": str(tmp_path)}
+    assert not reproduce.mps_running(env)
+    (tmp_path / "control").touch()
+    assert reproduce.mps_running(env)
+    assert not reproduce.mps_running({"CUDA_MPS_PIPE_DIRECTORY": str(tmp_path / "none")})

@@ -45,7 +45,7 @@ from typing import Any, NamedTuple
 from textile_mjx import experiments, profiles
 
 __all__ = ["ALL_JOBS", "RUN_ID", "ReproduceConfig", "ReproduceError", "Reproduced",
-           "SHARED_CARD", "default_jobs", "plan", "reproduce", "run_state"]
+           "SHARED_CARD", "default_jobs", "mps_running", "plan", "reproduce", "run_state"]
 
 #: the run folder of every experiment: ``OUT/runs/<experiment>/reproduce``
 RUN_ID = "reproduce"
@@ -215,6 +215,28 @@ def _drop_compiled() -> None:
     import jax
 
     jax.clear_caches()
+
+
+def mps_running(environ: dict[str, str] | None = None) -> bool:
+    """Whether NVIDIA's Multi-Process Service control daemon is reachable: its ``control``
+    pipe in ``$CUDA_MPS_PIPE_DIRECTORY`` (default ``/tmp/nvidia-mps``). With it the kernels of
+    the experiments' processes run on the card at once; without it they take turns."""
+    environ = os.environ if environ is None else environ
+    return (Path(environ.get("CUDA_MPS_PIPE_DIRECTORY", "/tmp/nvidia-mps")) / "control").exists()
+
+
+def _on_gpu(backend: str | None) -> bool:
+    if backend is None:
+        import jax
+
+        backend = jax.default_backend()
+    return backend == "gpu"
+
+
+def _mps_hint(at_once: int) -> str:
+    return (f"reproduce: the CUDA Multi-Process Service is not running, so the {at_once} "
+            "processes' kernels take turns on the card; `nvidia-cuda-mps-control -d` before "
+            "the reproduce ran the whole matrix 1.87x faster on an H100 (docs/usage.md)")
 
 
 def _baselines_file(cfg: ReproduceConfig) -> Path:
@@ -464,6 +486,8 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
     (cfg.out / "runs").mkdir(parents=True, exist_ok=True)
     bar = _bar(cfg, exps)
     side_by_side = jobs > 1 and len(exps) > 1
+    if side_by_side and _on_gpu(backend) and not mps_running():
+        log(_mps_hint(min(jobs, len(exps))))
     pool = None  # the replay/RRT workers, started when the parent needs them
     t0 = time.time()
     timed: dict[str, dict] = {}
