@@ -4,11 +4,12 @@ Per configuration: a lower bound of every capsule-box and capsule-spool pair's d
 (:mod:`.broad`; the box bound on each half of the capsule's axis), the exact distance (:mod:`.sdf`)
 of the ``narrow_box`` box pairs and ``narrow_spool`` spool pairs of smallest bound (capsule-plane
 pairs are exact and cheap: all evaluated), then the certificate: no skipped pair's bound is below
-the computed minimum, over all obstacles and over all but the spool. Where it fails, a
-``lax.while_loop`` evaluates the box and the spool pair of smallest bound that can still be the
-minimum, one of each per step, until it holds (most configurations need no step; every step
-evaluates a pair, so it ends). So ``d_min``, the spool-excluded minimum and the collision flag are
-those of every pair evaluated exactly, for a fraction of the bytes (docs/notes/broadphase.md).
+the computed minimum, over all obstacles and over all but the spool. Where it fails, the next
+round evaluates the next ``narrow_box`` box and ``narrow_spool`` spool pairs in the order of
+their bounds, until it holds: one ``lax.while_loop`` whose first round is the narrowphase (most
+configurations need no second; every round evaluates a pair, so it ends). So ``d_min``, the
+spool-excluded minimum and the collision flag are those of every pair evaluated exactly, for a
+fraction of the bytes (docs/notes/broadphase.md).
 
 ``per_obstacle[j]`` is the minimum over obstacle j's pairs of their exact values (evaluated) and
 bounds (skipped): exact where below ``exact_below`` (the smallest skipped bound), a lower bound
@@ -181,16 +182,28 @@ def _after(value, t, i):
     return (value > t) | ((value == t) & (idx > i))
 
 
-def _next(value, t, i, below):
-    """Flat index of the first (value, index) after (t, i), and whether its value < below."""
+def _take(value, t, i, k):
+    """The first ``k`` (value, flat index) of ``value`` after (t, i), in that order: their flat
+    indices (k,) int32 and values (k,) (inf where fewer are left)."""
     cand = jnp.where(_after(value, t, i), value, jnp.inf).reshape(-1)
-    k = jnp.argmin(cand).astype(jnp.int32)
-    return k, cand[k] < below
+    neg, idx = jax.lax.top_k(-cand, k)
+    return idx.astype(jnp.int32), -neg
+
+
+def _last(t, i, vals, idx, done):
+    """The (value, index) marker once the pairs ``idx`` of ascending ``vals`` are evaluated
+    (those finite, when ``done``); (t, i) when none is."""
+    n = jnp.sum(done & jnp.isfinite(vals)) - 1
+    j = jnp.maximum(n, 0)
+    return jnp.where(n >= 0, vals[j], t), jnp.where(n >= 0, idx[j], i)
 
 
 def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
-    """Pairs are evaluated in the order of their (bound, index), box and spool pairs apart: the
-    first ``narrow_*`` at once, then one of each per loop step while it can be the minimum."""
+    """Pairs are evaluated in the order of their (bound, index), box and spool pairs apart, in
+    rounds of ``narrow_box`` box and ``narrow_spool`` spool pairs (one ``lax.while_loop``): the
+    first round always, every further one while a pair not yet evaluated can still be the
+    minimum (over all obstacles for the spool pairs, over all but the spool for the box pairs,
+    so that the spool-excluded minimum is certified too)."""
     arr, ends, spool_pos = jax.lax.stop_gradient((arr, ends, spool_pos))
     value, n_box = _bounds(spec, arr, ends, spool_pos, include)
     box, spool = value[:, :n_box], value[:, -1]
@@ -199,50 +212,44 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
     col_min = jnp.full((n_col,), jnp.inf, value.dtype).at[n_box:-1].set(jnp.min(plane, axis=0))
     col_win = jnp.zeros((n_col,), jnp.int32).at[n_box:-1].set(
         jnp.argmin(plane, axis=0).astype(jnp.int32))
-    neg, idx = jax.lax.top_k(-box.reshape(-1), min(spec.narrow_box, box.size))
-    cap, col = (idx // n_box).astype(jnp.int32), (idx % n_box).astype(jnp.int32)
-    d = jnp.where(jnp.isfinite(neg), _box_exact(spec, arr, ends, cap, col), jnp.inf)
-    col_min, col_win = _merge(col_min, col_win, d, cap, col)
-    state = (jnp.zeros((), jnp.int32), -neg[-1], idx[-1].astype(jnp.int32),
-             jnp.asarray(-jnp.inf, value.dtype), jnp.asarray(-1, jnp.int32), col_min, col_win)
-    if not spec.skip_spool:
-        neg, cap = jax.lax.top_k(-spool, min(spec.narrow_spool, spec.n_cap))
-        d = jnp.where(jnp.isfinite(neg), _spool_exact(spec, arr, ends, cap, spool_pos), jnp.inf)
-        col_min, col_win = _merge(col_min, col_win, d, cap.astype(jnp.int32),
-                                  jnp.full(cap.shape, n_col - 1, jnp.int32))
-        state = state[:3] + (-neg[-1], cap[-1].astype(jnp.int32), col_min, col_win)
+    k_box, k_spool = min(spec.narrow_box, box.size), min(spec.narrow_spool, spec.n_cap)
+    spool_col = jnp.full((k_spool,), n_col - 1, jnp.int32)
 
-    def candidates(tb, ib, ts, is_, col_min):
-        """The next box and spool pairs, and whether each can still be below the minimum."""
+    def more(tb, ib, ts, is_, col_min):
+        """Whether a box pair and a spool pair not yet evaluated can still be the minimum."""
         others = jnp.min(col_min[:-1])
-        kb, more_b = _next(box, tb, ib, others)
-        ks, more_s = _next(spool, ts, is_, jnp.minimum(others, col_min[-1]))
-        return kb, more_b, ks, more_s & (not spec.skip_spool)
+        more_b = jnp.min(jnp.where(_after(box, tb, ib), box, jnp.inf)) < others
+        more_s = jnp.min(jnp.where(_after(spool, ts, is_), spool, jnp.inf)) < jnp.minimum(
+            others, col_min[-1])
+        return more_b, more_s & (not spec.skip_spool)
 
     def cond(s):
-        return (s[0] < value.size) & (s[-3] | s[-1])
+        return (s[0] < value.size) & (s[-2] | s[-1])
 
     def body(s):
-        n, tb, ib, ts, is_, col_min, col_win, kb, more_b, ks, more_s = s
-        cap, col = (kb // n_box).astype(jnp.int32)[None], (kb % n_box).astype(jnp.int32)[None]
-        d = jnp.where(more_b, _box_exact(spec, arr, ends, cap, col), jnp.inf)
+        n, tb, ib, ts, is_, col_min, col_win, do_b, do_s = s
+        idx, vals = _take(box, tb, ib, k_box)
+        cap, col = idx // n_box, idx % n_box
+        d = jnp.where(do_b & jnp.isfinite(vals), _box_exact(spec, arr, ends, cap, col), jnp.inf)
         col_min, col_win = _merge(col_min, col_win, d, cap, col)
-        tb, ib = jnp.where(more_b, box.reshape(-1)[kb], tb), jnp.where(more_b, kb, ib)
+        tb, ib = _last(tb, ib, vals, idx, do_b)
         if not spec.skip_spool:
-            cap = ks.astype(jnp.int32)[None]
-            d = jnp.where(more_s, _spool_exact(spec, arr, ends, cap, spool_pos), jnp.inf)
-            col_min, col_win = _merge(col_min, col_win, d, cap,
-                                      jnp.full((1,), n_col - 1, jnp.int32))
-            ts, is_ = jnp.where(more_s, spool[ks], ts), jnp.where(more_s, ks, is_)
-        state = (tb, ib, ts, is_, col_min)
-        return (n + 1, *state, col_win, *candidates(*state))
+            cap, vals = _take(spool, ts, is_, k_spool)
+            d = jnp.where(do_s & jnp.isfinite(vals),
+                          _spool_exact(spec, arr, ends, cap, spool_pos), jnp.inf)
+            col_min, col_win = _merge(col_min, col_win, d, cap, spool_col)
+            ts, is_ = _last(ts, is_, vals, cap, do_s)
+        marks = (tb, ib, ts, is_, col_min)
+        return (n + 1, *marks, col_win, *more(*marks))
 
-    state = (*state, *candidates(*state[1:6]))
-    steps, tb, ib, ts, is_, col_min, col_win, *_ = jax.lax.while_loop(cond, body, state)
+    start = jnp.asarray(-jnp.inf, value.dtype), jnp.asarray(-1, jnp.int32)
+    state = (jnp.zeros((), jnp.int32), *start, *start, col_min, col_win,
+             jnp.asarray(True), jnp.asarray(not spec.skip_spool))
+    rounds, tb, ib, ts, is_, col_min, col_win, *_ = jax.lax.while_loop(cond, body, state)
     skipped = jnp.concatenate([jnp.where(_after(box, tb, ib), box, jnp.inf),
                                jnp.full(plane.shape, jnp.inf, value.dtype),
                                jnp.where(_after(spool, ts, is_), spool, jnp.inf)[:, None]], 1)
-    return _reduce(spec, arr, col_min, col_win, skipped, steps)
+    return _reduce(spec, arr, col_min, col_win, skipped, rounds - 1)
 
 
 def _reduce(spec, arr, col_min, col_win, skipped, steps) -> _Reduced:
@@ -318,7 +325,8 @@ def clearance_certified(cm: ClearanceModel, xpos, xmat, spool_pos,
 
 @highest
 def fallback_steps(cm: ClearanceModel, xpos, xmat, spool_pos, include_spool=True) -> jax.Array:
-    """() int: the steps the certificate's fallback loop took for this configuration (0: the
-    first ``narrow_box`` + ``narrow_spool`` exact pairs sufficed)."""
+    """() int: the rounds after the first that the certificate needed for this configuration
+    (0: the first ``narrow_box`` + ``narrow_spool`` exact pairs sufficed; each further round
+    evaluates as many again)."""
     _check(cm, xpos, xmat, spool_pos)
     return _certified(cm, xpos, xmat, spool_pos, include_spool).steps
