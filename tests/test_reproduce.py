@@ -19,6 +19,7 @@ import pytest
 
 from textile_mjx import cli, experiments, profiles, reproduce
 from textile_mjx.baselines import compare
+from textile_mjx.reproduce import run as reproduce_run
 
 
 class Fakes:
@@ -76,7 +77,7 @@ class Fakes:
         monkeypatch.setattr(compare, "compare", self.compare)
         monkeypatch.setattr(compare, "time_policies", self.time_policies)
         monkeypatch.setattr(report, "build_report", self.report)
-        monkeypatch.setattr(reproduce, "_drop_compiled",
+        monkeypatch.setattr(reproduce_run, "_drop_compiled",
                             lambda: self.dropped.append(len(self.calls)))
         return self
 
@@ -129,7 +130,7 @@ def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch)
 _MAPPINGS = """
 import sys
 import jax, jax.numpy as jnp
-from textile_mjx import reproduce
+from textile_mjx.reproduce import run
 def mappings():
     with open("/proc/self/maps") as f:
         return sum(1 for _ in f)
@@ -141,7 +142,7 @@ for k in range(10):
         return x
     jax.jit(f)(jnp.ones((8, 8))).block_until_ready()
 compiled = mappings()
-reproduce._drop_compiled()
+run._drop_compiled()
 print(before, compiled, mappings())
 """
 
