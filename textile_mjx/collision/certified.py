@@ -155,17 +155,17 @@ def _masks(spec, arr):
 
 
 def _bounds(spec, arr, ends, spool_pos, include):
-    """(n_cap, n_box + n_plane + 1): box and spool bounds, exact plane distances; inf: no pair."""
+    """Box bounds (n_cap, n_box), exact plane distances (n_cap, n_plane) and spool bounds
+    (n_cap,); inf: no pair."""
     box_mask, plane_mask, spool_mask = _masks(spec, arr)
     n_box, n_plane = box_mask.shape[1], plane_mask.shape[1]
     cap = jnp.arange(spec.n_cap)
     box = _box_bounds(arr, ends, cap[:, None], jnp.arange(n_box)[None, :])
     plane = _plane_distances(arr, ends, cap[:, None], jnp.arange(n_plane)[None, :])
     spool = jnp.where(spool_mask & include, _spool_bound(arr, ends, cap, spool_pos), jnp.inf)
-    value = jnp.concatenate([jnp.where(box_mask, box, jnp.inf),
-                             jnp.where(plane_mask, plane, jnp.inf), spool[:, None]], axis=1)
-    # one array, written once: without the barrier XLA recomputes parts of it in each consumer
-    return jax.lax.optimization_barrier(value), n_box
+    # written once: without the barrier XLA recomputes parts of them in each consumer
+    return jax.lax.optimization_barrier((jnp.where(box_mask, box, jnp.inf),
+                                         jnp.where(plane_mask, plane, jnp.inf), spool))
 
 
 def _merge(col_min, col_win, d, cap, col):
@@ -205,13 +205,14 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
     minimum (over all obstacles for the spool pairs, over all but the spool for the box pairs,
     so that the spool-excluded minimum is certified too)."""
     arr, ends, spool_pos = jax.lax.stop_gradient((arr, ends, spool_pos))
-    value, n_box = _bounds(spec, arr, ends, spool_pos, include)
-    box, spool = value[:, :n_box], value[:, -1]
-    plane = value[:, n_box:-1]
-    n_col = value.shape[1]
-    col_min = jnp.full((n_col,), jnp.inf, value.dtype).at[n_box:-1].set(jnp.min(plane, axis=0))
-    col_win = jnp.zeros((n_col,), jnp.int32).at[n_box:-1].set(
-        jnp.argmin(plane, axis=0).astype(jnp.int32))
+    box, plane, spool = _bounds(spec, arr, ends, spool_pos, include)
+    n_box, dtype = box.shape[1], box.dtype
+    n_col = n_box + plane.shape[1] + 1
+    col_min = jnp.concatenate([jnp.full((n_box,), jnp.inf, dtype), jnp.min(plane, axis=0),
+                               jnp.full((1,), jnp.inf, dtype)])
+    col_win = jnp.concatenate([jnp.zeros((n_box,), jnp.int32),
+                               jnp.argmin(plane, axis=0).astype(jnp.int32),
+                               jnp.zeros((1,), jnp.int32)])
     k_box, k_spool = min(spec.narrow_box, box.size), min(spec.narrow_spool, spec.n_cap)
     spool_col = jnp.full((k_spool,), n_col - 1, jnp.int32)
 
@@ -224,7 +225,7 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
         return more_b, more_s & (not spec.skip_spool)
 
     def cond(s):
-        return (s[0] < value.size) & (s[-2] | s[-1])
+        return (s[0] < box.size + spool.size) & (s[-2] | s[-1])
 
     def body(s):
         n, tb, ib, ts, is_, col_min, col_win, do_b, do_s = s
@@ -242,26 +243,30 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
         marks = (tb, ib, ts, is_, col_min)
         return (n + 1, *marks, col_win, *more(*marks))
 
-    start = jnp.asarray(-jnp.inf, value.dtype), jnp.asarray(-1, jnp.int32)
+    start = jnp.asarray(-jnp.inf, dtype), jnp.asarray(-1, jnp.int32)
     state = (jnp.zeros((), jnp.int32), *start, *start, col_min, col_win,
              jnp.asarray(True), jnp.asarray(not spec.skip_spool))
     rounds, tb, ib, ts, is_, col_min, col_win, *_ = jax.lax.while_loop(cond, body, state)
-    skipped = jnp.concatenate([jnp.where(_after(box, tb, ib), box, jnp.inf),
-                               jnp.full(plane.shape, jnp.inf, value.dtype),
-                               jnp.where(_after(spool, ts, is_), spool, jnp.inf)[:, None]], 1)
-    return _reduce(spec, arr, col_min, col_win, skipped, rounds - 1)
+    box_left = jnp.where(_after(box, tb, ib), box, jnp.inf)
+    spool_left = jnp.where(_after(spool, ts, is_), spool, jnp.inf)
+    skipped = jnp.concatenate([jnp.min(box_left, axis=0),
+                               jnp.full((plane.shape[1],), jnp.inf, dtype), spool_left.min()[None]])
+    skipped_cap = jnp.concatenate([jnp.argmin(box_left, axis=0).astype(jnp.int32),
+                                   jnp.zeros((plane.shape[1],), jnp.int32),
+                                   jnp.argmin(spool_left).astype(jnp.int32)[None]])
+    return _reduce(spec, arr, col_min, col_win, skipped, skipped_cap, rounds - 1)
 
 
-def _reduce(spec, arr, col_min, col_win, skipped, steps) -> _Reduced:
-    """Per-obstacle minima of the exact values and the skipped bounds, in obstacle order."""
+def _reduce(spec, arr, col_min, col_win, bound, bound_cap, steps) -> _Reduced:
+    """Per-obstacle minima of the exact values (``col_min`` (n_col,), at capsules ``col_win``)
+    and the skipped bounds (``bound`` (n_col,), at ``bound_cap``), in obstacle order."""
     n_box, n_plane = arr["box_half"].shape[0], arr["plane_offset"].shape[0]
     column = jnp.zeros((spec.n_obs,), jnp.int32).at[arr["box_obstacle"]].set(
         jnp.arange(n_box)).at[arr["plane_obstacle"]].set(n_box + jnp.arange(n_plane))
     column = column.at[spec.spool_obstacle].set(n_box + n_plane)
-    bound = jnp.min(skipped, axis=0)
     exact = col_min <= bound
     per = jnp.where(exact, col_min, bound)
-    winner = jnp.where(exact, col_win, jnp.argmin(skipped, axis=0).astype(jnp.int32))
+    winner = jnp.where(exact, col_win, bound_cap)
     return _Reduced(per[column], winner[column], exact[column], jnp.min(bound), steps)
 
 
