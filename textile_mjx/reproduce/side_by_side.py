@@ -36,7 +36,7 @@ def _on_gpu(backend: str | None) -> bool:
 def _mps_hint(at_once: int) -> str:
     return (f"reproduce: the CUDA Multi-Process Service is not running, so the {at_once} "
             "processes' kernels take turns on the card; `nvidia-cuda-mps-control -d` before "
-            "the reproduce ran the whole matrix 1.87x faster on an H100 (docs/usage.md)")
+            "the reproduce lets them run at once (docs/usage.md, BENCHMARKS.md)")
 
 
 def _enable_cache(cache: str | None) -> None:
