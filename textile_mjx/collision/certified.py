@@ -216,19 +216,29 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
     k_box, k_spool = min(spec.narrow_box, box.size), min(spec.narrow_spool, spec.n_cap)
     spool_col = jnp.full((k_spool,), n_col - 1, jnp.int32)
 
-    def more(tb, ib, ts, is_, col_min):
-        """Whether a box pair and a spool pair not yet evaluated can still be the minimum."""
+    n_plane = plane.shape[1]
+
+    def left(tb, ib, ts, is_, col_min):
+        """The skipped pairs' smallest bound per column and its capsule (the box and spool
+        columns; the planes are all evaluated), and whether a box pair and a spool pair not
+        yet evaluated can still be the minimum."""
+        box_left = jnp.where(_after(box, tb, ib), box, jnp.inf)
+        spool_left = jnp.where(_after(spool, ts, is_), spool, jnp.inf)
+        bound = jnp.concatenate([jnp.min(box_left, axis=0), jnp.full((n_plane,), jnp.inf, dtype),
+                                 jnp.min(spool_left)[None]])
+        bound_cap = jnp.concatenate([jnp.argmin(box_left, axis=0).astype(jnp.int32),
+                                     jnp.zeros((n_plane,), jnp.int32),
+                                     jnp.argmin(spool_left).astype(jnp.int32)[None]])
         others = jnp.min(col_min[:-1])
-        more_b = jnp.min(jnp.where(_after(box, tb, ib), box, jnp.inf)) < others
-        more_s = jnp.min(jnp.where(_after(spool, ts, is_), spool, jnp.inf)) < jnp.minimum(
-            others, col_min[-1])
-        return more_b, more_s & (not spec.skip_spool)
+        more_b = jnp.min(bound[:n_box]) < others
+        more_s = (bound[-1] < jnp.minimum(others, col_min[-1])) & (not spec.skip_spool)
+        return bound, bound_cap, more_b, more_s
 
     def cond(s):
         return (s[0] < box.size + spool.size) & (s[-2] | s[-1])
 
     def body(s):
-        n, tb, ib, ts, is_, col_min, col_win, do_b, do_s = s
+        n, tb, ib, ts, is_, col_min, col_win, _, _, do_b, do_s = s
         idx, vals = _take(box, tb, ib, k_box)
         cap, col = idx // n_box, idx % n_box
         d = jnp.where(do_b & jnp.isfinite(vals), _box_exact(spec, arr, ends, cap, col), jnp.inf)
@@ -241,20 +251,15 @@ def _primal(spec: _Spec, arr, ends, spool_pos, include) -> _Reduced:
             col_min, col_win = _merge(col_min, col_win, d, cap, spool_col)
             ts, is_ = _last(ts, is_, vals, cap, do_s)
         marks = (tb, ib, ts, is_, col_min)
-        return (n + 1, *marks, col_win, *more(*marks))
+        return (n + 1, *marks, col_win, *left(*marks))
 
+    # the first round always runs: the skipped bounds' start values are never read
     start = jnp.asarray(-jnp.inf, dtype), jnp.asarray(-1, jnp.int32)
     state = (jnp.zeros((), jnp.int32), *start, *start, col_min, col_win,
+             jnp.full((n_col,), jnp.inf, dtype), jnp.zeros((n_col,), jnp.int32),
              jnp.asarray(True), jnp.asarray(not spec.skip_spool))
-    rounds, tb, ib, ts, is_, col_min, col_win, *_ = jax.lax.while_loop(cond, body, state)
-    box_left = jnp.where(_after(box, tb, ib), box, jnp.inf)
-    spool_left = jnp.where(_after(spool, ts, is_), spool, jnp.inf)
-    skipped = jnp.concatenate([jnp.min(box_left, axis=0),
-                               jnp.full((plane.shape[1],), jnp.inf, dtype), spool_left.min()[None]])
-    skipped_cap = jnp.concatenate([jnp.argmin(box_left, axis=0).astype(jnp.int32),
-                                   jnp.zeros((plane.shape[1],), jnp.int32),
-                                   jnp.argmin(spool_left).astype(jnp.int32)[None]])
-    return _reduce(spec, arr, col_min, col_win, skipped, skipped_cap, rounds - 1)
+    rounds, *_, col_min, col_win, bound, bound_cap, _, _ = jax.lax.while_loop(cond, body, state)
+    return _reduce(spec, arr, col_min, col_win, bound, bound_cap, rounds - 1)
 
 
 def _reduce(spec, arr, col_min, col_win, bound, bound_cap, steps) -> _Reduced:
