@@ -13,12 +13,12 @@ that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loo
 runs until every problem of the batch is solved. With exact arithmetic it terminates in finitely
 many steps with the exact KKT point, like daqp; ``converged`` reports a final KKT check.
 
-Differentiation: implicit, through the final active set. The solution is recomputed outside
-the loop as ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, ``x_A`` = its bounds, with the active set held
-fixed (``stop_gradient``): that is the KKT system's solution as a smooth function of
-``(H, c, lower, upper)``, so ordinary autodiff of one small solve gives the exact derivative
-wherever strict complementarity holds, at the cost of one solve (unrolling the loop would
-differentiate through the active-set switches and cost ``iterations`` solves).
+Differentiation: implicit, through the final active set. With the active set held fixed, the
+solution ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, ``x_A`` = its bounds, is the KKT system's
+solution as a smooth function of ``(H, c, lower, upper)``; a custom JVP differentiates that one
+small solve, which gives the exact derivative wherever strict complementarity holds (unrolling
+the loop would differentiate through the active-set switches and cost ``iterations`` solves).
+The forward pass returns the loop's answer and solves nothing more.
 
 Example:
     >>> import jax.numpy as jnp
@@ -60,37 +60,55 @@ def cholesky_solve(m: jax.Array, b: jax.Array) -> jax.Array:
     but finite ``x``. Element-wise code: under ``vmap`` it fuses into one kernel.
     """
     n = m.shape[-1]
-    floor = jnp.finfo(m.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(m)))
+    return _unrolled_solve([[m[i, j] for j in range(n)] for i in range(n)], b)
+
+
+def _unrolled_solve(m: list, b: jax.Array) -> jax.Array:
+    """:func:`cholesky_solve` of the matrix given as nested lists of scalars ``m[i][j]``.
+
+    Taking the entries one by one before any arithmetic on them lets each scalar kernel read
+    only the entries it needs (masking the whole matrix first makes XLA's CPU backend read all
+    of it in every one of the factorisation's kernels).
+    """
+    n = len(m)
+    zero = jnp.zeros((), b.dtype)
+    diag = [jnp.abs(m[i][i]) for i in range(n)]
+    biggest = diag[0]
+    for d in diag[1:]:
+        biggest = jnp.maximum(biggest, d)
+    floor = jnp.finfo(b.dtype).eps * biggest
     low = [[None] * n for _ in range(n)]
     for j in range(n):
-        s = m[j, j] - sum((low[j][k] ** 2 for k in range(j)), start=jnp.zeros((), m.dtype))
+        s = m[j][j] - sum((low[j][k] ** 2 for k in range(j)), start=zero)
         d = jnp.sqrt(jnp.maximum(s, floor))
         low[j][j] = d
         for i in range(j + 1, n):
-            t = m[i, j] - sum(
-                (low[i][k] * low[j][k] for k in range(j)), start=jnp.zeros((), m.dtype)
-            )
+            t = m[i][j] - sum((low[i][k] * low[j][k] for k in range(j)), start=zero)
             low[i][j] = t / d
     y = [None] * n
     for i in range(n):
-        y[i] = (
-            b[i] - sum((low[i][k] * y[k] for k in range(i)), start=jnp.zeros((), m.dtype))
-        ) / low[i][i]
+        y[i] = (b[i] - sum((low[i][k] * y[k] for k in range(i)), start=zero)) / low[i][i]
     x = [None] * n
     for i in reversed(range(n)):
         x[i] = (
-            y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), start=jnp.zeros((), m.dtype))
+            y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), start=zero)
         ) / low[i][i]
     return jnp.stack(x)
 
 
 def masked_solve(h: jax.Array, c: jax.Array, free: jax.Array, fixed: jax.Array) -> jax.Array:
-    """Minimiser of the QP with ``x_i = fixed_i`` where ``~free`` (n,) and ``x_F`` unconstrained."""
-    both = free[:, None] & free[None, :]
-    m = jnp.where(both, h, jnp.eye(h.shape[0], dtype=h.dtype))
+    """Minimiser of the QP with ``x_i = fixed_i`` where ``~free`` (n,) and ``x_F`` unconstrained.
+
+    That is ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, solved as ``M x = r`` with ``M`` the free
+    block of ``h`` and the identity elsewhere, ``r_F = -(c + h x_A)_F`` and ``r_A = x_A``.
+    """
+    n = h.shape[0]
+    one = jnp.ones((), h.dtype)
+    m = [[jnp.where(free[i] & free[j], h[i, j], one if i == j else 0 * one) for j in range(n)]
+         for i in range(n)]
     xa = jnp.where(free, 0.0, fixed)
     rhs = jnp.where(free, -(c + h @ xa), fixed)
-    return cholesky_solve(m, rhs)
+    return _unrolled_solve(m, rhs)
 
 
 class _State(NamedTuple):
@@ -169,6 +187,27 @@ def _active_set_loop(h, c, lo, hi, s0: _State, iterations: int) -> _State:
     return s
 
 
+def _on_active_set(h, c, lower, upper, at_lo, at_hi):
+    """The QP's minimiser with the bounds ``at_lo``/``at_hi`` held active, as a smooth map."""
+    x = masked_solve(h, c, ~(at_lo | at_hi), jnp.where(at_lo, lower, upper))
+    return jnp.clip(x, lower, upper)
+
+
+@jax.custom_jvp
+def _implicit(h, c, lower, upper, x, at_lo, at_hi):
+    """``x`` (the active-set loop's answer) with the derivative of :func:`_on_active_set`."""
+    del h, c, lower, upper, at_lo, at_hi
+    return x
+
+
+@_implicit.defjvp
+def _implicit_jvp(primals, tangents):
+    h, c, lower, upper, x, at_lo, at_hi = primals
+    _, dx = jax.jvp(lambda *a: _on_active_set(*a, at_lo, at_hi), (h, c, lower, upper),
+                    tangents[:4])
+    return x, dx
+
+
 @highest
 def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QPSolution:
     """Solve ``min 1/2 x^T h x + c^T x`` s.t. ``lower <= x <= upper`` (see the module docstring).
@@ -180,12 +219,13 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
         iterations: the most active-set steps (static); the loop ends sooner once solved.
 
     Returns:
-        :class:`QPSolution`; ``x`` is differentiable in all four inputs.
+        :class:`QPSolution`; ``x`` is differentiable in all four inputs. Its value is the
+        loop's last iterate (on convergence, the solve on the final active set), its
+        derivative that of the solve on the final active set (a custom JVP, so the forward
+        pass solves nothing twice).
     """
     hs, cs, ls, us = (jax.lax.stop_gradient(a) for a in (h, c, lower, upper))
     s = _active_set_loop(hs, cs, ls, us, _warm_start(hs, cs, ls, us), iterations)
-    free = ~(s.at_lo | s.at_hi)
-    x = masked_solve(h, c, free, jnp.where(s.at_lo, lower, upper))
-    x = jnp.clip(x, lower, upper)
-    ok = _kkt_ok(hs, cs, ls, us, jax.lax.stop_gradient(x), s.at_lo, s.at_hi)
+    x = _implicit(h, c, lower, upper, s.x, s.at_lo, s.at_hi)
+    ok = _kkt_ok(hs, cs, ls, us, s.x, s.at_lo, s.at_hi)
     return QPSolution(x, s.at_lo, s.at_hi, ok)
