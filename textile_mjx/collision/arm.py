@@ -120,8 +120,10 @@ def _arrays(cm, xpos, *more):
 
 def _capsule_ends(arr, xpos, xmat):
     """(n_cap, 2, 3) world end points of the capsules' segments."""
-    body = arr["cap_body"]
-    return xpos[body, None] + jnp.einsum("cij,cej->cei", xmat[body], arr["cap_ends"])
+    body, local = arr["cap_body"], arr["cap_ends"]
+    rot = xmat[body][:, None]  # (n_cap, 1, 3, 3)
+    # element-wise, not an einsum: the sum fuses with its consumers, a batched matmul does not
+    return xpos[body, None] + sum(rot[..., j] * local[..., j, None] for j in range(3))
 
 
 @functools.partial(jax.jit, static_argnames="skip_spool")

@@ -54,31 +54,57 @@ def _safe_norm(v: jax.Array) -> jax.Array:
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
 
 
-def _box_sdf(p: jax.Array, half: jax.Array) -> jax.Array:
-    q = jnp.abs(p) - half
-    return _safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+def _xyz(x: jax.Array) -> list:
+    """The 3 components of ``x`` (..., 3) as a list: the box code below is written per
+    component, so that XLA fuses it into a few loops instead of materialising (..., k, 3)
+    intermediates between reductions."""
+    return [x[..., i] for i in range(3)]
+
+
+def _max_all(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = jnp.maximum(out, x)
+    return out
+
+
+def _min_all(xs):
+    out = xs[0]
+    for x in xs[1:]:
+        out = jnp.minimum(out, x)
+    return out
+
+
+def _box_sdf(p: list, half: list) -> jax.Array:
+    """Box SDF at points ``p`` (components) for half sizes ``half`` (components)."""
+    q = [jnp.abs(pi) - hi for pi, hi in zip(p, half, strict=True)]
+    n2 = sum(jnp.maximum(qi, 0.0) ** 2 for qi in q)
+    ok = n2 > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0) + jnp.minimum(_max_all(q), 0.0)
 
 
 def _slope(c, d, half, t):
-    """g'(t) / 2 of the squared exterior distance g at t (..., k) along p(t) = c + d t."""
-    p = c[..., None, :] + d[..., None, :] * t[..., :, None]
-    return jnp.sum(d[..., None, :] * jnp.sign(p) * jnp.maximum(jnp.abs(p) - half[..., None, :],
-                                                               0.0), axis=-1)
+    """g'(t) / 2 of the squared exterior distance g at t along p(t) = c + d t (box frame)."""
+    out = 0.0
+    for ci, di, hi in zip(c, d, half, strict=True):
+        p = ci + di * t
+        out = out + di * jnp.sign(p) * jnp.maximum(jnp.abs(p) - hi, 0.0)
+    return out
 
 
 def _exterior_t(c, d, half):
     """Minimiser in [0, 1] of the exterior distance along p(t) = c + d t (box frame), exact."""
-    safe_d = jnp.where(d == 0, 1.0, d)
-    cuts = jnp.concatenate([(half - c) / safe_d, (-half - c) / safe_d], axis=-1)
-    cuts = jnp.where(jnp.concatenate([d, d], axis=-1) == 0, 0.0, cuts)
-    ends = jnp.concatenate([jnp.zeros_like(cuts[..., :1]), jnp.ones_like(cuts[..., :1])], -1)
-    ts = jnp.clip(jnp.concatenate([ends, cuts], axis=-1), 0.0, 1.0)
-    slope = _slope(c, d, half, ts)
-    lo = jnp.max(jnp.where(slope <= 0, ts, 0.0), axis=-1)
-    hi = jnp.min(jnp.where(slope >= 0, ts, 1.0), axis=-1)
-    s = _slope(c, d, half, jnp.stack([lo, hi], axis=-1))
-    den = s[..., 1] - s[..., 0]
-    frac = jnp.clip(jnp.where(den > 0, -s[..., 0] / jnp.where(den > 0, den, 1.0), 0.0), 0.0, 1.0)
+    ts = [jnp.zeros_like(c[0]), jnp.ones_like(c[0])]
+    for ci, di, hi in zip(c, d, half, strict=True):
+        safe_d = jnp.where(di == 0, 1.0, di)
+        for h in (hi, -hi):
+            ts.append(jnp.clip(jnp.where(di == 0, 0.0, (h - ci) / safe_d), 0.0, 1.0))
+    slopes = [_slope(c, d, half, t) for t in ts]
+    lo = _max_all([jnp.where(s <= 0, t, 0.0) for s, t in zip(slopes, ts, strict=True)])
+    hi = _min_all([jnp.where(s >= 0, t, 1.0) for s, t in zip(slopes, ts, strict=True)])
+    s_lo, s_hi = _slope(c, d, half, lo), _slope(c, d, half, hi)
+    den = s_hi - s_lo
+    frac = jnp.clip(jnp.where(den > 0, -s_lo / jnp.where(den > 0, den, 1.0), 0.0), 0.0, 1.0)
     return lo + (hi - lo) * frac
 
 
@@ -86,15 +112,15 @@ def _interior_t(c, d, half):
     """Minimiser of max_k (alpha_k t + beta_k), the 6 lines sigma p_i(t) - h_i, and its value.
 
     The minimiser is an end or a crossing of two lines, chosen without gradient; the chosen
-    crossing is then recomputed differentiably in (c, d, half), so the depth's gradient follows
-    the crossing as it moves (the exact derivative at the kink).
+    crossing is differentiable in (c, d, half), so the depth's gradient follows the crossing as
+    it moves (the exact derivative at the kink).
     """
-    alpha = jnp.concatenate([d, -d], axis=-1)
-    beta = jnp.concatenate([c - half, -c - half], axis=-1)
+    alpha = [*d, *(-x for x in d)]
+    beta = [*(ci - hi for ci, hi in zip(c, half, strict=True)),
+            *(-ci - hi for ci, hi in zip(c, half, strict=True))]
 
     def crossing(i, j):
-        den = jnp.take_along_axis(alpha, j, -1) - jnp.take_along_axis(alpha, i, -1)
-        num = jnp.take_along_axis(beta, i, -1) - jnp.take_along_axis(beta, j, -1)
+        den, num = alpha[j] - alpha[i], beta[i] - beta[j]
         # (nearly) parallel lines: no crossing inside the segment that the ends do not cover.
         # The threshold keeps d(num/den)/d(den) = -num/den^2 finite in float32: a segment along
         # a box axis has den ~ 1e-20, den^2 flushes to 0 and the unselected branch's infinite
@@ -103,17 +129,18 @@ def _interior_t(c, d, half):
         return jnp.where(par, 0.0, num / jnp.where(par, 1.0, den))
 
     sg = jax.lax.stop_gradient
-    line_i = jnp.broadcast_to(_LINE_I, alpha.shape[:-1] + _LINE_I.shape)
-    line_j = jnp.broadcast_to(_LINE_J, alpha.shape[:-1] + _LINE_J.shape)
-    cross = sg(crossing(line_i, line_j))
-    ends = jnp.concatenate([jnp.zeros_like(cross[..., :1]), jnp.ones_like(cross[..., :1])], -1)
-    cand = jnp.clip(jnp.concatenate([ends, cross], -1), 0.0, 1.0)
-    worst = jnp.max(sg(alpha)[..., None, :] * cand[..., :, None] + sg(beta)[..., None, :], -1)
-    k = jnp.argmin(worst, axis=-1)[..., None]
-    pair = jnp.maximum(k - 2, 0)
-    t = jnp.clip(crossing(jnp.take(_LINE_I, pair), jnp.take(_LINE_J, pair)), 0.0, 1.0)
-    t = jnp.where(k < 2, k.astype(t.dtype), t)[..., 0]
-    return t, jnp.min(worst, axis=-1)
+    cross = [jnp.clip(crossing(i, j), 0.0, 1.0) for i, j in zip(_LINE_I, _LINE_J, strict=True)]
+    cand = [jnp.zeros_like(c[0]), jnp.ones_like(c[0]), *cross]
+    a_s, b_s = [sg(x) for x in alpha], [sg(x) for x in beta]
+    best, best_t = None, None
+    for t in cand:  # the first of the smallest (as argmin)
+        worst = _max_all([a * sg(t) + b for a, b in zip(a_s, b_s, strict=True)])
+        if best is None:
+            best, best_t = worst, t
+        else:
+            better = worst < best
+            best, best_t = jnp.where(better, worst, best), jnp.where(better, t, best_t)
+    return best_t, best
 
 
 @jax.jit
@@ -133,12 +160,7 @@ def segment_box_distance(a: jax.Array, b: jax.Array, half: jax.Array) -> jax.Arr
         >>> float(d)
         1.0
     """
-    d = b - a
-    sg = jax.lax.stop_gradient
-    t_out = sg(_exterior_t(sg(a), sg(d), sg(half)))
-    t_in, depth = _interior_t(a, d, half)
-    t = jnp.where(depth <= 0, t_in, t_out)
-    return _box_sdf(a + t[..., None] * d, half)
+    return segment_box_distances(*jnp.broadcast_arrays(a, b, half), inside=-1)
 
 
 @functools.partial(jax.jit, static_argnames="inside")
@@ -150,27 +172,34 @@ def segment_box_distances(a: jax.Array, b: jax.Array, half: jax.Array, inside: i
     configurations of the cell within the joint limits at most 9 of the 154 capsule-box pairs
     did. So the exterior minimiser runs on every pair and the interior search on the ``inside``
     pairs that are deepest at it (``lax.top_k``). The result equals :func:`segment_box_distance`
-    bit for bit while at most ``inside`` segments meet their boxes; past that, the other meeting
-    pairs keep the SDF at the exterior minimiser, <= 0 up to rounding (the contact stays flagged)
-    but possibly shallower than their deepest point.
+    while at most ``inside`` segments meet their boxes; past that, the other meeting pairs keep
+    the SDF at the exterior minimiser, <= 0 up to rounding (the contact stays flagged) but
+    possibly shallower than their deepest point.
 
     Args:
-        a, b: (P, 3) segment end points, each in its box's frame [m].
+        a, b: (P, 3) segment end points, each in its box's frame [m] (any leading axes when
+            every pair gets the interior search).
         half: (P, 3) box half sizes [m].
-        inside: pairs (>= 1, static) that get the interior search; min(inside, P) are used.
+        inside: pairs (static) that get the interior search; min(inside, P) are used, all of
+            them where ``inside`` < 0 or >= P.
 
     Returns:
         (P,) signed distances [m].
     """
-    d = b - a
     sg = jax.lax.stop_gradient
-    t = sg(_exterior_t(sg(a), sg(d), sg(half)))
-    k = min(int(inside), a.shape[0])
-    if k > 0:
-        _, idx = jax.lax.top_k(-sg(_box_sdf(a + t[:, None] * d, half)), k)
-        t_in, depth = _interior_t(a[idx], d[idx], half[idx])
-        t = t.at[idx].set(jnp.where(depth <= 0, t_in, t[idx]))
-    return _box_sdf(a + t[:, None] * d, half)
+    c, d, h = _xyz(a), _xyz(b - a), _xyz(half)
+    t_out = sg(_exterior_t(*(sg(x) for x in (c, d, h))))
+    if inside < 0 or inside >= a.shape[0]:
+        t_in, depth = _interior_t(c, d, h)
+        t = jnp.where(depth <= 0, t_in, t_out)
+    elif inside == 0:
+        t = t_out
+    else:
+        at = [ci + t_out * di for ci, di in zip(c, d, strict=True)]
+        _, idx = jax.lax.top_k(-sg(_box_sdf(at, h)), int(inside))
+        t_in, depth = _interior_t(*([x[idx] for x in v] for v in (c, d, h)))
+        t = t_out.at[idx].set(jnp.where(depth <= 0, t_in, t_out[idx]))
+    return _box_sdf([ci + t * di for ci, di in zip(c, d, strict=True)], h)
 
 
 def cylinder_box_distance(center: jax.Array, radius: jax.Array, half_height: jax.Array,
