@@ -57,7 +57,8 @@ def cholesky_solve(m: jax.Array, b: jax.Array) -> jax.Array:
     """Solve ``m x = b`` for a small SPD ``m`` (n, n) by an unrolled Cholesky factorisation.
 
     Pivots are floored at ``eps * max(diag m)``, so a (numerically) singular ``m`` gives a large
-    but finite ``x``. Element-wise code: under ``vmap`` it fuses into one kernel.
+    but finite ``x``. Element-wise code with one reciprocal square root per column and no
+    division, so that under ``vmap`` XLA fuses it into a few loops.
     """
     n = m.shape[-1]
     return _unrolled_solve([[m[i, j] for j in range(n)] for i in range(n)], b)
@@ -78,21 +79,21 @@ def _unrolled_solve(m: list, b: jax.Array) -> jax.Array:
         biggest = jnp.maximum(biggest, d)
     floor = jnp.finfo(b.dtype).eps * biggest
     low = [[None] * n for _ in range(n)]
+    inv = [None] * n  # 1 / L_jj: the factorisation's only expensive operations
     for j in range(n):
         s = m[j][j] - sum((low[j][k] ** 2 for k in range(j)), start=zero)
-        d = jnp.sqrt(jnp.maximum(s, floor))
-        low[j][j] = d
+        inv[j] = jax.lax.rsqrt(jnp.maximum(s, floor))
         for i in range(j + 1, n):
             t = m[i][j] - sum((low[i][k] * low[j][k] for k in range(j)), start=zero)
-            low[i][j] = t / d
+            low[i][j] = t * inv[j]
     y = [None] * n
     for i in range(n):
-        y[i] = (b[i] - sum((low[i][k] * y[k] for k in range(i)), start=zero)) / low[i][i]
+        y[i] = (b[i] - sum((low[i][k] * y[k] for k in range(i)), start=zero)) * inv[i]
     x = [None] * n
     for i in reversed(range(n)):
         x[i] = (
             y[i] - sum((low[k][i] * x[k] for k in range(i + 1, n)), start=zero)
-        ) / low[i][i]
+        ) * inv[i]
     return jnp.stack(x)
 
 
