@@ -17,11 +17,13 @@ What it measures, in this order (each row printed as it is made, a table at the 
    reported in ``loops_unknown_trip``).
 3. Variants: ``base`` (the code as it is); ``qp_all_steps`` (the IK's box QP runs all of its
    active-set steps instead of stopping once every problem of the batch is solved: the loop as
-   it was before the early exit); ``box_inside_all`` (the clearance's interior search on all
-   154 capsule-box pairs, as before it ran on the 16 deepest only); ``spool_unrolled`` (the
-   spool pairs' 60 golden-section and bisection steps unrolled); ``unrolled`` (every
-   ``fori_loop`` and ``scan`` inside the env step unrolled while tracing: no device-side loops,
-   fewer and larger kernels; slow to compile).
+   it was before the early exit); ``qp_unrolled`` (all of them, unrolled); ``box_inside_all``
+   (the clearance's interior search on all 154 capsule-box pairs, as before it ran on the 16
+   deepest only); ``spool_rolled`` (the spool pairs' 60 golden-section and bisection steps as
+   loops, as before they were unrolled on accelerators); ``unrolled`` (every ``fori_loop`` and
+   ``scan`` inside the env step unrolled while tracing: no device-side loops, fewer and larger
+   kernels; slow to compile); ``all_unrolled`` (both unrolled: only the clearance
+   certificate's loop stays a loop).
 4. A ``jax.profiler`` trace of the base variant at the middle batch (perfetto JSON), summarised
    here as total kernel time vs. wall time, and the optimised HLO of each variant, both written
    to ``--out`` (trace.tgz, hlo.tgz).
@@ -157,6 +159,17 @@ def qp_all_steps():
     return patched(qp, "_active_set_loop", every_step)
 
 
+def qp_unrolled():
+    """The IK's QP runs all its active-set steps unrolled (no device-side loop, no exit test)."""
+    from textile_mjx.ik import qp
+
+    def every_step(h, c, lo, hi, s0, iterations):
+        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0,
+                                 unroll=True)
+
+    return patched(qp, "_active_set_loop", every_step)
+
+
 def box_inside_all():
     """The clearance searches the interior of every capsule-box pair (not the 16 deepest)."""
     from textile_mjx.collision import arm, sdf
@@ -166,16 +179,26 @@ def box_inside_all():
                    lambda a, b, half, inside: few(a, b, half, a.shape[0]))
 
 
-def spool_unrolled():
-    """The spool pairs' search loops (``textile_mjx.collision.sdf``) are unrolled."""
+def spool_rolled():
+    """The spool pairs' search loops (``textile_mjx.collision.sdf``) stay loops (unrolled on an
+    accelerator otherwise)."""
     from textile_mjx.collision import sdf
 
-    return patched(sdf, "_UNROLL_SEARCH", True)
+    return patched(sdf, "_UNROLL_SEARCH", 1)
+
+
+@contextlib.contextmanager
+def all_unrolled():
+    """``unrolled`` and ``qp_unrolled`` together: the only device-side loop left in the step is
+    the clearance certificate's."""
+    with unrolled_loops(), qp_unrolled():
+        yield
 
 
 VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
-            "box_inside_all": box_inside_all, "spool_unrolled": spool_unrolled,
-            "unrolled": unrolled_loops}
+            "qp_unrolled": qp_unrolled,
+            "box_inside_all": box_inside_all, "spool_rolled": spool_rolled,
+            "unrolled": unrolled_loops, "all_unrolled": all_unrolled}
 
 
 def rollout_fn(env, steps):

@@ -6,13 +6,14 @@ For ``reach_ea`` in physics mode (``physics_substeps`` = 50 ``mjx.step`` calls p
 MJX contacts off, the default), states from ``env.reset`` and random actions, per batch:
 
 1. the env step (``jax.vmap(env.step)``: IK, 50 substeps, clearance, reward) and its physics
-   alone (the 50-substep ``lax.scan`` of ``envs.physics.Physics``);
-2. one substep (``mjx.step``) and, each timed alone on the same data (the state after one
-   ``mjx.forward``), its stages in ``mjx.step``'s order: ``fwd_position`` (kinematics, inertia,
-   its factorisation, the constraint rows), ``fwd_velocity``, ``fwd_actuation``,
-   ``fwd_acceleration`` (the smooth acceleration), ``solve`` (the Newton constraint solver: with
-   contacts off the 6 joint-limit rows remain, so it runs every substep) and ``implicit`` (the
-   implicitfast integrator);
+   alone (the 50-substep ``lax.scan`` of ``envs.physics.Physics``, towards the set points the
+   step's IK gives for the same states and actions);
+2. one substep (``mjx.step``) and, each timed alone on the same data (the reset state with
+   the step's own servo set points, after one ``mjx.forward``), its stages in ``mjx.step``'s
+   order: ``fwd_position`` (kinematics, inertia, its factorisation, the constraint rows),
+   ``fwd_velocity``, ``fwd_actuation``, ``fwd_acceleration`` (the smooth acceleration),
+   ``solve`` (the Newton constraint solver: with contacts off the 6 joint-limit rows remain,
+   so it runs every substep) and ``implicit`` (the implicitfast integrator);
 3. one substep with the joint limits off (``DisableBit.LIMIT``: no constraint rows, so
    ``mjx.forward`` skips the solver) and with the solver capped at one iteration: what-ifs, not
    the env's physics;
@@ -31,7 +32,7 @@ from mujoco import mjx
 
 from textile_mjx import envs
 from textile_mjx.bench import best_time
-from textile_mjx.bench.env import _actions, _states
+from textile_mjx.bench.env import _actions, _parts, _states
 
 
 def _cost(compiled, n):
@@ -76,11 +77,13 @@ def main(argv=None):
         try:
             t_env = row(n, "env step (per s: env steps)",
                         *measure(jax.vmap(env.step), (states, actions), repeats, n), 1)
-            q_set = states.info["qpos"]
+            ik_fn, ik_args = _parts(env, states, actions)["IK"]
+            q_set = jax.jit(ik_fn)(*ik_args)  # the step's own servo set points
             t_phys = row(n, f"its {sub} substeps alone (per s: env steps)",
                          *measure(jax.vmap(phys._step), (states.pipeline_state, q_set),
                                   repeats, n), 1)
-            d = jax.jit(jax.vmap(lambda x: mjx.forward(m, x)))(states.pipeline_state)
+            d = jax.jit(jax.vmap(lambda x, q: mjx.forward(m, x.replace(
+                ctrl=x.ctrl.at[phys._ctrl_adr].set(q)))))(states.pipeline_state, q_set)
             t_one = row(n, "one mjx.step (per s: substeps)",
                         *measure(jax.vmap(lambda x: mjx.step(m, x)), (d,), repeats, n), 1)
             stages = [("fwd_position", mjx.fwd_position), ("fwd_velocity", mjx.fwd_velocity),

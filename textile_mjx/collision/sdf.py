@@ -42,9 +42,17 @@ _INV_PHI = float((np.sqrt(5.0) - 1.0) / 2.0)
 _LINE_I, _LINE_J = np.triu_indices(6, 1)  # the 15 pairs of the 6 slab lines
 _LINE_I, _LINE_J = _LINE_I.astype(np.int32), _LINE_J.astype(np.int32)
 _PARALLEL = 1e-9  # [m] |alpha_j - alpha_i| below which two slab lines count as parallel
-#: the spool pairs' golden-section and bisection loops: rolled (1) or unrolled (True); on the
-#: 2-core CPU unrolling them gave 7% at batch 1024 for a second more compile
-_UNROLL_SEARCH: int | bool = 1
+#: the spool pairs' golden-section and bisection loops: rolled (1), unrolled (True), or None:
+#: unrolled on an accelerator, rolled on the CPU. On the H100 unrolling them made the
+#: kinematic step 1.14x faster at batch 65536; on the 2-core CPU it gave 7% at batch 1024 for a
+#: second more compile, which the test suite pays in every program (BENCHMARKS.md).
+_UNROLL_SEARCH: int | bool | None = None
+
+
+def _unroll() -> int | bool:
+    if _UNROLL_SEARCH is not None:
+        return _UNROLL_SEARCH
+    return 1 if jax.default_backend() == "cpu" else True
 
 
 def _safe_norm(v: jax.Array) -> jax.Array:
@@ -253,7 +261,7 @@ def _golden(f, lo, hi, iters):
         return lo, hi, n1, n2, jnp.where(left, fn, f2), jnp.where(left, f1, fn)
 
     _, _, x1, x2, f1, f2 = jax.lax.fori_loop(0, iters, step, (lo, hi, x1, x2, f(x1), f(x2)),
-                                             unroll=_UNROLL_SEARCH)
+                                             unroll=_unroll())
     return jnp.where(f1 < f2, x1, x2), jnp.minimum(f1, f2)
 
 
@@ -265,7 +273,7 @@ def _bisect(inside, out, inn, iters):
         ok = inside(mid)
         return jnp.where(ok, s[0], mid), jnp.where(ok, mid, s[1])
 
-    return jax.lax.fori_loop(0, iters, step, (out, inn), unroll=_UNROLL_SEARCH)[0]
+    return jax.lax.fori_loop(0, iters, step, (out, inn), unroll=_unroll())[0]
 
 
 def _sample_refine(f, lo, hi, samples, iters):
