@@ -104,9 +104,8 @@ def masked_solve(h: jax.Array, c: jax.Array, free: jax.Array, fixed: jax.Array) 
     block of ``h`` and the identity elsewhere, ``r_F = -(c + h x_A)_F`` and ``r_A = x_A``.
     """
     n = h.shape[0]
-    one = jnp.ones((), h.dtype)
-    m = [[jnp.where(free[i] & free[j], h[i, j], one if i == j else 0 * one) for j in range(n)]
-         for i in range(n)]
+    eye = [[jnp.asarray(float(i == j), h.dtype) for j in range(n)] for i in range(n)]
+    m = [[jnp.where(free[i] & free[j], h[i, j], eye[i][j]) for j in range(n)] for i in range(n)]
     xa = jnp.where(free, 0.0, fixed)
     rhs = jnp.where(free, -(c + h @ xa), fixed)
     return _unrolled_solve(m, rhs)
