@@ -49,9 +49,10 @@ def test_too_few_iterations_are_flagged(problems):
 
 
 def _fixed_steps(h, c, lo, hi, iterations):
-    """The solver with every one of its ``iterations`` steps run (no early exit)."""
-    return jax.lax.fori_loop(0, iterations, lambda _, st: qp._step(h, c, lo, hi, st),
-                             qp._warm_start(h, c, lo, hi))
+    """The solver with the warm start and every one of its ``iterations`` steps run (no early
+    exit)."""
+    return jax.lax.fori_loop(0, iterations + 1,
+                             lambda k, st: qp._step(h, c, lo, hi, st, k == 0), qp._empty(c))
 
 
 @pytest.mark.parametrize("iterations", [2, qp.DEFAULT_ITERATIONS])

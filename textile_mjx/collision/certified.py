@@ -77,13 +77,6 @@ def _spec(cm: ClearanceModel, skip_spool: bool) -> _Spec:
                  bool(skip_spool))
 
 
-def _into(p, rot, centre):
-    """``rot^T (p - centre)`` (..., 3), written element-wise."""
-    d = p - centre
-    return (d[..., 0:1] * rot[..., 0, :] + d[..., 1:2] * rot[..., 1, :]
-            + d[..., 2:3] * rot[..., 2, :])
-
-
 def _into_xyz(p, rot, centre):
     """The components (a list of 3 arrays) of ``rot^T (p - centre)`` for points ``p`` (..., 3)
     and frames ``rot`` (..., 3, 3), ``centre`` (..., 3) broadcast against them: component-wise
@@ -108,9 +101,12 @@ def _box_bounds(arr, ends, cap, box):
 
 
 def _box_ends(arr, ends, cap, box):
-    """(..., 2, 3) capsule ``cap``'s axis in box ``box``'s frame (index arrays of one shape)."""
-    return _into(ends[cap], arr["box_rot"][box][..., None, :, :],
-                 arr["box_center"][box][..., None, :])
+    """(..., 2, 3) capsule ``cap``'s axis in box ``box``'s frame (index arrays of one shape).
+
+    A matmul: its result is written once and read by each of the exact distance's loops
+    (written element-wise, each of those loops recomputed it from the gathered frames)."""
+    rel = ends[cap] - arr["box_center"][box][..., None, :]
+    return jnp.einsum("...ej,...ji->...ei", rel, arr["box_rot"][box])
 
 
 def _box_exact(spec, arr, ends, cap, box):
@@ -121,7 +117,7 @@ def _box_exact(spec, arr, ends, cap, box):
 
 
 def _spool_exact(spec, arr, ends, cap, spool_pos):
-    loc = _into(ends[cap], arr["spool_rot"], spool_pos)
+    loc = jnp.einsum("...ej,ji->...ei", ends[cap] - spool_pos, arr["spool_rot"])
     d = jax.vmap(lambda a, b: segment_annulus_distance(
         a, b, arr["spool_dims"], samples=spec.samples, iters=spec.iters))(loc[:, 0], loc[:, 1])
     return d - arr["cap_radius"][cap]

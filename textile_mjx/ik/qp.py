@@ -8,10 +8,11 @@ Method: a primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds, 
 the clipped unconstrained minimiser. Each step checks the multipliers of the working set
 (releasing the most negative one), solves the equality-constrained sub-problem by an unrolled
 Cholesky factorisation of the free block, and moves to it or to the first bound it hits (adding
-that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loop`` of at most
-``iterations`` steps; no Python control flow on traced values) ends there; under ``vmap`` it
-runs until every problem of the batch is solved. With exact arithmetic it terminates in finitely
-many steps with the exact KKT point, like daqp; ``converged`` reports a final KKT check.
+that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loop`` whose first
+trip is the warm start, then at most ``iterations`` steps; no Python control flow on traced
+values) ends there; under ``vmap`` it runs until every problem of the batch is solved. With
+exact arithmetic it terminates in finitely many steps with the exact KKT point, like daqp;
+``converged`` reports a final KKT check.
 
 Differentiation: implicit, through the final active set. With the active set held fixed, the
 solution ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, ``x_A`` = its bounds, is the KKT system's
@@ -128,7 +129,10 @@ def _tolerance(h, c, x):
     )
 
 
-def _step(h, c, lo, hi, s: _State) -> _State:
+def _step(h, c, lo, hi, s: _State, first) -> _State:
+    """One active-set step from ``s``; where ``first``, the warm start instead: the clipped
+    unconstrained minimiser, its clipped bounds as the working set (the same solve, all free,
+    as ``s`` has no active bound then)."""
     n = c.shape[0]
     idx = jnp.arange(n)
     g = h @ s.x + c
@@ -150,6 +154,9 @@ def _step(h, c, lo, hi, s: _State) -> _State:
     x = jnp.where(blocked, s.x + t[b] * p, target)
     x = jnp.where(hit_lo, lo, jnp.where(hit_hi, hi, x))
     new = _State(x, at_lo | hit_lo, at_hi | hit_hi, ~blocked, jnp.zeros((), bool))
+    lo0, hi0 = target <= lo, (target >= hi) & ~(target <= lo)
+    warm = _State(jnp.clip(target, lo, hi), lo0, hi0, ~jnp.any(lo0 | hi0), new.done)
+    new = jax.tree.map(lambda a, b: jnp.where(first, a, b), warm, new)
     stop = s.done | optimal
     keep = lambda a, b_: jnp.where(stop, a, b_)  # noqa: E731
     return _State(
@@ -171,20 +178,20 @@ def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
     return stat & sign & feas
 
 
-def _warm_start(h, c, lo, hi) -> _State:
-    """The clipped unconstrained minimiser, its clipped bounds as the working set."""
-    n = c.shape[0]
-    x_unc = masked_solve(h, c, jnp.ones(n, bool), jnp.zeros(n, c.dtype))
-    at_lo, at_hi = x_unc <= lo, (x_unc >= hi) & ~(x_unc <= lo)
-    return _State(jnp.clip(x_unc, lo, hi), at_lo, at_hi, ~jnp.any(at_lo | at_hi),
-                  jnp.zeros((), bool))
-
-
-def _active_set_loop(h, c, lo, hi, s0: _State, iterations: int) -> _State:
-    """At most ``iterations`` steps from ``s0``, ending once every problem is solved."""
-    _, s = jax.lax.while_loop(lambda k: (k[0] < iterations) & ~k[1].done,
-                              lambda k: (k[0] + 1, _step(h, c, lo, hi, k[1])), (0, s0))
+def _active_set_loop(h, c, lo, hi, iterations: int) -> _State:
+    """The warm start and then at most ``iterations`` steps, ending once every problem is
+    solved. The warm start is the loop's first trip, so the program holds one copy of the
+    factorisation, reading ``h`` as a loop input."""
+    _, s = jax.lax.while_loop(lambda k: (k[0] <= iterations) & ~k[1].done,
+                              lambda k: (k[0] + 1, _step(h, c, lo, hi, k[1], k[0] == 0)),
+                              (0, _empty(c)))
     return s
+
+
+def _empty(c) -> _State:
+    """The state before the warm start: no bound active, nothing solved."""
+    no = jnp.zeros(c.shape, bool)
+    return _State(jnp.zeros_like(c), no, no, jnp.zeros((), bool), jnp.zeros((), bool))
 
 
 def _on_active_set(h, c, lower, upper, at_lo, at_hi):
@@ -225,7 +232,7 @@ def solve_box_qp(h, c, lower, upper, iterations: int = DEFAULT_ITERATIONS) -> QP
         pass solves nothing twice).
     """
     hs, cs, ls, us = (jax.lax.stop_gradient(a) for a in (h, c, lower, upper))
-    s = _active_set_loop(hs, cs, ls, us, _warm_start(hs, cs, ls, us), iterations)
+    s = _active_set_loop(hs, cs, ls, us, iterations)
     x = _implicit(h, c, lower, upper, s.x, s.at_lo, s.at_hi)
     ok = _kkt_ok(hs, cs, ls, us, s.x, s.at_lo, s.at_hi)
     return QPSolution(x, s.at_lo, s.at_hi, ok)
