@@ -20,7 +20,8 @@ What it measures, in this order (each row printed as it is made, a table at the 
    it was before the early exit); ``qp_unrolled`` (all of them, unrolled); ``box_inside_all``
    (the clearance's interior search on all 154 capsule-box pairs, as before it ran on the 16
    deepest only); ``spool_rolled`` (the spool pairs' 60 golden-section and bisection steps as
-   loops, as before they were unrolled on accelerators); ``unrolled`` (every ``fori_loop`` and
+   loops, as before they were unrolled on accelerators); ``warm_in_loop`` (the QP's warm start
+   as its active-set loop's first trip, as on the CPU); ``unrolled`` (every ``fori_loop`` and
    ``scan`` inside the env step unrolled while tracing: no device-side loops, fewer and larger
    kernels; slow to compile); ``all_unrolled`` (both unrolled: only the clearance
    certificate's loop stays a loop).
@@ -153,8 +154,9 @@ def qp_all_steps():
     """The IK's QP runs all its active-set steps (the loop without early exit)."""
     from textile_mjx.ik import qp
 
-    def every_step(h, c, lo, hi, s0, iterations):
-        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0)
+    def every_step(h, c, lo, hi, iterations):
+        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s),
+                                 qp._warm_start(h, c, lo, hi))
 
     return patched(qp, "_active_set_loop", every_step)
 
@@ -163,9 +165,9 @@ def qp_unrolled():
     """The IK's QP runs all its active-set steps unrolled (no device-side loop, no exit test)."""
     from textile_mjx.ik import qp
 
-    def every_step(h, c, lo, hi, s0, iterations):
-        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s), s0,
-                                 unroll=True)
+    def every_step(h, c, lo, hi, iterations):
+        return jax.lax.fori_loop(0, iterations, lambda _, s: qp._step(h, c, lo, hi, s),
+                                 qp._warm_start(h, c, lo, hi), unroll=True)
 
     return patched(qp, "_active_set_loop", every_step)
 
@@ -187,6 +189,14 @@ def spool_rolled():
     return patched(sdf, "_UNROLL_SEARCH", 1)
 
 
+def warm_in_loop():
+    """The QP's warm start as the active-set loop's first trip (before the loop otherwise on an
+    accelerator; ``textile_mjx.ik.qp._WARM_IN_LOOP``)."""
+    from textile_mjx.ik import qp
+
+    return patched(qp, "_WARM_IN_LOOP", True)
+
+
 @contextlib.contextmanager
 def all_unrolled():
     """``unrolled`` and ``qp_unrolled`` together: the only device-side loop left in the step is
@@ -198,6 +208,7 @@ def all_unrolled():
 VARIANTS = {"base": contextlib.nullcontext, "qp_all_steps": qp_all_steps,
             "qp_unrolled": qp_unrolled,
             "box_inside_all": box_inside_all, "spool_rolled": spool_rolled,
+            "warm_in_loop": warm_in_loop,
             "unrolled": unrolled_loops, "all_unrolled": all_unrolled}
 
 

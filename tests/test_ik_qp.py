@@ -69,6 +69,19 @@ def test_early_exit_equals_running_every_step(problems, iterations):
     np.testing.assert_allclose(one.x, sol.x[7], rtol=1e-6, atol=1e-6)
 
 
+def test_warm_start_in_the_loop_or_before_it_agree(problems, monkeypatch):
+    """The warm start as the loop's first trip (the CPU's) and before it (an accelerator's)."""
+    args = tuple(jnp.asarray(p, jnp.float32) for p in problems)
+    out = {}
+    for where in (True, False):
+        monkeypatch.setattr(qp, "_WARM_IN_LOOP", where)
+        out[where] = jax.jit(jax.vmap(qp.solve_box_qp))(*args)
+    np.testing.assert_array_equal(out[True].at_lower, out[False].at_lower)
+    np.testing.assert_array_equal(out[True].at_upper, out[False].at_upper)
+    np.testing.assert_array_equal(out[True].converged, out[False].converged)
+    np.testing.assert_allclose(out[True].x, out[False].x, rtol=1e-6, atol=1e-6)
+
+
 def test_gradient_matches_finite_differences(problems):
     h, c, lo, hi = (p[25:30] for p in problems)
     with jax.enable_x64(True):

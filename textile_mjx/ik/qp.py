@@ -8,11 +8,11 @@ Method: a primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds, 
 the clipped unconstrained minimiser. Each step checks the multipliers of the working set
 (releasing the most negative one), solves the equality-constrained sub-problem by an unrolled
 Cholesky factorisation of the free block, and moves to it or to the first bound it hits (adding
-that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loop`` whose first
-trip is the warm start, then at most ``iterations`` steps; no Python control flow on traced
-values) ends there; under ``vmap`` it runs until every problem of the batch is solved. With
-exact arithmetic it terminates in finitely many steps with the exact KKT point, like daqp;
-``converged`` reports a final KKT check.
+that bound). Once optimal a step changes nothing, so the loop (a ``lax.while_loop`` of at most
+``iterations`` steps, after the warm start or with it as its first trip; no Python control
+flow on traced values) ends there; under ``vmap`` it runs until every problem of the batch is
+solved. With exact arithmetic it terminates in finitely many steps with the exact KKT point,
+like daqp; ``converged`` reports a final KKT check.
 
 Differentiation: implicit, through the final active set. With the active set held fixed, the
 solution ``x_F = -H_FF^-1 (c_F + H_FA x_A)``, ``x_A`` = its bounds, is the KKT system's
@@ -42,6 +42,17 @@ __all__ = ["DEFAULT_ITERATIONS", "QPSolution", "cholesky_solve", "masked_solve",
 
 #: Active-set steps; 6-joint IK problems need at most a few (see tests/test_ik_qp.py).
 DEFAULT_ITERATIONS = 12
+#: the warm start: the active-set loop's first trip (True), before the loop (False), or None:
+#: in the loop on the CPU (the program then holds one factorisation: 17.0 -> 12.9 KB per env
+#: of the reach step's IK in XLA's count), before it on an accelerator (one trip fewer: 8%
+#: more env steps/s on the H100). BENCHMARKS.md, "The env step's bytes below 40 KB".
+_WARM_IN_LOOP: bool | None = None
+
+
+def _warm_in_loop() -> bool:
+    if _WARM_IN_LOOP is not None:
+        return _WARM_IN_LOOP
+    return jax.default_backend() == "cpu"
 
 
 class QPSolution(NamedTuple):
@@ -129,10 +140,24 @@ def _tolerance(h, c, x):
     )
 
 
-def _step(h, c, lo, hi, s: _State, first) -> _State:
-    """One active-set step from ``s``; where ``first``, the warm start instead: the clipped
-    unconstrained minimiser, its clipped bounds as the working set (the same solve, all free,
-    as ``s`` has no active bound then)."""
+def _warm(target, lo, hi) -> _State:
+    """The warm start from the unconstrained minimiser ``target``: it clipped, its clipped
+    bounds as the working set."""
+    at_lo, at_hi = target <= lo, (target >= hi) & ~(target <= lo)
+    return _State(jnp.clip(target, lo, hi), at_lo, at_hi, ~jnp.any(at_lo | at_hi),
+                  jnp.zeros((), bool))
+
+
+def _warm_start(h, c, lo, hi) -> _State:
+    """The warm start, solved (before the loop)."""
+    n = c.shape[0]
+    return _warm(masked_solve(h, c, jnp.ones(n, bool), jnp.zeros_like(c)), lo, hi)
+
+
+def _step(h, c, lo, hi, s: _State, first=None) -> _State:
+    """One active-set step from ``s``; where ``first`` (a traced bool, or None: never), the
+    warm start instead (the step's solve is then the unconstrained one: ``s`` is
+    :func:`_empty`, no bound active)."""
     n = c.shape[0]
     idx = jnp.arange(n)
     g = h @ s.x + c
@@ -154,9 +179,8 @@ def _step(h, c, lo, hi, s: _State, first) -> _State:
     x = jnp.where(blocked, s.x + t[b] * p, target)
     x = jnp.where(hit_lo, lo, jnp.where(hit_hi, hi, x))
     new = _State(x, at_lo | hit_lo, at_hi | hit_hi, ~blocked, jnp.zeros((), bool))
-    lo0, hi0 = target <= lo, (target >= hi) & ~(target <= lo)
-    warm = _State(jnp.clip(target, lo, hi), lo0, hi0, ~jnp.any(lo0 | hi0), new.done)
-    new = jax.tree.map(lambda a, b: jnp.where(first, a, b), warm, new)
+    if first is not None:
+        new = jax.tree.map(lambda a, b: jnp.where(first, a, b), _warm(target, lo, hi), new)
     stop = s.done | optimal
     keep = lambda a, b_: jnp.where(stop, a, b_)  # noqa: E731
     return _State(
@@ -180,11 +204,15 @@ def _kkt_ok(h, c, lo, hi, x, at_lo, at_hi):
 
 def _active_set_loop(h, c, lo, hi, iterations: int) -> _State:
     """The warm start and then at most ``iterations`` steps, ending once every problem is
-    solved. The warm start is the loop's first trip, so the program holds one copy of the
-    factorisation, reading ``h`` as a loop input."""
-    _, s = jax.lax.while_loop(lambda k: (k[0] <= iterations) & ~k[1].done,
-                              lambda k: (k[0] + 1, _step(h, c, lo, hi, k[1], k[0] == 0)),
-                              (0, _empty(c)))
+    solved; the warm start before the loop or as its first trip (``_WARM_IN_LOOP``)."""
+    if _warm_in_loop():
+        trips, s0 = iterations + 1, _empty(c)
+        step = lambda k, s: _step(h, c, lo, hi, s, k == 0)  # noqa: E731
+    else:
+        trips, s0 = iterations, _warm_start(h, c, lo, hi)
+        step = lambda k, s: _step(h, c, lo, hi, s)  # noqa: E731
+    _, s = jax.lax.while_loop(lambda k: (k[0] < trips) & ~k[1].done,
+                              lambda k: (k[0] + 1, step(k[0], k[1])), (0, s0))
     return s
 
 
