@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from textile_mjx import collision, envs
-from textile_mjx.collision import broad, sdf
+from textile_mjx.collision import broad, certified, sdf
 from textile_mjx.envs.config import InvalidConfigError
 
 N = 1500
@@ -104,6 +104,22 @@ def test_random_configurations_and_forced_fallback(env, few):
     assert_same(exact, cert)
     assert_same(exact, cert_few)
     assert np.mean(steps == 0) > 0.99 and np.sum(steps_few > 0) > 100
+
+
+def test_frames_by_matmul_or_element_wise_agree(env, few, monkeypatch):
+    """The capsule axes into the obstacles' frames as a matmul (the CPU's) or element-wise (an
+    accelerator's, ``certified._FRAMES_MATMUL``): the same clearance."""
+    q = jnp.asarray(random_q(env, 400, 13), jnp.float32)
+    spool = jnp.asarray(env.cell.task.B - env.cell.task.spool_to_B, jnp.float32)
+    out = {}
+    for matmul in (True, False):
+        monkeypatch.setattr(certified, "_FRAMES_MATMUL", matmul)
+        out[matmul] = jax.jit(jax.vmap(lambda q: collision.clearance_certified(
+            few, *env.arm.body_poses(q)[:2], spool)))(q)
+    np.testing.assert_allclose(out[True].per_obstacle, out[False].per_obstacle, atol=1e-6,
+                               rtol=0)
+    assert np.sum(np.asarray(out[True].d_min) < 0) > 10
+    np.testing.assert_array_equal(out[True].d_min < 0, out[False].d_min < 0)
 
 
 def test_nearest_pair_changing_between_steps(env, few):

@@ -77,6 +77,26 @@ def _spec(cm: ClearanceModel, skip_spool: bool) -> _Spec:
                  bool(skip_spool))
 
 
+#: the capsule axes of the exact pairs into their obstacles' frames: a matmul (True),
+#: element-wise (False), or None: a matmul on the CPU, element-wise on an accelerator. On the
+#: CPU the matmul's result is written once and read by each of the exact distance's loops
+#: (element-wise, each of them recomputes it from the gathered frames: 48.0 -> 43.9 KB per
+#: env of the reach step in XLA's count); on the H100 element-wise is 2-6% faster.
+#: BENCHMARKS.md, "The env step's bytes below 40 KB".
+_FRAMES_MATMUL: bool | None = None
+
+
+def _into(p, rot, centre):
+    """``rot^T (p - centre)`` (..., 3) for points ``p`` (..., 3), frames ``rot`` (..., 3, 3)
+    and ``centre`` (..., 3) broadcast against them (:data:`_FRAMES_MATMUL`)."""
+    d = p - centre
+    matmul = jax.default_backend() == "cpu" if _FRAMES_MATMUL is None else _FRAMES_MATMUL
+    if matmul:
+        return jnp.einsum("...j,...ji->...i", d, rot)
+    return (d[..., 0:1] * rot[..., 0, :] + d[..., 1:2] * rot[..., 1, :]
+            + d[..., 2:3] * rot[..., 2, :])
+
+
 def _into_xyz(p, rot, centre):
     """The components (a list of 3 arrays) of ``rot^T (p - centre)`` for points ``p`` (..., 3)
     and frames ``rot`` (..., 3, 3), ``centre`` (..., 3) broadcast against them: component-wise
@@ -101,12 +121,9 @@ def _box_bounds(arr, ends, cap, box):
 
 
 def _box_ends(arr, ends, cap, box):
-    """(..., 2, 3) capsule ``cap``'s axis in box ``box``'s frame (index arrays of one shape).
-
-    A matmul: its result is written once and read by each of the exact distance's loops
-    (written element-wise, each of those loops recomputed it from the gathered frames)."""
-    rel = ends[cap] - arr["box_center"][box][..., None, :]
-    return jnp.einsum("...ej,...ji->...ei", rel, arr["box_rot"][box])
+    """(..., 2, 3) capsule ``cap``'s axis in box ``box``'s frame (index arrays of one shape)."""
+    return _into(ends[cap], arr["box_rot"][box][..., None, :, :],
+                 arr["box_center"][box][..., None, :])
 
 
 def _box_exact(spec, arr, ends, cap, box):
@@ -117,7 +134,7 @@ def _box_exact(spec, arr, ends, cap, box):
 
 
 def _spool_exact(spec, arr, ends, cap, spool_pos):
-    loc = jnp.einsum("...ej,ji->...ei", ends[cap] - spool_pos, arr["spool_rot"])
+    loc = _into(ends[cap], arr["spool_rot"], spool_pos)
     d = jax.vmap(lambda a, b: segment_annulus_distance(
         a, b, arr["spool_dims"], samples=spec.samples, iters=spec.iters))(loc[:, 0], loc[:, 1])
     return d - arr["cap_radius"][cap]

@@ -44,7 +44,7 @@ __all__ = ["DEFAULT_ITERATIONS", "QPSolution", "cholesky_solve", "masked_solve",
 DEFAULT_ITERATIONS = 12
 #: the warm start: the active-set loop's first trip (True), before the loop (False), or None:
 #: in the loop on the CPU (the program then holds one factorisation: 17.0 -> 12.9 KB per env
-#: of the reach step's IK in XLA's count), before it on an accelerator (one trip fewer: 8%
+#: of the reach step's IK in XLA's count), before it on an accelerator (one trip fewer: 6-8%
 #: more env steps/s on the H100). BENCHMARKS.md, "The env step's bytes below 40 KB".
 _WARM_IN_LOOP: bool | None = None
 
