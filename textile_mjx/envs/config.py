@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from textile_mjx.layouts import LayoutConfig, LayoutConfigError
+
 __all__ = [
     "MODES",
     "SEGMENTS",
@@ -44,6 +46,7 @@ __all__ = [
     "ReachConfig",
     "UnknownConfigKeyError",
     "default_config",
+    "layout_config",
     "replace",
 ]
 
@@ -88,6 +91,18 @@ class ReachConfig:
     # starts uniform in this world box instead, a reverse curriculum over a whole route (e.g.
     # segment 2's way over the gantry, where the start's greedy direction hits the cross beam)
     explore_start_box: tuple = ()
+    # extension "layouts" (layout_max_boxes = 0: off, the paper's one cell): per episode, the
+    # table's obstacle boxes are drawn anew (textile_mjx.layouts.sample: layout_min_boxes to
+    # layout_max_boxes boxes of half sizes within [layout_half_lo, layout_half_hi] [m], any
+    # yaw, standing on the table; the spool at least layout_spool_gap [m] from each, each box
+    # the first of layout_candidates draws that is), and the observation lists them
+    # (:func:`textile_mjx.envs.reach.layout_observation`). The gantry and platform stay.
+    layout_max_boxes: int = 0
+    layout_min_boxes: int = 0
+    layout_half_lo: tuple[float, float, float] = (0.04, 0.04, 0.04)
+    layout_half_hi: tuple[float, float, float] = (0.10, 0.10, 0.17)
+    layout_spool_gap: float = 0.10
+    layout_candidates: int = 32
     # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
     max_step: float = 0.03
     episode_length: int = 120  # time limit in steps (>= 2 x the 50-step minimum of |A - B|)
@@ -193,6 +208,24 @@ def _validate(cfg: ReachConfig) -> None:
             f"got {cfg.explore_start_height!r}")
     if len(cfg.safety_weights) != 4:
         raise InvalidConfigError("safety_weights must hold 4 weights (w1..w4 of Eq 16)")
+    if not (isinstance(cfg.layout_max_boxes, int) and cfg.layout_max_boxes >= 0):
+        raise InvalidConfigError(
+            f"layout_max_boxes must be an integer >= 0, got {cfg.layout_max_boxes!r}")
+    if cfg.layout_max_boxes > 0:
+        if cfg.segment != 1:
+            raise InvalidConfigError("layouts (layout_max_boxes > 0) are drawn for segment 1 "
+                                     f"only, got segment {cfg.segment}")
+        try:
+            layout_config(cfg)
+        except LayoutConfigError as e:
+            raise InvalidConfigError(f"layout ranges: {e}") from e
+
+
+def layout_config(cfg: ReachConfig) -> LayoutConfig:
+    """The :class:`textile_mjx.layouts.LayoutConfig` of ``cfg``'s ``layout_*`` fields."""
+    return LayoutConfig(min_boxes=cfg.layout_min_boxes, max_boxes=cfg.layout_max_boxes,
+                        half_lo=tuple(cfg.layout_half_lo), half_hi=tuple(cfg.layout_half_hi),
+                        spool_gap=cfg.layout_spool_gap, candidates=cfg.layout_candidates)
 
 
 _VARIANT_DEFAULTS = {

@@ -40,7 +40,8 @@ TCP_BOUND = 4.0
 
 def observation_bounds(env) -> tuple[np.ndarray, np.ndarray]:
     """Finite (low, high) of the observation: TCP, [theta within the joint range], delta, Done,
-    [goal direction, each entry in [-1, 1]]."""
+    [goal direction, each entry in [-1, 1]], [per layout box: centre within the TCP bound,
+    half sizes within [0, the largest drawn], cos and sin in [-1, 1], the mask in [0, 1]]."""
     tcp, delta = np.full(3, TCP_BOUND), np.full(3, 2 * TCP_BOUND)
     parts_lo, parts_hi = [-tcp], [tcp]
     if env.cfg.variant != "base":
@@ -51,6 +52,9 @@ def observation_bounds(env) -> tuple[np.ndarray, np.ndarray]:
     if env.cfg.goal_direction_scale > 0:
         parts_lo.append(-np.ones(3))
         parts_hi.append(np.ones(3))
+    for _ in range(env.cfg.layout_max_boxes):
+        parts_lo += [-tcp, np.zeros(3), -np.ones(2), [0.0]]
+        parts_hi += [tcp, np.asarray(env.cfg.layout_half_hi), np.ones(2), [1.0]]
     return (np.concatenate(parts_lo).astype(np.float32),
             np.concatenate(parts_hi).astype(np.float32))
 

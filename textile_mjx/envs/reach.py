@@ -42,16 +42,20 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from textile_mjx import collision, costs, scene
+from textile_mjx import collision, costs, layouts, scene
 from textile_mjx.costs._util import safe_norm
 from textile_mjx.envs import reward
-from textile_mjx.envs.config import ReachConfig, default_config
+from textile_mjx.envs.config import InvalidConfigError, ReachConfig, default_config, layout_config
 from textile_mjx.envs.kinematics import ArmKinematics
 from textile_mjx.envs.starts import EpisodeStarts
 from textile_mjx.ik import lie
 from textile_mjx.ik import solve as ik
 
-__all__ = ["ArmState", "ReachEnv", "mjx_data", "observation", "scale_action", "tool_tilt"]
+__all__ = ["LAYOUT_FEATURES", "ArmState", "ReachEnv", "layout_observation", "mjx_data",
+           "observation", "scale_action", "tool_tilt"]
+
+#: numbers per box in :func:`layout_observation`
+LAYOUT_FEATURES = 9
 
 
 class ArmState(NamedTuple):
@@ -85,6 +89,28 @@ def observation(variant: str, tcp, theta, delta, done, goal_scale: float = 0.0) 
     if goal_scale > 0:
         parts.append(delta / (safe_norm(delta) + goal_scale))
     return jnp.concatenate(parts)
+
+
+def layout_observation(layout: layouts.Layout, boxes: int) -> jax.Array:
+    """The first ``boxes`` boxes of ``layout`` as a padded list, (boxes * 9,) flattened.
+
+    Per box: its centre (3,) [m] (world), half sizes (3,) [m], ``cos 2 yaw``, ``sin 2 yaw``
+    (a box turned by pi is the same box) and 1; a box left out of the layout is all zeros (its
+    last number, the mask, 0), so the list's length does not depend on the count.
+
+    Example:
+        >>> import jax.numpy as jnp
+        >>> from textile_mjx import layouts
+        >>> lay = layouts.Layout(jnp.array([[0.7, -1.0, 0.9], [0.0, 0.0, -10.0]]),
+        ...                      jnp.full((2, 3), 0.05), jnp.zeros(2), jnp.array([True, False]))
+        >>> layout_observation(lay, 2).reshape(2, 9)[:, -1].tolist()
+        [1.0, 0.0]
+    """
+    on = layout.active[:boxes, None]
+    yaw = 2.0 * layout.yaw[:boxes, None]
+    feats = jnp.concatenate([layout.center[:boxes], layout.half[:boxes], jnp.cos(yaw),
+                             jnp.sin(yaw), jnp.ones_like(yaw)], axis=-1)
+    return jnp.where(on, feats, 0.0).reshape(-1)
 
 
 def mjx_data(env: ReachEnv, pipeline_state):
@@ -143,6 +169,14 @@ class ReachEnv(EpisodeStarts, Env):
         if cfg.segment != 1:
             region = t.region_1 if cfg.segment == 2 else t.region_2
             self._q_start = self._seed_above(np.asarray(region.center), height=0.0)
+        self.layout_config = None
+        if cfg.layout_max_boxes > 0:
+            slots = len(layouts.slots(self.clearance_model))
+            if cfg.layout_max_boxes > slots:
+                raise InvalidConfigError(f"layout_max_boxes {cfg.layout_max_boxes} > the cell's "
+                                         f"{slots} obstacle boxes")
+            self.layout_config = layout_config(cfg)
+            self._table, self._slots = layouts.table(self.clearance_model), slots
         self._physics = None
         if cfg.mode == "physics":
             from textile_mjx.envs.physics import Physics
@@ -163,6 +197,7 @@ class ReachEnv(EpisodeStarts, Env):
     @property
     def observation_size(self) -> int:
         extra = 3 if self.cfg.goal_direction_scale > 0 else 0
+        extra += LAYOUT_FEATURES * self.cfg.layout_max_boxes
         return (7 if self.cfg.variant == "base" else 13) + extra
 
     @property
@@ -183,9 +218,9 @@ class ReachEnv(EpisodeStarts, Env):
         pos, rot = (jnp.asarray(x, xpos.dtype) for x in self._grasp)
         return xpos[-1] + xmat[-1] @ pos, xmat[-1] @ rot
 
-    def _start_state(self, q, b, spool) -> State:
+    def _start_state(self, q, b, spool, layout=None) -> State:
         cfg = self.cfg
-        frame = self._frame(q, spool)
+        frame = self._frame(q, spool, layout)
         spool = frame.spool
         carry, _ = costs.step_costs(costs.empty_carry(3), frame.tcp, q, 1.0, cfg.control_dt,
                                     frame.d_cost, self.safety)
@@ -193,10 +228,11 @@ class ReachEnv(EpisodeStarts, Env):
         info = {"target": b, "spool_pos": spool, "tcp": frame.tcp, "qpos": q, "carry": carry,
                 "elapsed": jnp.zeros((), jnp.int32), "truncation": zero,
                 "explore_start": zero}  # 1: an exploring start above B (training resets only)
+        if layout is not None:
+            info["layout"] = layout
         metrics = self._metrics(frame, zero, zero, zero, jnp.zeros((), bool),
                                 costs.PathCosts(zero, zero, zero, zero), zero)
-        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, 0.0,
-                          cfg.goal_direction_scale)
+        obs = self._observation(frame.tcp, q, b, 0.0, layout)
         return State(self._pipeline_init(q, spool), obs, zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -212,7 +248,7 @@ class ReachEnv(EpisodeStarts, Env):
                                    self._target(target), jnp.asarray(self._home, q_prev.dtype),
                                    horizon=cfg.control_dt, steps=cfg.ik_steps).q
         pipeline, q = self._pipeline_step(state.pipeline_state, q_set)
-        frame = self._frame(q, info["spool_pos"])
+        frame = self._frame(q, info["spool_pos"], info.get("layout"))
         if self.holding:
             pipeline = pipeline._replace(mocap_pos=frame.spool[None])
         new = self._transition(state, pipeline, q, frame, bad_action)
@@ -253,14 +289,22 @@ class ReachEnv(EpisodeStarts, Env):
         yaw = jnp.arctan2(pos[1], pos[0]) - self._yaw0
         return ik.tool_down_pose(pos, self.cell, yaw)
 
-    def clearance_at(self, q: jax.Array, spool_pos: jax.Array) -> collision.Clearance:
+    def clearance_at(self, q: jax.Array, spool_pos: jax.Array,
+                     layout: layouts.Layout | None = None) -> collision.Clearance:
         """The collision clearance at joint angles ``q`` (6,) with the spool at ``spool_pos``
-        (3,) (ignored while held: the grasp site places it, and it collides too); every
-        ``per_obstacle`` value exact, whatever ``cfg.clearance`` the step uses."""
-        return self._clearance(*self.arm.body_poses(q)[:2], spool_pos, False)[0]
+        (3,) (ignored while held: the grasp site places it, and it collides too) and the table
+        boxes of ``layout`` (None: the cell's own); every ``per_obstacle`` value exact,
+        whatever ``cfg.clearance`` the step uses."""
+        return self._clearance(*self.arm.body_poses(q)[:2], spool_pos, False, layout)[0]
 
-    def _clearance(self, xpos, xmat, spool, certified: bool):
-        cm = self.clearance_model
+    def clearance_model_of(self, layout: layouts.Layout | None) -> collision.ClearanceModel:
+        """The clearance model of the cell with ``layout``'s table boxes (None: the cell's)."""
+        if layout is None:
+            return self.clearance_model
+        return layouts.clearance_model(self.clearance_model, layout)
+
+    def _clearance(self, xpos, xmat, spool, certified: bool, layout=None):
+        cm = self.clearance_model_of(layout)
         if self.holding:
             spool, spool_rot = self._held_pose(xpos, xmat)
             return collision.clearance_holding(cm, xpos, xmat, spool, spool_rot,
@@ -268,9 +312,10 @@ class ReachEnv(EpisodeStarts, Env):
         fn = collision.clearance_certified if certified else collision.clearance
         return fn(cm, xpos, xmat, spool), spool
 
-    def _frame(self, q, spool) -> _Frame:
+    def _frame(self, q, spool, layout=None) -> _Frame:
         xpos, xmat, tcp, tcp_rot = self.arm.body_poses(q)
-        clear, spool = self._clearance(xpos, xmat, spool, self.cfg.clearance == "certified")
+        clear, spool = self._clearance(xpos, xmat, spool, self.cfg.clearance == "certified",
+                                       layout)
         return self._frame_of(tcp, tcp_rot, clear, spool)
 
     def _frame_of(self, tcp, tcp_rot, clear: collision.Clearance, spool) -> _Frame:
@@ -323,10 +368,16 @@ class ReachEnv(EpisodeStarts, Env):
                                 success.astype(jnp.float32))
         metrics.update(collision=collision.astype(jnp.float32),
                        at_limit=at_limit.astype(jnp.float32), distance=dist)
-        obs = observation(cfg.variant, frame.tcp, q, b - frame.tcp, success,
-                          cfg.goal_direction_scale)
+        obs = self._observation(frame.tcp, q, b, success, info.get("layout"))
         return state.replace(pipeline_state=pipeline, obs=obs, reward=r,
                              done=done.astype(jnp.float32), metrics=metrics, info=new_info)
+
+    def _observation(self, tcp, q, b, done, layout):
+        cfg = self.cfg
+        obs = observation(cfg.variant, tcp, q, b - tcp, done, cfg.goal_direction_scale)
+        if cfg.layout_max_boxes == 0:
+            return obs
+        return jnp.concatenate([obs, layout_observation(layout, cfg.layout_max_boxes)])
 
     def _metrics(self, frame, s, joint_speed, r_base, bad_action, inc, success):
         zero = jnp.zeros((), jnp.float32)

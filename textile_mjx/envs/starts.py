@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State
 
-from textile_mjx import scene
+from textile_mjx import layouts, scene
 from textile_mjx.ik import solve as ik
 
 __all__ = ["EpisodeStarts"]
@@ -49,27 +49,51 @@ class EpisodeStarts:
         lanes = [self._start_at(k_a, b), self._start_above(k_start, b)]
         seeds, starts, goals, spools = (jnp.stack(x) for x in zip(*(lane[:4] for lane in lanes),
                                                                    strict=True))
+        layout = self._layout_or_draw(k_a, spools[0], None)
         out = self._solve_in_chunks(seeds, starts, [lane[4] for lane in lanes])
-        both = jax.vmap(self._start_state)(out.q, goals, spools)
+        both = jax.vmap(lambda q, g, s: self._start_state(q, g, s, layout))(out.q, goals, spools)
         state, near = (jax.tree_util.tree_map(lambda x, i=i: x[i], both) for i in (0, 1))
         ok = out.reached[1] & (near.metrics["d_min"] > 0.01)  # reached collision-free
         use = ok & jax.random.bernoulli(k_use, self.cfg.explore_start_prob)
         near.info["explore_start"] = jnp.ones((), jnp.float32)
         return jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), near, state)
 
-    def reset_at(self, rng: jax.Array, b: jax.Array) -> State:
+    def reset_at(self, rng: jax.Array, b: jax.Array, layout=None) -> State:
         """Reset with the episode's point given (3,) [m] (held-out evaluation): B in segment 1,
         C in segments 2 and 3; ``rng`` perturbs the start (at A, at a B it samples in Region 1,
-        at C) by up to ``start_noise`` per axis."""
+        at C) by up to ``start_noise`` per axis. With layouts (``cfg.layout_max_boxes`` > 0),
+        ``layout`` (a :class:`textile_mjx.layouts.Layout`) gives the table's boxes; None draws
+        them from ``rng`` around the spool below ``b``."""
         b = jnp.asarray(b, jnp.float32)
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
         seed, start, goal, spool, chunks = self._start_at(rng, b)
+        layout = self._layout_or_draw(rng, spool, layout)
         steps = self.cfg.reset_ik_steps
         q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
                                jnp.asarray(self._home, jnp.float32), horizon=float(chunks),
                                steps=chunks * steps).q
-        return self._start_state(q, goal, spool)
+        return self._start_state(q, goal, spool, layout)
+
+    def _layout_or_draw(self, rng: jax.Array, spool: jax.Array, layout):
+        """``layout`` checked, or drawn from ``rng`` around ``spool`` (3,); None without
+        layouts."""
+        if self.layout_config is None:
+            if layout is not None:
+                raise ValueError("a layout was given to an env without layouts "
+                                 "(cfg.layout_max_boxes = 0)")
+            return None
+        if layout is None:
+            return layouts.sample(jax.random.fold_in(rng, 5), self.layout_config, self._table,
+                                  spool[:2], self._slots)
+        layout = layouts.Layout(*(jnp.asarray(x, jnp.bool_ if i == 3 else jnp.float32)
+                                  for i, x in enumerate(layout)))
+        shapes = tuple(jnp.shape(x) for x in layout)
+        k = self._slots
+        if shapes != ((k, 3), (k, 3), (k,), (k,)):
+            raise ValueError(f"a layout of this cell has shapes (({k}, 3), ({k}, 3), ({k},), "
+                             f"({k},)) (vmap for a batch), got {shapes}")
+        return layout
 
     def _start_at(self, rng: jax.Array, b: jax.Array):
         """The segment's start: ``(seed, start, goal, spool, chunks)``, the IK's seed (6,) and
@@ -130,17 +154,22 @@ class EpisodeStarts:
         out, _ = jax.lax.scan(chunk, first, jnp.arange(max(chunks)))
         return out
 
-    def reset_from(self, q: jax.Array, goal: jax.Array, spool_pos: jax.Array) -> State:
+    def reset_from(self, q: jax.Array, goal: jax.Array, spool_pos: jax.Array,
+                   layout=None) -> State:
         """An episode that starts at joint angles ``q`` (6,) [rad] with TCP goal ``goal`` (3,)
         and the spool's origin at ``spool_pos`` (3,) (ignored while held: the grasp site places
-        it): the next segment of a chained cycle (:mod:`textile_mjx.cycle`)."""
+        it): the next segment of a chained cycle (:mod:`textile_mjx.cycle`). With layouts,
+        ``layout`` is the table's boxes (needed: there is no key to draw one from)."""
         for name, x, shape in (("q", q, (6,)), ("goal", goal, (3,)),
                                ("spool_pos", spool_pos, (3,))):
             if jnp.shape(x) != shape:
                 raise ValueError(f"{name} must have shape {shape} (vmap for a batch), "
                                  f"got {jnp.shape(x)}")
+        if self.layout_config is not None and layout is None:
+            raise ValueError("this env draws layouts: reset_from needs the layout")
+        layout = self._layout_or_draw(None, spool_pos, layout)
         f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
-        return self._start_state(f32(q), f32(goal), f32(spool_pos))
+        return self._start_state(f32(q), f32(goal), f32(spool_pos), layout)
 
     def _spool_to_b(self) -> jax.Array:
         return jnp.asarray(self.cell.task.spool_to_B, jnp.float32)

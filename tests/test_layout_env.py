@@ -1,0 +1,132 @@
+"""The reach env with layouts (``ReachConfig.layout_max_boxes`` > 0): a layout per episode, in
+the step's clearance and in the observation, and MuJoCo's distances on the same layout."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from textile_mjx import envs, layouts
+from textile_mjx.envs import config, reach
+from textile_mjx.envs.gym_adapter import observation_bounds
+
+N = 64
+
+
+@pytest.fixture(scope="module")
+def env():
+    # exploring starts: the episodes start above B, among the boxes
+    return reach.ReachEnv(config.default_config("em", layout_max_boxes=4, layout_min_boxes=1,
+                                                explore_start_prob=1.0))
+
+
+@pytest.fixture(scope="module")
+def rollout(env):
+    """N episodes reset and stepped twice with random actions: (reset states, stepped)."""
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), N))
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (2, N, 3), minval=-1.0, maxval=1.0)
+    step = jax.jit(jax.vmap(env.step))
+    return states, step(step(states, actions[0]), actions[1])
+
+
+def test_each_episode_draws_a_layout_and_observes_it(env, rollout):
+    states, stepped = rollout
+    lay = jax.tree.map(np.asarray, states.info["layout"])
+    count = lay.active.sum(1)
+    assert count.min() >= 1 and count.max() <= 4 and len(np.unique(count)) >= 3
+    assert len(np.unique(lay.center[:, 0, 0])) == N  # no two episodes alike
+    # the layout stays the episode's, and the spool stays clear of it
+    for a, b in zip(lay, stepped.info["layout"], strict=True):
+        np.testing.assert_array_equal(a, np.asarray(b))
+    spool = np.asarray(states.info["spool_pos"])
+    gap = np.asarray(jax.vmap(layouts.footprint_gap, (0, 0, 0, None))(
+        jnp.moveaxis(jnp.asarray(lay.center[..., :2]), 1, 0), jnp.moveaxis(lay.half, 1, 0),
+        jnp.moveaxis(lay.yaw, 1, 0), jnp.asarray(spool[:, :2])))
+    table = layouts.table(env.clearance_model)
+    assert np.all(gap.T[lay.active] >= table.spool_radius + env.cfg.layout_spool_gap - 1e-5)
+    # the observation: the paper's EA state, then the boxes (9 numbers each, zeros when left out)
+    assert states.obs.shape == (N, 13 + 36) and env.observation_size == 49
+    boxes = np.asarray(stepped.obs)[:, 13:].reshape(N, 4, 9)
+    np.testing.assert_allclose(boxes[..., :3][lay.active], lay.center[lay.active], atol=1e-6)
+    np.testing.assert_allclose(boxes[..., 3:6][lay.active], lay.half[lay.active], atol=1e-6)
+    np.testing.assert_allclose(boxes[..., 6][lay.active], np.cos(2 * lay.yaw[lay.active]),
+                               atol=1e-6)
+    np.testing.assert_array_equal(boxes[..., 8], lay.active.astype(np.float32))
+    assert np.all(boxes[~lay.active] == 0)
+    low, high = observation_bounds(env)
+    obs = np.asarray(stepped.obs)
+    assert np.all((obs >= low) & (obs <= high))
+
+
+def test_the_step_sees_the_episodes_layout(env, rollout):
+    """d_min of the step is the exact clearance on the episode's layout (not the cell's): with
+    the first box moved to stand 4 cm below the TCP, a step that stays put sees it."""
+    _, stepped = rollout
+    lay, tcp = stepped.info["layout"], stepped.info["tcp"]
+    half = lay.half[:, 0]
+    centre = jnp.concatenate([tcp[:, :2], tcp[:, 2:] - 0.04 - half[:, 2:]], axis=1)
+    moved = lay._replace(center=lay.center.at[:, 0].set(centre),
+                         active=lay.active.at[:, 0].set(True))
+    state = stepped.replace(info={**stepped.info, "layout": moved})
+    after = jax.jit(jax.vmap(env.step))(state, jnp.zeros((N, 3)))
+    q, spool = after.info["qpos"], after.info["spool_pos"]
+    on_layout = jax.jit(jax.vmap(env.clearance_at))(q, spool, moved)
+    on_cell = jax.jit(jax.vmap(env.clearance_at))(q, spool)
+    d = np.asarray(after.metrics["d_min"])
+    np.testing.assert_allclose(d, np.asarray(on_layout.d_min), atol=1e-6, rtol=0)
+    slot = int(env.clearance_model.box_obstacle[layouts.slots(env.clearance_model)[0]])
+    assert np.mean(np.asarray(on_layout.obstacle) == slot) > 0.8
+    assert np.all(d < 0.04 + 1e-4) and np.mean(np.asarray(on_cell.d_min) > d + 1e-3) > 0.8
+
+
+def test_mujoco_on_the_same_layout(env, rollout):
+    """Per active box, the env's clearance is ``mj_geomDistance`` over the arm's collision
+    geoms in the MJCF model rebuilt with the episode's layout."""
+    _, stepped = rollout
+    cell, cm = env.cell, env.clearance_model
+    clear = jax.jit(jax.vmap(env.clearance_at))(stepped.info["qpos"], stepped.info["spool_pos"],
+                                                stepped.info["layout"])
+    per = np.asarray(clear.per_obstacle)
+    slot_obstacles = [int(cm.box_obstacle[i]) for i in layouts.slots(cm)]
+    checked = 0
+    for n in range(6):
+        one = layouts.Layout(*(np.asarray(a[n]) for a in stepped.info["layout"]))
+        model = layouts.mujoco_model(cell.model, cm, one)
+        data = mujoco.MjData(model)
+        data.qpos[cell.ids.arm_qpos] = np.asarray(stepped.info["qpos"][n])
+        data.mocap_pos[cell.ids.spool_mocap] = np.asarray(stepped.info["spool_pos"][n])
+        mujoco.mj_kinematics(model, data)
+        for k, o in enumerate(slot_obstacles):
+            if not one.active[k]:
+                continue
+            g = cm.obstacle_geoms[o][0]
+            ref = min(mujoco.mj_geomDistance(model, data, int(a), g, 10.0, None)
+                      for a in cell.ids.arm_collision_geoms)
+            assert per[n, o] == pytest.approx(ref, abs=1e-5), (n, k)
+            checked += 1
+    assert checked >= 8
+
+
+def test_reset_at_a_given_layout_and_named_errors(env):
+    b = jnp.asarray(env.episode_region.center, jnp.float32)
+    paper = layouts.paper_layout(env.clearance_model)
+    state = jax.jit(env.reset_at)(jax.random.PRNGKey(3), b, paper)
+    for a, x in zip(state.info["layout"], paper, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(x))
+    np.testing.assert_allclose(float(state.metrics["d_min"]), float(jax.jit(env.clearance_at)(
+        state.info["qpos"], state.info["spool_pos"]).d_min), atol=1e-6)  # the cell's own boxes
+    with pytest.raises(ValueError, match="shapes"):
+        env.reset_at(jax.random.PRNGKey(3), b, layouts.Layout(*(x[:2] for x in paper)))
+    with pytest.raises(ValueError, match="needs the layout"):
+        env.reset_from(state.info["qpos"], b, state.info["spool_pos"])
+    plain = envs.make("reach_em")
+    with pytest.raises(ValueError, match="without layouts"):
+        plain.reset_at(jax.random.PRNGKey(3), b, paper)
+    for bad in ({"layout_max_boxes": 5}, {"layout_max_boxes": 2, "layout_min_boxes": 3},
+                {"layout_max_boxes": 2, "layout_half_hi": (0.01, 0.1, 0.1)},
+                {"layout_max_boxes": 2, "segment": 3}, {"layout_max_boxes": -1}):
+        with pytest.raises(config.InvalidConfigError):
+            reach.ReachEnv(config.default_config("em", **bad))
