@@ -130,3 +130,35 @@ def test_reset_at_a_given_layout_and_named_errors(env):
                 {"layout_max_boxes": 2, "segment": 3}, {"layout_max_boxes": -1}):
         with pytest.raises(config.InvalidConfigError):
             reach.ReachEnv(config.default_config("em", **bad))
+
+
+def test_evaluation_on_held_out_layouts_and_their_native_replay(env):
+    """The evaluation's episodes get fixed layouts (the paper's cell first; the held-out and
+    validation sets apart), the rollouts keep them, and native MuJoCo replays each episode in
+    its own layout with the JAX collision flags and clearances."""
+    from textile_mjx.agents import evaluation
+    from textile_mjx.evaluate import replay, rollout
+
+    n = 6
+    held = evaluation.held_out_targets(env, n)
+    lays = env.evaluation_layouts(held)
+    again = env.evaluation_layouts(held)
+    other = env.evaluation_layouts(evaluation.validation_targets(env, n))
+    paper = layouts.paper_layout(env.clearance_model)
+    for a, b, p in zip(lays, again, paper, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(p))
+    assert not np.allclose(np.asarray(lays.center[1:]), np.asarray(other.center[1:]))
+
+    def straight(obs, key):  # toward B, 3 cm a step: into the boxes now and then
+        return jnp.clip(obs[9:12] / 0.03, -1.0, 1.0)
+
+    ro = rollout(env, straight, held)
+    for a, b in zip(ro.layout, lays, strict=True):  # (drawn inside the rollout's program)
+        np.testing.assert_allclose(a, np.asarray(b), atol=1e-6, rtol=0)
+    geoms = replay._obstacle_geoms(env.clearance_model)
+    for i in range(n):
+        record, found = replay._native_episode(env.cell, {"collision": bool(ro.collision[i])}, ro,
+                                               i, 0.02, 2e-3, None, 0, geoms)
+        assert found == [], found
+        assert record["collision"] == bool(ro.collision[i])

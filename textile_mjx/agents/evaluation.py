@@ -61,7 +61,8 @@ def rollout_steps(env, policy: Callable, targets: jax.Array,
         ``at_limit``, ``stability`` (S, Eq. 12), ``joint_speed`` (max over joints [rad/s]),
         ``bad_action`` (1 where the action was non-finite and zeroed), ``f1``..``f4`` (the
         step's increments of Eqs 14-21). Per episode: ``spool_pos``
-        (n, 3) [m].
+        (n, 3) [m], and with layouts ``layout`` (a batched :class:`textile_mjx.layouts.Layout`,
+        the env's ``evaluation_layouts(targets)``).
     """
     return _episodes(env, _policy_act(policy, targets.shape[0]), targets, key)
 
@@ -102,7 +103,10 @@ def _episodes(env, act: Callable, targets: jax.Array, key: jax.Array) -> dict[st
     """The scan of :func:`rollout_steps`; ``act(obs (n, obs), t, key) -> (n, 3)`` actions."""
     k_reset, k_act = jax.random.split(key)
     # episode i gets the same start perturbation whatever n
-    state = jax.vmap(env.reset_at)(episode_keys(k_reset, targets.shape[0]), targets)
+    keys = episode_keys(k_reset, targets.shape[0])
+    lays = env.evaluation_layouts(targets) if getattr(env, "layout_config", None) else None
+    state = (jax.vmap(env.reset_at)(keys, targets) if lays is None
+             else jax.vmap(env.reset_at)(keys, targets, lays))
     return _scan_episodes(env, act, state, k_act)
 
 
@@ -137,6 +141,8 @@ def _scan_episodes(env, act: Callable, state, k_act: jax.Array) -> dict[str, jax
     for name, first in config(state).items():
         out[name] = jnp.concatenate([first[:, None], out[name]], axis=1)
     out["spool_pos"] = state.info["spool_pos"]
+    if "layout" in state.info:
+        out["layout"] = state.info["layout"]
     return out
 
 

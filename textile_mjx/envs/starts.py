@@ -15,10 +15,12 @@ from brax.envs.base import State
 from textile_mjx import layouts, scene
 from textile_mjx.ik import solve as ik
 
-__all__ = ["EpisodeStarts"]
+__all__ = ["LAYOUT_SEED", "EpisodeStarts"]
 
 #: IK seeds of the starts, per (scene, IK settings, point): solved once per process
 _Q_ABOVE: dict = {}
+#: seed of the evaluation episodes' layouts (:meth:`EpisodeStarts.evaluation_layouts`)
+LAYOUT_SEED = 20261223
 
 
 class EpisodeStarts:
@@ -74,6 +76,27 @@ class EpisodeStarts:
                                jnp.asarray(self._home, jnp.float32), horizon=float(chunks),
                                steps=chunks * steps).q
         return self._start_state(q, goal, spool, layout)
+
+    def evaluation_layouts(self, targets: jax.Array) -> layouts.Layout:
+        """The table's boxes of evaluation episodes at ``targets`` (N, 3) (an env with
+        layouts): episode 0 is the paper's own cell, episode i > 0 a draw of
+        :func:`textile_mjx.layouts.sample` around its spool from a key of the target's float32
+        bits. So a set of targets has fixed layouts, the held-out and the validation sets
+        (whose targets differ) different ones, and training (which draws from its own key
+        stream) none of them."""
+        if self.layout_config is None:
+            raise ValueError("this env has no layouts (cfg.layout_max_boxes = 0)")
+        targets = jnp.asarray(targets, jnp.float32)
+
+        def one(b):
+            key = jax.random.PRNGKey(LAYOUT_SEED)
+            for bits in jax.lax.bitcast_convert_type(b, jnp.uint32):
+                key = jax.random.fold_in(key, bits)
+            return layouts.sample(key, self.layout_config, self._table,
+                                  (b - self._spool_to_b())[:2], self._slots)
+
+        paper = layouts.paper_layout(self.clearance_model)
+        return jax.tree.map(lambda d, p: d.at[0].set(p), jax.vmap(one)(targets), paper)
 
     def _layout_or_draw(self, rng: jax.Array, spool: jax.Array, layout):
         """``layout`` checked, or drawn from ``rng`` around ``spool`` (3,); None without

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -9,7 +10,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from textile_mjx import native
+from textile_mjx import collision, layouts, native
 from textile_mjx.collision.spool_ring import held_spool_capsules
 from textile_mjx.evaluate.base import (
     CLEARANCE_EXCLUDE,
@@ -115,6 +116,20 @@ def _obstacle_geoms(cm) -> list[int]:
             if name not in CLEARANCE_EXCLUDE for g in gs]
 
 
+def with_layout(cell: Scene, layout: layouts.Layout) -> Scene:
+    """``cell`` with its native model's ``obstacle_*`` geoms placed as ``layout``'s boxes (one
+    layout): :func:`textile_mjx.layouts.mujoco_model` on the cell's clearance model."""
+    key = id(cell)
+    if key not in _MODELS or _MODELS[key][0] is not cell:
+        _MODELS[key] = (cell, collision.build(cell))
+    return dataclasses.replace(cell, model=layouts.mujoco_model(cell.model, _MODELS[key][1],
+                                                                layout))
+
+
+#: the clearance model of each cell replayed with layouts, built once per process
+_MODELS: dict = {}
+
+
 def _native_episode(cell, ep: dict, ro: Rollouts, i: int, resolution: float, tol: float,
                     data, seed_index: int,
                     obstacle_geoms: Sequence[int] = ()) -> tuple[dict, list[dict]]:
@@ -125,6 +140,9 @@ def _native_episode(cell, ep: dict, ro: Rollouts, i: int, resolution: float, tol
     """
     q, _ = ro.path(i)
     spool = ro.spool_pos[i]
+    if ro.layout is not None:  # the episode's own boxes, in a copy of the model
+        cell = with_layout(cell, layouts.Layout(*(a[i] for a in ro.layout)))
+        data = mujoco.MjData(cell.model)
     rep = native_replay(cell, q, spool, resolution, data)
     n = int(ro.steps[i]) + 1
     d_jax = ro.d_min[i, :n]

@@ -38,6 +38,9 @@ class Rollouts(NamedTuple):
     stability: np.ndarray  # (N, T) per-step S, Eq. 12 (0 after the end)
     bad_action: np.ndarray  # (N, T) 1 where the action was non-finite (zeroed by the env)
     increments: np.ndarray  # (N, T, 4) the env's per-step increments of f1..f4 (Eqs 14-21)
+    # the table's boxes of each episode (a Layout of (N, K, ...) arrays) where the env draws
+    # layouts, else None
+    layout: object = None
 
     @property
     def timeout(self) -> np.ndarray:
@@ -71,7 +74,8 @@ def _to_rollouts(raw: dict, targets) -> Rollouts:
                     np.asarray(raw["tilt"]),
                     valid, alive.sum(axis=1).astype(int), ended("success"), ended("collision"),
                     ended("at_limit"), np.asarray(raw["reward"]), np.asarray(raw["stability"]),
-                    np.asarray(raw["bad_action"]), inc)
+                    np.asarray(raw["bad_action"]), inc,
+                    jax.tree.map(np.asarray, raw["layout"]) if "layout" in raw else None)
 
 
 def _check_targets(targets) -> jax.Array:
@@ -88,25 +92,27 @@ def _default_key() -> jax.Array:
 _LOADED_FNS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _obstacle_clearance(env, q, spool_pos):
+def _obstacle_clearance(env, q, spool_pos, layout=None):
     """Clearance without ``CLEARANCE_EXCLUDE`` [m] and its obstacle index, per configuration.
 
-    ``q`` (N, T+1, 6) [rad], ``spool_pos`` (N, 3) [m] -> two (N, T+1) arrays.
+    ``q`` (N, T+1, 6) [rad], ``spool_pos`` (N, 3) [m], ``layout`` each episode's table boxes
+    (a batched Layout, or None: the cell's) -> two (N, T+1) arrays.
     """
     cm = env.clearance_model
     keep = jnp.asarray([name not in CLEARANCE_EXCLUDE for name in cm.obstacle_names])
 
-    def one(qi, spool):
-        per = jnp.where(keep, env.clearance_at(qi, spool).per_obstacle, jnp.inf)
+    def one(qi, spool, lay):
+        per = jnp.where(keep, env.clearance_at(qi, spool, lay).per_obstacle, jnp.inf)
         return jnp.min(per), jnp.argmin(per)
 
-    return jax.vmap(jax.vmap(one, in_axes=(0, None)))(q, spool_pos)
+    return jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(q, spool_pos, layout)
 
 
 def _rollout_arrays(env, policy, targets, key) -> dict:
     """:func:`textile_mjx.agents.evaluation.rollout_steps` plus ``d_obstacles`` and ``closest``."""
     raw = evaluation.rollout_steps(env, policy, targets, key)
-    raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"], raw["spool_pos"])
+    raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"], raw["spool_pos"],
+                                                             raw.get("layout"))
     return raw
 
 
@@ -179,8 +185,8 @@ def _actions_fn(env) -> Callable:
     if "actions" not in per_env:
         def run(actions, targets, key):
             raw = evaluation.actions_steps(env, actions, targets, key)
-            raw["d_obstacles"], raw["closest"] = _obstacle_clearance(env, raw["q"],
-                                                                     raw["spool_pos"])
+            raw["d_obstacles"], raw["closest"] = _obstacle_clearance(
+                env, raw["q"], raw["spool_pos"], raw.get("layout"))
             return raw
 
         per_env["actions"] = jax.jit(run)
