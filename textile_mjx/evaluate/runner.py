@@ -103,6 +103,9 @@ def _episodes(env, params: MetricParams, ro) -> list[dict]:
         ep.update(episode=i, target=_json_value(ro.targets[i]),
                   spool_pos=_json_value(ro.spool_pos[i]), q=_json_value(q),
                   tcp=_json_value(tcp), d_min=_json_value(ro.d_min[i, :len(q)]))
+        if ro.layout is not None:  # the episode's table boxes (textile_mjx.layouts.Layout)
+            ep["layout"] = {name: _json_value(np.asarray(getattr(ro.layout, name)[i]))
+                            for name in ro.layout._fields}
     return eps
 
 
