@@ -130,3 +130,23 @@ def test_bad_layout_ranges_are_named_errors(cm):
     with pytest.raises(layouts.LayoutConfigError, match="does not fit on the table"):
         layouts.sample(jax.random.PRNGKey(0), layouts.LayoutConfig(half_hi=(0.5, 0.5, 0.1)),
                        table, jnp.zeros(2), 4)
+
+
+def test_native_contacts_of_a_moved_box(cell, cm):
+    """A slot box moved far from where the MJCF put it, into the arm: native MuJoCo's contacts
+    (``mj_collision``, what the native replay counts) find it, as the JAX clearance does."""
+    from textile_mjx.evaluate import native_replay
+    from textile_mjx.evaluate.replay import with_layout
+
+    data = cell.make_data()
+    xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
+    lay = layouts.paper_layout(cm)
+    elbow = np.asarray(data.xpos[cell.ids.arm_bodies[2]])  # a link of the arm at home
+    lay = lay._replace(center=lay.center.at[0].set(jnp.asarray(elbow, jnp.float32)),
+                       half=lay.half.at[0].set(0.1))
+    moved = with_layout(cell, lay)
+    rep = native_replay(moved, np.asarray(cell.task.home_qpos)[None], None, 0.02,
+                        mujoco.MjData(moved.model))
+    d = collision.clearance(layouts.clearance_model(cm, lay), xpos, xmat,
+                            data.xpos[cell.ids.spool_body])
+    assert float(d.d_min) < 0 and rep.collision

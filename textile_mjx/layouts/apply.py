@@ -80,8 +80,14 @@ def clearance_model(cm: ClearanceModel, layout: Layout) -> ClearanceModel:
 
 def mujoco_model(model: mujoco.MjModel, cm: ClearanceModel, layout: Layout) -> mujoco.MjModel:
     """A copy of ``model`` with the slot geoms placed, sized and turned as ``layout``'s boxes
-    (one layout, no batch axis; world geoms, so ``geom_pos`` is the world position)."""
+    (one layout, no batch axis; world geoms, so ``geom_pos`` is the world position).
+
+    Its collision mid-phase is off (``mjDSBL_MIDPHASE``): the compiler's bounding-volume
+    hierarchy of the world body holds the boxes where the MJCF put them, and would cull the
+    contacts of a box moved away from there (``mj_collision`` then misses them; the
+    distances of ``mj_geomDistance`` do not use it)."""
     out = copy.deepcopy(model)
+    out.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     center, half, yaw = (np.asarray(a, float) for a in layout[:3])
     for k, i in enumerate(slots(cm)):
         g = cm.obstacle_geoms[int(cm.box_obstacle[i])][0]
