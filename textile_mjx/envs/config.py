@@ -97,12 +97,13 @@ class ReachConfig:
     # yaw, standing on the table; the spool at least layout_spool_gap [m] from each, each box
     # the first of layout_candidates draws that is), and the observation lists them
     # (:func:`textile_mjx.envs.reach.layout_observation`). The gantry and platform stay.
+    # (the ranges' defaults are LayoutConfig's)
     layout_max_boxes: int = 0
-    layout_min_boxes: int = 0
-    layout_half_lo: tuple[float, float, float] = (0.04, 0.04, 0.04)
-    layout_half_hi: tuple[float, float, float] = (0.10, 0.10, 0.17)
-    layout_spool_gap: float = 0.10
-    layout_candidates: int = 32
+    layout_min_boxes: int = LayoutConfig.min_boxes
+    layout_half_lo: tuple[float, float, float] = LayoutConfig.half_lo
+    layout_half_hi: tuple[float, float, float] = LayoutConfig.half_hi
+    layout_spool_gap: float = LayoutConfig.spool_gap
+    layout_candidates: int = LayoutConfig.candidates
     # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
     max_step: float = 0.03
     episode_length: int = 120  # time limit in steps (>= 2 x the 50-step minimum of |A - B|)
