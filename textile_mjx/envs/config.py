@@ -209,6 +209,10 @@ def _validate(cfg: ReachConfig) -> None:
             f"got {cfg.explore_start_height!r}")
     if len(cfg.safety_weights) != 4:
         raise InvalidConfigError("safety_weights must hold 4 weights (w1..w4 of Eq 16)")
+    _validate_layouts(cfg)
+
+
+def _validate_layouts(cfg: ReachConfig) -> None:
     if not (isinstance(cfg.layout_max_boxes, int) and cfg.layout_max_boxes >= 0):
         raise InvalidConfigError(
             f"layout_max_boxes must be an integer >= 0, got {cfg.layout_max_boxes!r}")

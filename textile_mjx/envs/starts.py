@@ -1,6 +1,7 @@
 """Where the reach tasks' episodes start: the segment's start, exploring starts, chained
-starts. A mixin of :class:`textile_mjx.envs.reach.ReachEnv` (its ``cfg``, ``cell``, ``arm``,
-``ik_spec``, ``_target`` and ``_start_state``), kept apart from the step.
+starts, and the layout each is in. A mixin of :class:`textile_mjx.envs.reach.ReachEnv` (its
+``cfg``, ``cell``, ``arm``, ``ik_spec``, ``layout_config``, ``_target`` and ``_start_state``),
+kept apart from the step.
 """
 
 from __future__ import annotations
