@@ -186,3 +186,26 @@ def test_layout_em_sac_learns_on_the_cpu_and_evaluates_on_held_out_layouts(tmp_p
         exp.make_env().clearance_model).center), atol=1e-6)
     assert success >= 0.6, f"held-out success {success:.2f} on 32 unseen layouts"
     assert report["native"]["checked"] and report["native"]["count"] == 0
+
+
+def test_baselines_plan_in_each_episodes_layout():
+    """RRT-Connect and the straight line on held-out layouts: each query planned (natively)
+    and scored (in JAX) in its episode's layout, and the native replay agrees."""
+    from textile_mjx.baselines import compare
+
+    overrides = {"layout_max_boxes": 4, "layout_min_boxes": 3, "layout_spool_gap": 0.02,
+                 "layout_half_hi": (0.15, 0.15, 0.40)}
+    out = compare.compare("reach_em", 3, ("straight_line", "rrt_connect"),
+                          env_overrides=overrides, rrt_time_limit=0.5, workers=0)
+    assert out["env_overrides"]["layout_max_boxes"] == 4
+    env = reach.ReachEnv(config.default_config("em", **overrides))
+    from textile_mjx.agents import evaluation
+
+    lays = env.evaluation_layouts(evaluation.held_out_targets(env, 3))
+    for name in ("straight_line", "rrt_connect"):
+        entry = out["planners"][name]
+        assert entry["native"]["checked"] and entry["native"]["count"] == 0, name
+        for i, ep in enumerate(entry["episodes"]):
+            np.testing.assert_allclose(ep["layout"]["center"], np.asarray(lays.center[i]),
+                                       atol=1e-6)
+    assert out["planners"]["rrt_connect"]["metrics"]["success"] > 0

@@ -125,7 +125,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _baselines(args: argparse.Namespace) -> int:
-    from textile_mjx import evaluate
+    from textile_mjx import evaluate, experiments
     from textile_mjx.baselines import compare, trajopt
     from textile_mjx.baselines.straight import BaselineInputError
 
@@ -137,13 +137,18 @@ def _baselines(args: argparse.Namespace) -> int:
         cfg.check()
         if args.rrt_time_limit is not None and not args.rrt_time_limit > 0:
             raise BaselineInputError(f"--rrt-time-limit must be > 0 s, got {args.rrt_time_limit}")
-        result = compare.compare(args.env, args.episodes, planners,
+        env, overrides = args.env, None
+        if args.experiment is not None:
+            exp = experiments.load(args.experiment)
+            env, overrides = exp.env, exp.env_overrides
+        result = compare.compare(env, args.episodes, planners, env_overrides=overrides,
                                  native_check=not args.no_native, trajopt_cfg=cfg,
                                  rrt_time_limit=args.rrt_time_limit, log=print)
         if args.policies:
             result["policies"] = compare.time_policies(args.policies, args.episodes)
         compare.write(result, args.out)
-    except (BaselineInputError, evaluate.EvaluationError) as err:
+    except (BaselineInputError, evaluate.EvaluationError, experiments.ExperimentError,
+            experiments.UnknownExperimentError) as err:
         return _error(err)
     print(f"wrote {args.out}")
     return 0

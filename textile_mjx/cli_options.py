@@ -92,6 +92,9 @@ def _add_baselines(sub) -> None:
     bl.add_argument("--planners", default="straight_line,via_point,trajopt,rrt_connect",
                     help="comma-separated: straight_line, via_point, trajopt, rrt_connect")
     bl.add_argument("--env", default="reach_em", help="env whose IK, rules and weights are used")
+    bl.add_argument("--experiment", default=None, metavar="EXP",
+                    help="plan in the env of this experiment instead (its env and env config: "
+                    "e.g. layout_em_sac, every query in its own held-out layout)")
     bl.add_argument("--iterations", type=int, default=None,
                     help="trajectory optimisation iterations (default 150)")
     bl.add_argument("--rrt-time-limit", type=float, default=1.0,

@@ -10,8 +10,9 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["EVAL_SEED", "VALIDATION_SEED", "actions_steps", "episode_keys", "evaluate",
-           "held_out_targets", "rollout_steps", "rollout_steps_from", "validation_targets"]
+__all__ = ["EVAL_SEED", "VALIDATION_SEED", "actions_steps", "episode_keys", "episode_starts",
+           "evaluate", "held_out_targets", "rollout_steps", "rollout_steps_from",
+           "validation_targets"]
 
 #: Seed of the held-out evaluation set (training resets draw from the trainer's own key stream).
 EVAL_SEED = 20240607
@@ -99,15 +100,20 @@ def actions_steps(env, actions: jax.Array, targets: jax.Array,
     return _episodes(env, act, targets, key)
 
 
+def episode_starts(env, targets: jax.Array, k_reset: jax.Array):
+    """The start states (a batched ``State``) of evaluation episodes at ``targets`` (n, 3):
+    ``reset_at`` with ``episode_keys(k_reset, n)`` (episode i gets the same start perturbation
+    whatever n), in the env's ``evaluation_layouts(targets)`` where it draws layouts."""
+    keys = episode_keys(k_reset, targets.shape[0])
+    if getattr(env, "layout_config", None) is None:
+        return jax.vmap(env.reset_at)(keys, targets)
+    return jax.vmap(env.reset_at)(keys, targets, env.evaluation_layouts(targets))
+
+
 def _episodes(env, act: Callable, targets: jax.Array, key: jax.Array) -> dict[str, jax.Array]:
     """The scan of :func:`rollout_steps`; ``act(obs (n, obs), t, key) -> (n, 3)`` actions."""
     k_reset, k_act = jax.random.split(key)
-    # episode i gets the same start perturbation whatever n
-    keys = episode_keys(k_reset, targets.shape[0])
-    lays = env.evaluation_layouts(targets) if getattr(env, "layout_config", None) else None
-    state = (jax.vmap(env.reset_at)(keys, targets) if lays is None
-             else jax.vmap(env.reset_at)(keys, targets, lays))
-    return _scan_episodes(env, act, state, k_act)
+    return _scan_episodes(env, act, episode_starts(env, targets, k_reset), k_act)
 
 
 def _scan_episodes(env, act: Callable, state, k_act: jax.Array) -> dict[str, jax.Array]:

@@ -80,7 +80,8 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     and the last configuration meets the env's success test (TCP within ``success_tolerance``
     of B, tool within ``success_angle_deg`` of vertical), else a time-out. A path of one
     configuration (nothing planned) is held for one step. Reward and the env's increments are
-    0 (a planner has no reward); S per step is Eq. 12's.
+    0 (a planner has no reward); S per step is Eq. 12's. An env with layouts scores each path
+    in its episode's layout (``env.evaluation_layouts(targets)``).
     """
     from textile_mjx.envs.reach import tool_tilt
     from textile_mjx.evaluate.rollouts import Rollouts, _check_targets, _obstacle_clearance
@@ -99,22 +100,25 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     q = np.stack([np.concatenate([p, np.repeat(p[-1:], t + 1 - len(p), axis=0)]) for p in paths])
     valid = np.arange(t + 1)[None, :] <= steps[:, None]
     spool = targets - np.asarray(env.cell.task.spool_to_B, np.float32)
+    lays = env.evaluation_layouts(targets) if env.layout_config is not None else None
 
-    cm, cfg = env.clearance_model, env.cfg
+    cfg = env.cfg
 
     @jax.jit
-    def geometry(q, spool):
-        def one(qi, s):
+    def geometry(q, spool, lays):
+        def one(qi, s, lay):
             xpos, xmat, tcp, rot = env.arm.body_poses(qi)
-            return tcp, tool_tilt(rot), collision.clearance(cm, xpos, xmat, s).d_min
+            return tcp, tool_tilt(rot), collision.clearance(env.clearance_model_of(lay), xpos,
+                                                            xmat, s).d_min
 
-        tcp, tilt, d_min = jax.vmap(jax.vmap(one, in_axes=(0, None)))(q, spool)
-        d_obst, closest = _obstacle_clearance(env, q, spool)
+        tcp, tilt, d_min = jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(q, spool, lays)
+        d_obst, closest = _obstacle_clearance(env, q, spool, lays)
         s = jax.vmap(jax.vmap(lambda a, b: costs.stability(a, b, cfg.stability_k,
                                                            cfg.stability_d)))(q[:, :-1], q[:, 1:])
         return tcp, tilt, d_min, d_obst, closest, s
 
-    tcp, tilt, d_min, d_obst, closest, stab = (np.asarray(x) for x in geometry(q, spool))
+    tcp, tilt, d_min, d_obst, closest, stab = (np.asarray(x)
+                                               for x in geometry(q, spool, lays))
     lower = np.asarray(env._lower) + cfg.joint_limit_margin
     upper = np.asarray(env._upper) - cfg.joint_limit_margin
     collided = np.any(valid & (d_min < 0), axis=1)
@@ -127,7 +131,8 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     zeros = np.zeros((len(q), t), np.float32)
     stab = np.where(valid[:, 1:], stab, 0.0)
     return Rollouts(targets, spool, q, tcp, d_min, d_obst, closest, tilt, valid, steps, success,
-                    collided, at_limit, zeros, stab, zeros, np.zeros((len(q), t, 4), np.float32))
+                    collided, at_limit, zeros, stab, zeros, np.zeros((len(q), t, 4), np.float32),
+                    None if lays is None else jax.tree.map(np.asarray, lays))
 
 
 def _plan_straight(env, targets, key, **_):
@@ -165,11 +170,18 @@ def _plan_trajopt(env, targets, key, trajopt_cfg: TrajOptConfig | None = None, *
             extra)
 
 
-def _rrt_query(cell, data, i: int, q_start, b, rrt_time_limit: float):
-    """RRT-Connect for query ``i`` (start ``q_start``, spool position B ``b``):
-    ``(joint path, solved, status, seconds)``; a one-configuration path when there is no plan."""
+def _rrt_query(cell, data, i: int, q_start, b, rrt_time_limit: float, layout=None):
+    """RRT-Connect for query ``i`` (start ``q_start``, spool position B ``b``, the table's boxes
+    of ``layout``, None: the cell's): ``(joint path, solved, status, seconds)``; a
+    one-configuration path when there is no plan."""
     from textile_mjx.baselines import joint_space, rrt
+    from textile_mjx.evaluate.replay import with_layout
 
+    if layout is not None:
+        import mujoco
+
+        cell = with_layout(cell, layout)
+        data = mujoco.MjData(cell.model)
     spool = joint_space.spool_position(cell, b)
     t0 = time.perf_counter()
     try:
@@ -191,7 +203,7 @@ def _rrt_queries(cell_path: str, queries: list, rrt_time_limit: float) -> list:
 
     cell = scene.load_scene(cell_path)
     data = mujoco.MjData(cell.model)
-    return [_rrt_query(cell, data, i, q, b, rrt_time_limit) for i, q, b in queries]
+    return [_rrt_query(cell, data, i, q, b, rrt_time_limit, lay) for i, q, b, lay in queries]
 
 
 def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, pool=None, **_):
@@ -200,11 +212,17 @@ def _plan_rrt(env, targets, key, rrt_time_limit: float = 1.0, pool=None, **_):
     from textile_mjx.evaluate.workers import chunks
 
     cell = env.cell
-    q0 = np.asarray(start_states(env, targets, key).info["qpos"], float)
-    queries = list(zip(range(len(q0)), q0, np.asarray(targets, float), strict=True))
+    starts = start_states(env, targets, key)
+    q0 = np.asarray(starts.info["qpos"], float)
+    lays = [None] * len(q0)
+    if "layout" in starts.info:
+        lay = jax.tree.map(np.asarray, starts.info["layout"])
+        lays = [type(lay)(*(a[i] for a in lay)) for i in range(len(q0))]
+    queries = list(zip(range(len(q0)), q0, np.asarray(targets, float), lays, strict=True))
     if pool is None:
         data = mujoco.MjData(cell.model)
-        found = [_rrt_query(cell, data, i, q, b, rrt_time_limit) for i, q, b in queries]
+        found = [_rrt_query(cell, data, i, q, b, rrt_time_limit, lay)
+                 for i, q, b, lay in queries]
     else:  # one query per task: each plans on one core, as here
         futures = [pool.submit(_rrt_queries, str(cell.path), queries[r.start:r.stop],
                                rrt_time_limit) for r in chunks(len(queries), 1)]
@@ -263,7 +281,8 @@ def _plan_all(planners, env, targets, key, native_check, pool, log, wait_for_dev
 
 
 def compare(env_name: str = "reach_em", episodes: int = 100,
-            planners: Sequence[str] = PLANNERS, *, key: jax.Array | None = None,
+            planners: Sequence[str] = PLANNERS, *, env_overrides: dict | None = None,
+            key: jax.Array | None = None,
             native_check: bool = True, via_height: float = 0.15,
             trajopt_cfg: TrajOptConfig | None = None, rrt_time_limit: float = 1.0,
             log: Callable[[str], Any] | None = None,
@@ -274,6 +293,9 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     Args:
         env_name: the env whose IK, rules and MIEGO weights the planners use (``reach_em``:
             the weights trajopt minimises; the held-out episodes are those of every variant).
+        env_overrides: its config changes (e.g. an experiment's ``env_overrides``; with
+            ``layout_max_boxes`` > 0 every planner plans and is scored in each episode's
+            layout, those of the evaluator).
         episodes: held-out spool positions (>= 1), the evaluator's set.
         planners: names from ``PLANNERS``.
         key: start perturbations (default: the evaluator's ``PRNGKey(EVAL_SEED + 1)``).
@@ -298,7 +320,7 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
         raise BaselineInputError(f"unknown planner(s) {unknown}; valid: {', '.join(PLANNERS)}")
     if int(episodes) < 1:
         raise BaselineInputError(f"episodes must be >= 1, got {episodes}")
-    env = envs.make(env_name)
+    env = envs.make(env_name, **(env_overrides or {}))
     targets = evaluation.held_out_targets(env, int(episodes))
     key = _default_key() if key is None else key
     log = log or (lambda _msg: None)
@@ -311,7 +333,8 @@ def compare(env_name: str = "reach_em", episodes: int = 100,
     finally:
         if pool is not None and not given:
             pool.shutdown()
-    return {"schema": SCHEMA_VERSION, "env": env_name, "episodes": int(episodes),
+    return {"schema": SCHEMA_VERSION, "env": env_name, "env_overrides": dict(env_overrides or {}),
+            "episodes": int(episodes),
             "eval_seed": evaluation.EVAL_SEED,
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "machine": {"processor": platform.processor() or platform.machine(),

@@ -87,5 +87,5 @@ def start_states(env, targets, key):
     from textile_mjx.agents import evaluation
 
     k_reset, _ = jax.random.split(key)
-    keys = evaluation.episode_keys(k_reset, len(targets))
-    return jax.jit(jax.vmap(env.reset_at))(keys, jnp.asarray(targets, jnp.float32))
+    return jax.jit(lambda t: evaluation.episode_starts(env, t, k_reset))(
+        jnp.asarray(targets, jnp.float32))
