@@ -30,6 +30,7 @@ IK plus the planning. ``compile_seconds`` is reported separately.
 from __future__ import annotations
 
 import datetime
+import functools
 import platform
 import time
 from collections.abc import Callable, Sequence
@@ -83,8 +84,7 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     0 (a planner has no reward); S per step is Eq. 12's. An env with layouts scores each path
     in its episode's layout (``env.evaluation_layouts(targets)``).
     """
-    from textile_mjx.envs.reach import tool_tilt
-    from textile_mjx.evaluate.rollouts import Rollouts, _check_targets, _obstacle_clearance
+    from textile_mjx.evaluate.rollouts import Rollouts, _check_targets
 
     targets = np.asarray(_check_targets(targets))
     if len(paths) != len(targets) or len(solved) != len(targets):
@@ -103,22 +103,8 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     lays = env.evaluation_layouts(targets) if env.layout_config is not None else None
 
     cfg = env.cfg
-
-    @jax.jit
-    def geometry(q, spool, lays):
-        def one(qi, s, lay):
-            xpos, xmat, tcp, rot = env.arm.body_poses(qi)
-            return tcp, tool_tilt(rot), collision.clearance(env.clearance_model_of(lay), xpos,
-                                                            xmat, s).d_min
-
-        tcp, tilt, d_min = jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(q, spool, lays)
-        d_obst, closest = _obstacle_clearance(env, q, spool, lays)
-        s = jax.vmap(jax.vmap(lambda a, b: costs.stability(a, b, cfg.stability_k,
-                                                           cfg.stability_d)))(q[:, :-1], q[:, 1:])
-        return tcp, tilt, d_min, d_obst, closest, s
-
-    tcp, tilt, d_min, d_obst, closest, stab = (np.asarray(x)
-                                               for x in geometry(q, spool, lays))
+    tcp, tilt, d_min, d_obst, closest, stab = (
+        np.asarray(x) for x in jax.jit(functools.partial(_path_geometry, env))(q, spool, lays))
     lower = np.asarray(env._lower) + cfg.joint_limit_margin
     upper = np.asarray(env._upper) - cfg.joint_limit_margin
     collided = np.any(valid & (d_min < 0), axis=1)
@@ -133,6 +119,26 @@ def joint_path_rollouts(env, paths: Sequence[np.ndarray], targets, solved: Seque
     return Rollouts(targets, spool, q, tcp, d_min, d_obst, closest, tilt, valid, steps, success,
                     collided, at_limit, zeros, stab, zeros, np.zeros((len(q), t, 4), np.float32),
                     None if lays is None else jax.tree.map(np.asarray, lays))
+
+
+def _path_geometry(env, q, spool, lays):
+    """Per configuration of the paths ``q`` (N, T+1, 6): TCP, tilt, d_min, the clearance
+    without ``CLEARANCE_EXCLUDE`` and its obstacle, and S per step (Eq. 12), each episode with
+    its spool (N, 3) and layout (a batched Layout, or None)."""
+    from textile_mjx.envs.reach import tool_tilt
+    from textile_mjx.evaluate.rollouts import _obstacle_clearance
+
+    def one(qi, s, lay):
+        xpos, xmat, tcp, rot = env.arm.body_poses(qi)
+        return tcp, tool_tilt(rot), collision.clearance(env.clearance_model_of(lay), xpos,
+                                                        xmat, s).d_min
+
+    cfg = env.cfg
+    tcp, tilt, d_min = jax.vmap(jax.vmap(one, in_axes=(0, None, None)))(q, spool, lays)
+    d_obst, closest = _obstacle_clearance(env, q, spool, lays)
+    s = jax.vmap(jax.vmap(lambda a, b: costs.stability(a, b, cfg.stability_k,
+                                                       cfg.stability_d)))(q[:, :-1], q[:, 1:])
+    return tcp, tilt, d_min, d_obst, closest, s
 
 
 def _plan_straight(env, targets, key, **_):
