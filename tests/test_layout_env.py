@@ -209,3 +209,17 @@ def test_baselines_plan_in_each_episodes_layout():
             np.testing.assert_allclose(ep["layout"]["center"], np.asarray(lays.center[i]),
                                        atol=1e-6)
     assert out["planners"]["rrt_connect"]["metrics"]["success"] > 0
+
+
+def test_held_out_layouts_leave_the_goal_reachable(env):
+    """Every drawn box of the evaluation layouts is ``layout_goal_gap`` clear of the arm at its
+    goal configuration (the env's IK at B), as the training draws are."""
+    from textile_mjx.agents import evaluation
+
+    targets = evaluation.held_out_targets(env, 16)
+    lay = env.evaluation_layouts(targets)
+    caps = jax.jit(jax.vmap(env.goal_capsules))(targets)
+    d = np.asarray(jax.vmap(lambda c, la: layouts.box_clearance(c, la.center, la.half,
+                                                                la.yaw))(caps, lay))
+    drawn = np.asarray(lay.active)[1:]  # episode 0 is the paper's cell
+    assert drawn.sum() >= 16 and np.all(d[1:][drawn] >= env.cfg.layout_goal_gap)

@@ -118,9 +118,60 @@ def test_clearance_on_a_layout_is_mujocos_on_the_same_layout(cell, cm):
     assert checked >= 20
 
 
+def test_boxes_keep_clear_of_the_arm_at_its_goal(cell, cm):
+    """Given the arm's capsules at a goal configuration, every drawn box is at least
+    ``goal_gap`` from it: the capsule-box distance of ``box_clearance`` equals MuJoCo's
+    ``mj_geomDistance`` on the rebuilt model, and without the condition some boxes are
+    nearer (the draws are of tall boxes right next to the spool, under the arm)."""
+    data = mujoco.MjData(cell.model)
+    b = np.asarray(cell.task.B)
+    q, _ = native.MinkFollower(cell).reach(b, cell.task.home_qpos)
+    data.qpos[cell.ids.arm_qpos] = q
+    mujoco.mj_kinematics(cell.model, data)
+    xpos, xmat = collision.arm_poses(cm, data.xpos, data.xmat)
+    caps = layouts.Capsules(*collision.capsules(cm, xpos, xmat))
+    assert caps.ends.shape == (len(cm.capsule_names), 2, 3)
+    cfg = layouts.LayoutConfig(min_boxes=4, half_hi=(0.15, 0.15, 0.40), spool_gap=0.02,
+                               goal_gap=0.03)
+    table, slots = layouts.table(cm), len(layouts.slots(cm))
+    spool_xy = jnp.asarray((b - cell.task.spool_to_B)[:2], jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+
+    def draw(clear_of):
+        return jax.jit(jax.vmap(lambda k: layouts.sample(k, cfg, table, spool_xy, slots,
+                                                         clear_of)))(keys)
+
+    def nearest(lay):  # per box, the arm's clearance (C capsules x 64 layouts x 4 boxes)
+        flat = [np.asarray(a).reshape((-1,) + np.shape(a)[2:]) for a in lay[:3]]
+        d = np.asarray(layouts.box_clearance(caps, *(jnp.asarray(x) for x in flat)))
+        return d.reshape(64, 4), np.asarray(lay.active)
+
+    d_free, act_free = nearest(draw(None))
+    d_kept, act_kept = nearest(draw(caps))
+    assert np.sum(act_free & (d_free < cfg.goal_gap)) >= 5  # the condition has work to do
+    assert np.all(d_kept[act_kept] >= cfg.goal_gap) and act_kept.mean() > 0.9
+    # against MuJoCo on the model with those boxes: the arm's geoms to each slot geom
+    lay = draw(caps)
+    checked = 0
+    for n in range(4):
+        one = layouts.Layout(*(a[n] for a in lay))
+        model = layouts.mujoco_model(cell.model, cm, one)
+        md = mujoco.MjData(model)
+        md.qpos[cell.ids.arm_qpos] = q
+        mujoco.mj_kinematics(model, md)
+        for k, i in enumerate(layouts.slots(cm)):
+            g = cm.obstacle_geoms[int(cm.box_obstacle[i])][0]
+            ref = min(mujoco.mj_geomDistance(model, md, int(a), g, 10.0, None)
+                      for a in cell.ids.arm_collision_geoms)
+            assert d_kept[n, k] == pytest.approx(ref, abs=1e-5), (n, k)
+            checked += 1
+    assert checked == 16
+
+
 def test_bad_layout_ranges_are_named_errors(cm):
     for bad in ({"min_boxes": 3, "max_boxes": 2}, {"max_boxes": 0}, {"half_lo": (0.1, 0.1, 0.1),
-                "half_hi": (0.05, 0.1, 0.1)}, {"spool_gap": -0.1}, {"candidates": 0}):
+                "half_hi": (0.05, 0.1, 0.1)}, {"spool_gap": -0.1}, {"goal_gap": -0.01},
+                {"candidates": 0}):
         with pytest.raises(layouts.LayoutConfigError):
             layouts.LayoutConfig(**bad)
     table = layouts.table(cm)

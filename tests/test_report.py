@@ -587,3 +587,73 @@ def test_report_from_a_tiny_cpu_training_run(tmp_path, algo, train_evals, figure
     row = next(line for line in (out / "claims.md").read_text().splitlines()
                if line.startswith(f"| C12-{algo} |"))
     assert "not enough runs" in row and f"ea_{algo}" in row
+
+
+def _layout_episode(e: int, success: bool, collision: bool, native_collision: bool) -> dict:
+    from textile_mjx import scene
+
+    task = scene.load_scene().task
+    t = np.linspace(0.0, 1.0, 12)[:, None]
+    lay = {"center": [[0.6 + 0.1 * e, -1.0, 0.85], [0.9, -0.8, 0.9], [0.0, 0.0, -10.0]],
+           "half": [[0.05, 0.05, 0.1], [0.08, 0.04, 0.15], [0.01, 0.01, 0.01]],
+           "yaw": [0.3, 1.0, 0.0], "active": [True, True, False]}
+    return {"episode": e, "success": success, "collision": collision, "steps": 11,
+            "target": task.B.tolist(), "spool_pos": (task.B - task.spool_to_B).tolist(),
+            "tcp": ((1 - t) * task.A + t * task.B).tolist(),
+            "q": (task.home_qpos + 0.01 * np.arange(12)[:, None]).tolist(),
+            "native": {"collision": native_collision, "configs": 20}, "layout": lay}
+
+
+def test_the_layouts_section_checks_the_targets_and_draws_the_held_out_layouts(tmp_path):
+    from textile_mjx.report import layouts
+
+    runs_dir = tmp_path / "runs"
+    d = runs_dir / "layout_em_sac" / "r1"
+    d.mkdir(parents=True)
+    (d / "experiment.json").write_text(json.dumps({
+        "name": "layout_em_sac", "env_overrides": {"layout_max_boxes": 3},
+        "run": {"seeds": 2, "total_steps": 200, "seed": 0}}))
+    rows = [{"update": u, "env_steps": 100 * u, "episodes": 1.0, "success": 0.5,
+             "wall_s": 250.0 * u} for u in (1, 2)]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "policy").mkdir()
+    # seed 0: 4 of 4 reach B, but one touches a box on the way in (success and collision)
+    # and one only in the native replay; seed 1: all 4 clean -> collision-free 0.5 and 1.0
+    flags = [[(True, False, False), (True, True, False), (True, False, True), (True, False, False)],
+             [(True, False, False)] * 4]
+    seeds = [{"seed_index": s, "metrics": {"success": 1.0, "collision": 0.25 * (1 - s)},
+              "episodes": [_layout_episode(e, *f) for e, f in enumerate(fl)]}
+             for s, fl in enumerate(flags)]
+    (d / "eval.json").write_text(json.dumps({
+        "schema": 1, "experiment": "layout_em_sac", "episodes": 4, "seeds": seeds,
+        "aggregate": {}, "native": {"checked": True, "count": 1, "configs": 160,
+                                    "disagreements": [{}]}}))
+    rng = np.random.default_rng(2)
+    bl = _synthetic_baselines(rng)
+    assert cli.main(["report", "--runs-dir", str(runs_dir), "--out", str(tmp_path / "a")]) == 0
+    md = (tmp_path / "a" / "layouts.md").read_text()
+    assert ("- **LAYOUT-EM-SAC** (2 seeds, 4 held-out layouts each): collision-free success "
+            "0.75 ± 3.2 (n=2), target >= 0.95: **not met**.") in md
+    assert "160 configurations, 1 episode(s) where it disagrees" in md and "**not met**" in md
+    assert "Training 500 s wall time" in md and "target <= 600 s: **met**" in md
+    assert "No layout_baselines.json in the runs directory" in md
+    assert (tmp_path / "a" / "fig18_layouts.png").stat().st_size > 0
+    # the planners' file of the paper's cell is not one of layouts: a named error
+    (runs_dir / "layout_baselines.json").write_text(json.dumps(bl))
+    with pytest.raises(runs.RunFormatError, match="no layout"):
+        layouts.load(runs_dir / "layout_baselines.json")
+    for rec in bl["planners"].values():
+        for i, ep in enumerate(rec["episodes"]):
+            ep["layout"] = _layout_episode(i, True, False, False)["layout"]
+    bl["policies"] = {"layout_em_sac": {"run_dir": "r1", "seconds_per_query": 1e-4,
+                                        "compile_seconds": 1.0}}
+    (runs_dir / "layout_baselines.json").write_text(json.dumps(bl))
+    assert cli.main(["report", "--runs-dir", str(runs_dir), "--out", str(tmp_path / "b")]) == 0
+    md = (tmp_path / "b" / "layouts.md").read_text()
+    # RRT-Connect's 12.5 ms per query against the policy's 0.1 ms
+    assert "Time per query 0.1 ms against RRT-Connect's 12.5 ms: 125x" in md
+    assert "| RRT-Connect (OMPL) | 0.75 [0.30, 0.95] |" in md and "(spool, layout) pairs" in md
+    assert "| LAYOUT-EM-SAC (policy) |" in md
+    page = (tmp_path / "b" / "index.md").read_text()
+    assert "## Layouts: one policy for cells it has never seen" in page
+    assert "(fig18_layouts.png)" in page and "Time per query 0.1 ms" in page

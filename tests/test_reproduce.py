@@ -55,9 +55,11 @@ class Fakes:
         (Path(run_dir) / "eval.json").write_text(json.dumps(ev))
         return ev
 
-    def compare(self, env, episodes, planners, native_check, workers, log, wait_for_device):
+    def compare(self, env, episodes, planners, env_overrides, native_check, workers, log,
+                wait_for_device):
         assert wait_for_device is None  # one after the other: nothing shares the card
-        self.calls.append(("baselines",))
+        drawn = (env_overrides or {}).get("layout_max_boxes", 0) > 0
+        self.calls.append(("baselines", "layouts") if drawn else ("baselines",))
         return {"episodes": episodes, "planners": {p: {} for p in planners}}
 
     def time_policies(self, run_dirs, episodes):
@@ -125,6 +127,33 @@ def test_an_interrupted_reproduce_redoes_nothing_finished(tmp_path, monkeypatch)
     reproduce.reproduce(_cfg(tmp_path, experiments=(first,), episodes=4), backend="cpu",
                         log=lines.append)
     assert fakes.calls == [("eval", first), ("baselines",), ("time", (first,)), ("report",)]
+
+
+def test_layout_experiments_get_baselines_of_their_own_layouts(tmp_path, monkeypatch):
+    """The policies trained on drawn layouts are timed beside the planners on their held-out
+    layouts (``layout_baselines.json``), the others beside those on the paper's cell."""
+    from textile_mjx.reproduce import steps
+
+    fakes = Fakes().install(monkeypatch)
+    names = ("em_sac", "layout_em_sac", "layout_em_ppo")
+    cfg = _cfg(tmp_path, experiments=names)
+    reproduce.reproduce(cfg, backend="cpu", log=lambda _m: None)
+    assert fakes.calls[-5:] == [("baselines",), ("time", ("em_sac",)), ("baselines", "layouts"),
+                                ("time", ("layout_em_sac", "layout_em_ppo")), ("report",)]
+    cell = json.loads((cfg.out / "runs" / "baselines.json").read_text())
+    drawn = json.loads((cfg.out / "runs" / "layout_baselines.json").read_text())
+    assert set(cell["policies"]) == {"em_sac"}
+    assert set(drawn["policies"]) == {"layout_em_sac", "layout_em_ppo"}
+    fakes.calls.clear()
+    reproduce.reproduce(cfg, backend="cpu", log=lambda _m: None)
+    assert fakes.calls == [("report",)]
+    # only layout experiments: no cell baselines; ranges that differ: a named error up front
+    sets = steps.query_sets([experiments.load("layout_em_ppo")])
+    assert [q.file for q in sets] == ["layout_baselines.json"]
+    assert sets[0].overrides["layout_max_boxes"] == 4
+    other = experiments.load("layout_em_ppo", {"env.layout_spool_gap": 0.05})
+    with pytest.raises(reproduce.ReproduceError, match="different ranges"):
+        steps.query_sets([experiments.load("layout_em_sac"), other])
 
 
 _MAPPINGS = """

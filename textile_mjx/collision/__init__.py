@@ -21,7 +21,14 @@ Example:
     (11, 'spool')
 """
 
-from textile_mjx.collision.arm import Clearance, arm_poses, clearance, pair_distances, pair_names
+from textile_mjx.collision.arm import (
+    Clearance,
+    arm_poses,
+    capsules,
+    clearance,
+    pair_distances,
+    pair_names,
+)
 from textile_mjx.collision.certified import clearance_certified, fallback_steps
 from textile_mjx.collision.held import (
     clearance_holding,
@@ -50,6 +57,7 @@ __all__ = [
     "ClearanceModelError",
     "arm_poses",
     "build",
+    "capsules",
     "clearance",
     "clearance_certified",
     "clearance_holding",

@@ -43,7 +43,7 @@ from textile_mjx.collision.model import ClearanceInputError, ClearanceModel
 from textile_mjx.collision.sdf import segment_annulus_distance, segment_box_distances
 from textile_mjx.precision import highest
 
-__all__ = ["Clearance", "arm_poses", "clearance", "pair_distances", "pair_names"]
+__all__ = ["Clearance", "arm_poses", "capsules", "clearance", "pair_distances", "pair_names"]
 
 
 class Clearance(NamedTuple):
@@ -75,6 +75,15 @@ def arm_poses(cm: ClearanceModel, xpos, xmat) -> tuple[jax.Array, jax.Array]:
     """
     idx = np.array(cm.arm_bodies, dtype=np.int32)
     return jnp.asarray(xpos)[idx], jnp.asarray(xmat).reshape(-1, 3, 3)[idx]
+
+
+def capsules(cm: ClearanceModel, xpos, xmat) -> tuple[jax.Array, jax.Array]:
+    """The arm's capsules in the world at one configuration: ``ends`` (n_cap, 2, 3) their
+    segments' end points [m] and ``radius`` (n_cap,) [m], from the arm bodies' poses ``xpos``
+    (7, 3), ``xmat`` (7, 3, 3)."""
+    _check(cm, xpos, xmat)
+    _, arr, xpos, xmat = _arrays(cm, xpos, xmat)
+    return _capsule_ends(arr, xpos, xmat), arr["cap_radius"]
 
 
 def _check(cm, xpos, xmat, spool_pos=None):

@@ -94,8 +94,10 @@ class ReachConfig:
     # extension "layouts" (layout_max_boxes = 0: off, the paper's one cell): per episode, the
     # table's obstacle boxes are drawn anew (textile_mjx.layouts.sample: layout_min_boxes to
     # layout_max_boxes boxes of half sizes within [layout_half_lo, layout_half_hi] [m], any
-    # yaw, standing on the table; the spool at least layout_spool_gap [m] from each, each box
-    # the first of layout_candidates draws that is), and the observation lists them
+    # yaw, standing on the table; the spool at least layout_spool_gap [m] from each and each
+    # at least layout_goal_gap [m] from the arm at its goal configuration (the env's IK there:
+    # ReachEnv.goal_capsules), each box the first of layout_candidates draws that is), and the
+    # observation lists them
     # (:func:`textile_mjx.envs.reach.layout_observation`). The gantry and platform stay.
     # (the ranges' defaults are LayoutConfig's)
     layout_max_boxes: int = 0
@@ -103,6 +105,7 @@ class ReachConfig:
     layout_half_lo: tuple[float, float, float] = LayoutConfig.half_lo
     layout_half_hi: tuple[float, float, float] = LayoutConfig.half_hi
     layout_spool_gap: float = LayoutConfig.spool_gap
+    layout_goal_gap: float = LayoutConfig.goal_gap
     layout_candidates: int = LayoutConfig.candidates
     # action: a in [-1, 1]^3 -> dTCP = max_step * a / max(1, |a|): the step's norm is <= max_step
     max_step: float = 0.03
@@ -230,7 +233,8 @@ def layout_config(cfg: ReachConfig) -> LayoutConfig:
     """The :class:`textile_mjx.layouts.LayoutConfig` of ``cfg``'s ``layout_*`` fields."""
     return LayoutConfig(min_boxes=cfg.layout_min_boxes, max_boxes=cfg.layout_max_boxes,
                         half_lo=tuple(cfg.layout_half_lo), half_hi=tuple(cfg.layout_half_hi),
-                        spool_gap=cfg.layout_spool_gap, candidates=cfg.layout_candidates)
+                        spool_gap=cfg.layout_spool_gap, goal_gap=cfg.layout_goal_gap,
+                        candidates=cfg.layout_candidates)
 
 
 _VARIANT_DEFAULTS = {

@@ -334,8 +334,10 @@ class ReachEnv(EpisodeStarts, Env):
         at_limit = jnp.any((q <= self._lower + margin) | (q >= self._upper - margin))
         dist = safe_norm(frame.tcp - b)
         tilt_ok = frame.tilt <= np.deg2rad(cfg.success_angle_deg)
-        success = (dist <= cfg.success_tolerance) & tilt_ok
-        return dist, success, frame.clear.d_min < 0.0, at_limit
+        collision = frame.clear.d_min < 0.0
+        # a step that reaches B touching an obstacle is a collision, not a success
+        success = (dist <= cfg.success_tolerance) & tilt_ok & ~collision
+        return dist, success, collision, at_limit
 
     def _transition(self, state, pipeline, q, frame: _Frame, bad_action) -> State:
         cfg, info = self.cfg, state.info

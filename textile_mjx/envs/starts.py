@@ -52,7 +52,7 @@ class EpisodeStarts:
         lanes = [self._start_at(k_a, b), self._start_above(k_start, b)]
         seeds, starts, goals, spools = (jnp.stack(x) for x in zip(*(lane[:4] for lane in lanes),
                                                                    strict=True))
-        layout = self._layout_or_draw(k_a, spools[0], None)
+        layout = self._layout_or_draw(k_a, spools[0], goals[0], None)
         out = self._solve_in_chunks(seeds, starts, [lane[4] for lane in lanes])
         both = jax.vmap(lambda q, g, s: self._start_state(q, g, s, layout))(out.q, goals, spools)
         state, near = (jax.tree_util.tree_map(lambda x, i=i: x[i], both) for i in (0, 1))
@@ -71,7 +71,7 @@ class EpisodeStarts:
         if jnp.shape(b) != (3,):
             raise ValueError(f"b must have shape (3,) (vmap for a batch), got {jnp.shape(b)}")
         seed, start, goal, spool, chunks = self._start_at(rng, b)
-        layout = self._layout_or_draw(rng, spool, layout)
+        layout = self._layout_or_draw(rng, spool, goal, layout)
         steps = self.cfg.reset_ik_steps
         q = ik.solve_to_target(self.arm.tcp_kinematics, self.ik_spec, seed, self._target(start),
                                jnp.asarray(self._home, jnp.float32), horizon=float(chunks),
@@ -94,14 +94,27 @@ class EpisodeStarts:
             for bits in jax.lax.bitcast_convert_type(b, jnp.uint32):
                 key = jax.random.fold_in(key, bits)
             return layouts.sample(key, self.layout_config, self._table,
-                                  (b - self._spool_to_b())[:2], self._slots)
+                                  (b - self._spool_to_b())[:2], self._slots,
+                                  self.goal_capsules(self.goal(b)))
 
         paper = layouts.paper_layout(self.clearance_model)
         return jax.tree.map(lambda d, p: d.at[0].set(p), jax.vmap(one)(targets), paper)
 
-    def _layout_or_draw(self, rng: jax.Array, spool: jax.Array, layout):
-        """``layout`` checked, or drawn from ``rng`` around ``spool`` (3,); None without
-        layouts."""
+    def goal_capsules(self, goal: jax.Array) -> layouts.Capsules:
+        """The arm's capsules at its goal configuration for the TCP goal ``goal`` (3,): the
+        env's IK from the tool-down configuration above the goal region's centre to the
+        tool-down pose at ``goal`` (two chunks of ``reset_ik_steps``, as an exploring start's).
+        A drawn layout keeps every box ``layout_goal_gap`` clear of them."""
+        from textile_mjx import collision
+
+        seed = jnp.asarray(self._seed_above(self._goal_centre()), jnp.float32)
+        q = self._solve_in_chunks(seed[None], jnp.asarray(goal, jnp.float32)[None], [2]).q[0]
+        xpos, xmat, _, _ = self.arm.body_poses(q)
+        return layouts.Capsules(*collision.capsules(self.clearance_model, xpos, xmat))
+
+    def _layout_or_draw(self, rng: jax.Array, spool: jax.Array, goal: jax.Array, layout):
+        """``layout`` checked, or drawn from ``rng`` around ``spool`` (3,) and clear of the arm
+        at ``goal`` (3,); None without layouts."""
         if self.layout_config is None:
             if layout is not None:
                 raise ValueError("a layout was given to an env without layouts "
@@ -109,7 +122,7 @@ class EpisodeStarts:
             return None
         if layout is None:
             return layouts.sample(jax.random.fold_in(rng, 5), self.layout_config, self._table,
-                                  spool[:2], self._slots)
+                                  spool[:2], self._slots, self.goal_capsules(goal))
         layout = layouts.Layout(*(jnp.asarray(x, jnp.bool_ if i == 3 else jnp.float32)
                                   for i, x in enumerate(layout)))
         shapes = tuple(jnp.shape(x) for x in layout)
@@ -191,7 +204,7 @@ class EpisodeStarts:
                                  f"got {jnp.shape(x)}")
         if self.layout_config is not None and layout is None:
             raise ValueError("this env draws layouts: reset_from needs the layout")
-        layout = self._layout_or_draw(None, spool_pos, layout)
+        layout = self._layout_or_draw(None, spool_pos, goal, layout)
         f32 = functools.partial(jnp.asarray, dtype=jnp.float32)
         return self._start_state(f32(q), f32(goal), f32(spool_pos), layout)
 

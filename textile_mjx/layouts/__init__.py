@@ -25,14 +25,16 @@ from textile_mjx.layouts.apply import (
 )
 from textile_mjx.layouts.sample import (
     PARK,
+    Capsules,
     Layout,
     LayoutConfig,
     LayoutConfigError,
     Table,
+    box_clearance,
     footprint_gap,
     sample,
 )
 
-__all__ = ["PARK", "SLOT_PATTERN", "Layout", "LayoutConfig", "LayoutConfigError", "Table",
-           "clearance_model", "footprint_gap", "mujoco_model", "paper_layout", "sample", "slots",
-           "table"]
+__all__ = ["PARK", "SLOT_PATTERN", "Capsules", "Layout", "LayoutConfig", "LayoutConfigError",
+           "Table", "box_clearance", "clearance_model", "footprint_gap", "mujoco_model",
+           "paper_layout", "sample", "slots", "table"]

@@ -2,7 +2,9 @@
 
 A layout is up to ``max_boxes`` upright boxes standing on the table top, each with its own half
 sizes, place and yaw; the spool stands in Region 1 (its place is the episode's B) at least
-``spool_gap`` from every box, so that the tool can still come down over it. The gantry, the
+``spool_gap`` from every box, so that the tool can still come down over it, and, given the arm
+at its goal configuration (``clear_of``), every box is at least ``goal_gap`` from it, so that
+the goal can still be reached. The gantry, the
 platform, the table, its legs and the pedestal do not move. Boxes may touch or overlap one
 another (a union of boxes is one more obstacle shape). A box left out is parked far below the
 floor (``PARK``), so every layout has the same shapes and one compiled step serves them all.
@@ -17,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["PARK", "PARK_HALF", "Layout", "LayoutConfig", "LayoutConfigError", "Table",
-           "footprint_gap", "sample"]
+__all__ = ["PARK", "PARK_HALF", "Capsules", "Layout", "LayoutConfig", "LayoutConfigError",
+           "Table", "box_clearance", "footprint_gap", "sample"]
 
 #: [m] the centre of a box left out of a layout: 10 m below the floor, out of every pair's reach
 PARK = np.array([0.0, 0.0, -10.0])
@@ -39,14 +41,17 @@ class LayoutConfig:
     ``[half_lo, half_hi]`` per axis (x, y in the box frame, z up), yaw uniform in [0, pi), the
     centre uniform over the table top where the whole footprint stays on it, the bottom on the
     top. A box is kept when its footprint is at least ``spool_gap`` from the spool's outer
-    radius; each box takes the first of ``candidates`` draws that is, and one with none is
-    left out (its ``Layout.active`` is False: :func:`sample` never hides a missing box)."""
+    radius and (when :func:`sample` is given the arm's goal configuration) the box at least
+    ``goal_gap`` from the arm there; each box takes the first of ``candidates`` draws that
+    is, and one with none is left out (its ``Layout.active`` is False: :func:`sample` never
+    hides a missing box)."""
 
     min_boxes: int = 0
     max_boxes: int = 4
     half_lo: tuple[float, float, float] = (0.04, 0.04, 0.04)
     half_hi: tuple[float, float, float] = (0.10, 0.10, 0.17)
     spool_gap: float = 0.10
+    goal_gap: float = 0.02
     candidates: int = 32
 
     def __post_init__(self):
@@ -58,8 +63,9 @@ class LayoutConfig:
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(lo > 0) and np.all(hi >= lo)):
             raise LayoutConfigError(f"need 0 < half_lo <= half_hi, three each; got "
                                     f"{self.half_lo}, {self.half_hi}")
-        if not self.spool_gap >= 0:
-            raise LayoutConfigError(f"need spool_gap >= 0, got {self.spool_gap}")
+        for name in ("spool_gap", "goal_gap"):
+            if not getattr(self, name) >= 0:
+                raise LayoutConfigError(f"need {name} >= 0, got {getattr(self, name)}")
         if not (isinstance(self.candidates, int) and self.candidates >= 1):
             raise LayoutConfigError(f"need candidates >= 1, got {self.candidates}")
 
@@ -101,11 +107,38 @@ def footprint_gap(center_xy, half, yaw, point_xy):
     return jnp.sqrt(jnp.sum(out * out, -1))
 
 
+class Capsules(NamedTuple):
+    """Capsules in the world: ``ends`` (C, 2, 3) their segments' end points [m], ``radius``
+    (C,) [m] (the arm at one configuration: :func:`textile_mjx.collision.capsules`)."""
+
+    ends: jax.Array
+    radius: jax.Array
+
+
+def box_clearance(capsules: Capsules, center, half, yaw) -> jax.Array:
+    """Signed distance [m] between ``capsules`` and upright boxes (``center`` (..., 3),
+    ``half`` (..., 3), ``yaw`` (...)): (...,) the minimum over the capsules, exact
+    (:func:`textile_mjx.collision.sdf.segment_box_distance` less each radius)."""
+    from textile_mjx.collision.sdf import segment_box_distance
+
+    c, s = jnp.cos(yaw)[..., None], jnp.sin(yaw)[..., None]
+    d = capsules.ends[:, :, None] - center  # (C, 2, ..., 3) from each box centre
+
+    def local(v):  # world -> the box frame (turned by yaw about z)
+        return jnp.stack([c[..., 0] * v[..., 0] + s[..., 0] * v[..., 1],
+                          -s[..., 0] * v[..., 0] + c[..., 0] * v[..., 1], v[..., 2]], -1)
+
+    a, b = local(d[:, 0]), local(d[:, 1])
+    r = capsules.radius.reshape((-1,) + (1,) * (a.ndim - 2))
+    return jnp.min(segment_box_distance(a, b, jnp.broadcast_to(half, a.shape)) - r, axis=0)
+
+
 def sample(key: jax.Array, cfg: LayoutConfig, table: Table, spool_xy: jax.Array,
-           slots: int) -> Layout:
+           slots: int, clear_of: Capsules | None = None) -> Layout:
     """One layout of ``slots`` boxes (``slots >= cfg.max_boxes``; the rest parked) drawn from
-    ``key`` around the spool at ``spool_xy`` (2,) [m]. Jittable; ``jax.vmap`` over keys and
-    spool places for a batch.
+    ``key`` around the spool at ``spool_xy`` (2,) [m], every box at least ``cfg.goal_gap``
+    from ``clear_of`` when given (the arm at the episode's goal). Jittable; ``jax.vmap`` over
+    keys and spool places for a batch.
 
     Raises:
         LayoutConfigError: ``slots`` is below ``cfg.max_boxes``, or the largest footprint does
@@ -130,8 +163,11 @@ def sample(key: jax.Array, cfg: LayoutConfig, table: Table, spool_xy: jax.Array,
         u = jax.random.uniform(k_pos, (m, 2))
         xy = table.lo + ext + u * (table.hi - table.lo - 2 * ext)
         ok = footprint_gap(xy, half, yaw, spool_xy) >= table.spool_radius + cfg.spool_gap
+        centers = jnp.concatenate([xy, table.top + half[:, 2:]], axis=-1)
+        if clear_of is not None:
+            ok &= box_clearance(clear_of, centers, half, yaw) >= cfg.goal_gap
         first = jnp.argmax(ok)
-        center = jnp.concatenate([xy[first], table.top + half[first, 2:]])
+        center = centers[first]
         return center, half[first], yaw[first], ok[first]
 
     center, half, yaw, ok = jax.vmap(one_box)(jax.random.split(k_boxes, slots))

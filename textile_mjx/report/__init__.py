@@ -17,11 +17,16 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
                                python -m textile_mjx robustness)
     cycle.md                   the whole yarn cycle stage by stage, and fig17_cycle.png (with
                                cycle.json: python -m textile_mjx cycle)
+    layouts.md                 the policies trained on drawn layouts (layout_em_sac, ...) on
+                               held-out layouts against their targets, beside the planners on
+                               the same queries (with layout_baselines.json: python -m
+                               textile_mjx baselines --experiment layout_em_sac), and
+                               fig18_layouts.png
 
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
 :mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
-:mod:`.baselines`, :mod:`.robustness`, :mod:`.cycle`, :mod:`.page`.
+:mod:`.baselines`, :mod:`.robustness`, :mod:`.cycle`, :mod:`.layouts`, :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -107,24 +112,29 @@ def _write_metrics(groups: dict, names: list[str], out: Path) -> str:
 
 
 def _beyond_the_paper(runs_dir: Path, groups: dict, out: Path):
-    """The baselines, robustness and cycle parts, from ``baselines.json``,
-    ``robustness.json`` and ``cycle.json`` in ``runs_dir`` when there: ``(figures, {
-    "baselines_md", "robustness_md", "cycle_md"})`` (None where absent), each part's ``.md``
-    written."""
-    from textile_mjx.report import baselines, cycle, robustness
+    """The baselines, robustness, cycle and layouts parts, from ``baselines.json``,
+    ``robustness.json``, ``cycle.json`` and ``layout_baselines.json`` in ``runs_dir`` when
+    there (the layouts part also from the layout experiments' runs alone): ``(figures, {
+    "baselines_md", "robustness_md", "cycle_md", "layouts_md"})`` (None where absent), each
+    part's ``.md`` written."""
+    from textile_mjx.report import baselines, cycle, layouts, robustness
 
     bl = baselines.load(runs_dir / baselines.FILE)
     rb = robustness.load(runs_dir / robustness.FILE)
     cy = cycle.load(runs_dir / cycle.FILE)
+    ly = layouts.load(runs_dir / layouts.FILE)
     figs = {"fig15_baseline_paths.png": (None if bl is None else
                                          baselines.fig15_baseline_paths(bl, groups, out)),
             "fig16_robustness.png": None if rb is None else robustness.fig16_robustness(rb, out),
-            "fig17_cycle.png": None if cy is None else cycle.fig17_cycle(cy, out)}
+            "fig17_cycle.png": None if cy is None else cycle.fig17_cycle(cy, out),
+            "fig18_layouts.png": layouts.fig18_layouts(groups, ly, out)}
     md = {"baselines_md": None if bl is None else baselines.comparison_markdown(bl, groups),
           "robustness_md": None if rb is None else robustness.robustness_markdown(rb),
-          "cycle_md": None if cy is None else cycle.cycle_markdown(cy)}
+          "cycle_md": None if cy is None else cycle.cycle_markdown(cy),
+          "layouts_md": layouts.layouts_markdown(groups, ly)}
     titles = {"baselines_md": "Baselines", "robustness_md": "Robustness",
-              "cycle_md": "The whole yarn cycle"}
+              "cycle_md": "The whole yarn cycle",
+              "layouts_md": "Layouts: one policy for cells it has never seen"}
     for name, text in md.items():
         if text is not None:
             (out / f"{name.removesuffix('_md')}.md").write_text(f"# {titles[name]}\n\n{text}")

@@ -71,8 +71,10 @@ def _fmt(value, digits: int) -> str:
     return f"{value:.{digits}g}"
 
 
-def comparison_markdown(data: dict, groups: dict) -> str:
-    """The comparison table (planners, then the evaluated experiments) with its notes."""
+def comparison_markdown(data: dict, groups: dict, experiments: tuple[str, ...] = EXPERIMENTS,
+                        queries: str = "spool positions") -> str:
+    """The comparison table (planners, then the evaluated ``experiments``) with its notes;
+    ``queries`` names what the held-out episodes draw (in the notes)."""
     head = ["method", *(h for _, h, _ in COLUMNS), "time per query [ms]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     n = int(data["episodes"])
@@ -85,7 +87,7 @@ def comparison_markdown(data: dict, groups: dict) -> str:
         cells.append(f"{1e3 * rec['seconds_per_query']:.3g}")
         lines.append(f"| {PLANNER_NAMES.get(name, name)} | " + " | ".join(cells) + " |")
     timing = data.get("policies", {})
-    for name in EXPERIMENTS:
+    for name in experiments:
         er = groups.get(name)
         if er is None or not er.evaluated:
             continue
@@ -96,7 +98,7 @@ def comparison_markdown(data: dict, groups: dict) -> str:
     machine = data.get("machine", {})
     notes = [
         "",
-        f"Planners: the first {n} held-out spool positions, one episode each (success with its "
+        f"Planners: the first {n} held-out {queries}, one episode each (success with its "
         "Wilson 95% interval); policies: their own held-out evaluation (mean ± 95% CI across "
         "seeds, n = seeds). Every path, planned or learnt, is scored by the same metrics and "
         "replayed in native MuJoCo; columns after the collision rates are means over the "
@@ -111,7 +113,7 @@ def comparison_markdown(data: dict, groups: dict) -> str:
         if nat.get("checked") and nat.get("count"):
             notes.append(f"- {PLANNER_NAMES.get(name, name)}: {nat['count']} episode(s) where the "
                          "native replay disagrees with the JAX verdict or clearance.")
-    losses = where_policies_lose(data, groups)
+    losses = where_policies_lose(data, groups, experiments)
     if losses:
         notes += ["", "Where the policies lose: every column where a planner does better than "
                   "the policy's mean over seeds (a planner's success rate is named where it is "
@@ -139,14 +141,15 @@ def _training(er) -> str:
             + ") before its first query")
 
 
-def where_policies_lose(data: dict, groups: dict) -> list[str]:
-    """One markdown bullet per evaluated policy: the columns where a planner beats it, and the
-    training it took (:func:`_training`)."""
+def where_policies_lose(data: dict, groups: dict,
+                        experiments: tuple[str, ...] = EXPERIMENTS) -> list[str]:
+    """One markdown bullet per evaluated policy of ``experiments``: the columns where a planner
+    beats it, and the training it took (:func:`_training`)."""
     heads = {key: (head, d) for key, head, d in COLUMNS}
     planners = {PLANNER_NAMES.get(name, name): rec for name, rec in data["planners"].items()}
     timing = data.get("policies", {})
     out = []
-    for name in EXPERIMENTS:
+    for name in experiments:
         er = groups.get(name)
         if er is None or not er.evaluated:
             continue

@@ -1,5 +1,6 @@
 """The report page ``index.md``: coverage of the twelve experiments, the figures with their
-captions, the metrics table, the claims table and the baselines' comparison."""
+captions, the metrics table, the claims table, the baselines' comparison and the parts beyond
+the paper (robustness, the cycle, layouts)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,8 @@ FIGURES = (
      "robustness.json in the runs directory (python -m textile_mjx robustness)"),
     ("fig17_cycle.png", "Figure 17 (beyond the paper): the whole yarn cycle",
      "cycle.json in the runs directory (python -m textile_mjx cycle)"),
+    ("fig18_layouts.png", "Figure 18 (beyond the paper): held-out layouts and the planned paths",
+     "evaluated runs of an experiment on drawn layouts (layout_em_sac, layout_em_ppo)"),
 )
 
 
@@ -59,7 +62,8 @@ def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str])
 def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments: list[str],
                   figures: dict[str, FigureOut | None], metrics_md: str, claims_md: str,
                   evaluated_now: list[str], baselines_md: str | None = None,
-                  robustness_md: str | None = None, cycle_md: str | None = None) -> str:
+                  robustness_md: str | None = None, cycle_md: str | None = None,
+                  layouts_md: str | None = None) -> str:
     """The whole ``index.md``."""
     n_runs = sum(len(er.used) for er in groups.values())
     parts = [
@@ -96,4 +100,8 @@ def page_markdown(runs_dir: Path, groups: dict[str, ExperimentRuns], experiments
     parts += ["## The whole yarn cycle: segments 1-3 with the grasp and the placing", ""]
     parts += [cycle_md if cycle_md else
               "*No cycle.json in the runs directory (python -m textile_mjx cycle).*", ""]
+    parts += ["## Layouts: one policy for cells it has never seen", ""]
+    parts += [layouts_md if layouts_md else
+              "*No evaluated runs of an experiment on drawn layouts (python -m textile_mjx train "
+              "layout_em_sac).*", ""]
     return "\n".join(parts)

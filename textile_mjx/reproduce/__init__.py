@@ -6,7 +6,10 @@
 replay (:func:`textile_mjx.evaluate.evaluate_run`), plans the same spools with the baselines
 (:func:`textile_mjx.baselines.compare.compare`, the policies timed beside them) and builds the
 report (:func:`textile_mjx.report.build_report`) into ``OUT``: ``OUT/index.md`` and the rest of
-the report, ``OUT/runs/<experiment>/reproduce/`` the runs, ``OUT/runs/baselines.json``.
+the report, ``OUT/runs/<experiment>/reproduce/`` the runs, ``OUT/runs/baselines.json``. The
+experiments on drawn layouts (``layout_em_sac``, ``layout_em_ppo``: ``--experiments``) have
+queries of their own, every one in its held-out layout: the planners plan those too, into
+``OUT/runs/layout_baselines.json``, and time those policies there (:func:`.steps.query_sets`).
 
 Resume: what is done is read off the files, with no state file of its own, because every step
 already ends by writing its result atomically or as its last act, and a separate record could
@@ -15,8 +18,9 @@ reached the budget (``run.total_steps``); a run with a checkpoint resumes from i
 (``train.run(resume=True)``); a run folder without one starts again. A run's ``experiment.json``
 must be the planned experiment (another ``--seeds`` or ``--set`` into the same ``OUT`` is an
 error, not a silent mix). An evaluation is done when ``eval.json`` holds the asked number of
-episodes (native-checked when asked), the baselines when ``baselines.json`` does and times
-every policy; the report is rebuilt every time (it reads only those files).
+episodes (native-checked when asked), the baselines when their file holds every planner on
+as many queries and times every policy of its set; the report is rebuilt every time (it reads
+only those files).
 
 Processes: on an accelerator the experiments train side by side, each in a process of its own
 that also evaluates it and times its policy for the baselines' table (``jobs``;

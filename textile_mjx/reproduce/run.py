@@ -20,7 +20,7 @@ from textile_mjx.reproduce.plan import (
     run_state,
 )
 from textile_mjx.reproduce.side_by_side import _mps_hint, _on_gpu, _side_by_side, mps_running
-from textile_mjx.reproduce.steps import _baselines, _experiment, _success
+from textile_mjx.reproduce.steps import _baselines, _experiment, _success, query_sets
 
 
 def _drop_compiled() -> None:
@@ -70,6 +70,7 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
     jobs = default_jobs(backend) if cfg.jobs is None else cfg.jobs
     for exp in exps:  # a folder of another configuration is an error before anything trains
         run_state(cfg.out / "runs" / exp.name / RUN_ID, exp)
+    query_sets(exps)  # as are layout experiments of different ranges
     changed = [e for e in cfg.experiments if profiles.load_profile(profile).of(e)]
     log(f"reproduce: {len(exps)} experiment(s) x {cfg.seeds} seed(s), profile {profile} "
         f"({'changing ' + ', '.join(changed) if changed else 'the files as they are'}), "

@@ -14,7 +14,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from textile_mjx.reproduce.plan import RUN_ID, ReproduceConfig, _steps_done
-from textile_mjx.reproduce.steps import _experiment, _plan_baselines, _planned, _segment_1, _success
+from textile_mjx.reproduce.steps import (
+    _experiment,
+    _plan_baselines,
+    _planned,
+    _success,
+    query_sets,
+)
 
 
 def mps_running(environ: dict[str, str] | None = None) -> bool:
@@ -63,12 +69,13 @@ def _job(exp, cfg: ReproduceConfig, tag: str, lines, cache: str | None, time_it:
                                           cfg.episodes)[exp.name]
 
 
-def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str,
+def _planners_job(cfg: ReproduceConfig, sets: Sequence, lines, cache: str | None, beside: str,
                   trained=None) -> None:
-    """The baselines' planners in a process of their own beside the training (their
-    RRT-Connect queries and native replays in a pool of ``cfg.workers`` processes); with
-    ``trained`` (an event), trajectory optimisation, compiled at the start, plans once it is
-    set, so that its batch has the card to itself."""
+    """The baselines' planners on each query set of ``sets`` (:func:`.steps.query_sets`), one
+    after the other, in a process of their own beside the training (their RRT-Connect queries
+    and native replays in a pool of ``cfg.workers`` processes); with ``trained`` (an event),
+    trajectory optimisation, compiled at the start, plans once it is set, so that its batch
+    has the card to itself."""
     from textile_mjx.evaluate import workers
 
     def wait():
@@ -78,7 +85,8 @@ def _planners_job(cfg: ReproduceConfig, lines, cache: str | None, beside: str,
     _enable_cache(cache)
     pool = workers.pool(cfg.workers)
     try:
-        _plan_baselines(cfg, pool, lines.put, beside, None if trained is None else wait)
+        for q in sets:
+            _plan_baselines(cfg, q, pool, lines.put, beside, None if trained is None else wait)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -98,7 +106,7 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
     baselines' planners (unless done) in one more, the bar following the metrics files; a job
     that fails does not stop the others, and the first failure is raised once all have ended.
     Returns each experiment's held-out success per seed and the policies timed in their jobs
-    (those of segment 1 that ``baselines.json`` does not time yet)."""
+    (those of segment 1 that their query set's file does not time yet)."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from queue import Empty
@@ -115,20 +123,23 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
     ctx = multiprocessing.get_context("spawn")
     cache = compile_cache.folder()
     cache = None if cache is None else str(cache)
-    planned = _planned(cfg)
-    timed = set() if planned is None else set(planned.get("policies", {}))
+    sets = query_sets(exps)
+    planned = {q.file: _planned(cfg, q) for q in sets}
+    to_time = {n for q in sets for n in q.experiments
+               if n not in (planned[q.file] or {}).get("policies", {})}
+    unplanned = [q for q in sets if planned[q.file] is None]
     at_once = min(jobs, len(exps))
     success, timing, failed = {}, {}, {}
-    with ctx.Manager() as manager, ProcessPoolExecutor(at_once + (planned is None),
+    with ctx.Manager() as manager, ProcessPoolExecutor(at_once + bool(unplanned),
                                                        mp_context=ctx) as ex:
         lines = manager.Queue()
         trained = manager.Event()
         futures = {}
-        if planned is None:  # first, so that it starts at once
-            futures[ex.submit(_planners_job, cfg, lines, cache, _beside(len(exps), at_once),
-                              trained)] = "baselines"
+        if unplanned:  # first, so that it starts at once
+            futures[ex.submit(_planners_job, cfg, unplanned, lines, cache,
+                              _beside(len(exps), at_once), trained)] = "baselines"
         for k, exp in enumerate(exps, 1):
-            time_it = exp.name not in timed and _segment_1(exp)
+            time_it = exp.name in to_time
             futures[ex.submit(_job, exp, cfg, f"[{k}/{len(exps)}]", lines, cache,
                               time_it)] = exp.name
         pending = set(futures)

@@ -6,8 +6,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from textile_mjx.reproduce.plan import (
     RUN_ID,
@@ -59,59 +58,102 @@ def _experiment(exp, cfg: ReproduceConfig, pool, tag: str, log, bar) -> dict:
     return ev
 
 
-def _baselines_file(cfg: ReproduceConfig) -> Path:
-    return cfg.out / "runs" / "baselines.json"
+class Queries(NamedTuple):
+    """One set of the baselines' queries: the file under ``OUT/runs`` they are written to, the
+    env (and config changes) they are planned and scored in, and the experiments whose
+    policies are timed beside them (segment 1, the same held-out queries)."""
+
+    file: str
+    env: str
+    overrides: dict | None
+    experiments: tuple[str, ...]
 
 
-def _planned(cfg: ReproduceConfig) -> dict | None:
-    """``baselines.json`` when it holds every planner on the asked number of spools."""
+def _layout_fields(exp) -> dict:
+    return {k: v for k, v in exp.env_overrides.items() if k.startswith("layout_")}
+
+
+def query_sets(exps: Sequence) -> list[Queries]:
+    """The baselines' query sets of a reproduce of ``exps``: the paper's cell
+    (``baselines.json``, planned unless every experiment of segment 1 draws layouts) and,
+    when some experiment draws layouts (``layout_max_boxes`` > 0), their held-out layouts
+    (``layout_baselines.json``, planned in that experiment's env).
+
+    Raises:
+        ReproduceError: the layout experiments draw from different ranges (their held-out
+            layouts differ, so no one set of planned queries serves them all).
+    """
+    from textile_mjx.report import baselines, layouts
+    from textile_mjx.reproduce.plan import ReproduceError
+
+    seg1 = [e for e in exps if _segment_1(e)]
+    drawn = [e for e in seg1 if int(e.env_overrides.get("layout_max_boxes", 0)) > 0]
+    cell = tuple(e.name for e in seg1 if e not in drawn)
+    out = [] if drawn and not cell else [Queries(baselines.FILE, "reach_em", None, cell)]
+    if drawn:
+        kinds = {(e.env, json.dumps(_layout_fields(e), sort_keys=True)) for e in drawn}
+        if len(kinds) > 1:
+            raise ReproduceError("the layout experiments " + ", ".join(e.name for e in drawn)
+                                 + " draw their layouts from different ranges (env config "
+                                 "layout_*): reproduce them apart")
+        out.append(Queries(layouts.FILE, drawn[0].env, dict(drawn[0].env_overrides),
+                           tuple(e.name for e in drawn)))
+    return out
+
+
+def _planned(cfg: ReproduceConfig, q: Queries) -> dict | None:
+    """``q``'s file when it holds every planner on the asked number of queries."""
     from textile_mjx.baselines import compare
 
     try:
-        result = json.loads(_baselines_file(cfg).read_text())
+        result = json.loads((cfg.out / "runs" / q.file).read_text())
         ok = result["episodes"] == cfg.episodes and set(result["planners"]) == set(compare.PLANNERS)
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return result if ok else None
 
 
-def _plan_baselines(cfg: ReproduceConfig, pool, log, beside: str | None = None,
+def _plan_baselines(cfg: ReproduceConfig, q: Queries, pool, log, beside: str | None = None,
                     wait_for_device: Callable[[], Any] | None = None) -> dict:
-    """The planners on the held-out spools, written to ``baselines.json`` (its policies kept
-    when the file has some); ``beside`` says what ran on the machine meanwhile, and
-    ``wait_for_device`` holds trajectory optimisation back (``compare.compare``)."""
+    """The planners on ``q``'s held-out queries, written to its file (no policies yet);
+    ``beside`` says what ran on the machine meanwhile, and ``wait_for_device`` holds
+    trajectory optimisation back (``compare.compare``)."""
     from textile_mjx.baselines import compare
 
-    log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out spools")
-    result = compare.compare("reach_em", cfg.episodes, compare.PLANNERS,
+    where = "" if q.overrides is None else f" in the layouts of {', '.join(q.experiments)}"
+    log(f"baselines: {', '.join(compare.PLANNERS)} on {cfg.episodes} held-out queries{where}")
+    result = compare.compare(q.env, cfg.episodes, compare.PLANNERS, env_overrides=q.overrides,
                              native_check=cfg.native, workers=pool if pool else 0, log=log,
                              wait_for_device=wait_for_device)
     if beside is not None:
         result["beside"] = beside
     result["policies"] = {}
-    compare.write(result, _baselines_file(cfg))
+    compare.write(result, cfg.out / "runs" / q.file)
     return result
 
 
 def _baselines(cfg: ReproduceConfig, exps: Sequence, pool, log,
                timed: dict[str, dict] | None = None) -> None:
-    """``OUT/runs/baselines.json``: the planners on the held-out spools (unless done), and the
-    trained policies of segment 1 timed the same way (those not in the file or ``timed``)."""
+    """Every query set's file (:func:`query_sets`): the planners on its held-out queries
+    (unless done), and its experiments' policies timed the same way (those not in the file or
+    ``timed``)."""
     from textile_mjx.baselines import compare
 
-    path = _baselines_file(cfg)
-    result = before = _planned(cfg)
-    if result is None:
-        result = _plan_baselines(cfg, pool, log)
-    timed = {**result.get("policies", {}), **(timed or {})}
-    todo = [cfg.out / "runs" / e.name / RUN_ID for e in exps
-            if e.name not in timed and _segment_1(e)]
-    if todo or before is None or timed != result.get("policies"):
-        result["policies"] = {**timed, **compare.time_policies(todo, cfg.episodes)}
-        compare.write(result, path)
-        log(f"baselines: wrote {path}")
-    else:
-        log(f"baselines: done before ({path})")
+    timed = timed or {}
+    for q in query_sets(exps):
+        path = cfg.out / "runs" / q.file
+        result = before = _planned(cfg, q)
+        if result is None:
+            result = _plan_baselines(cfg, q, pool, log)
+        have = {**result.get("policies", {}),
+                **{n: t for n, t in timed.items() if n in q.experiments}}
+        todo = [cfg.out / "runs" / n / RUN_ID for n in q.experiments if n not in have]
+        if todo or before is None or have != result.get("policies"):
+            result["policies"] = {**have, **compare.time_policies(todo, cfg.episodes)}
+            compare.write(result, path)
+            log(f"baselines: wrote {path}")
+        else:
+            log(f"baselines: done before ({path})")
 
 
 def _segment_1(exp) -> bool:

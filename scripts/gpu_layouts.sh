@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# The layout experiments' GPU figures (BENCHMARKS.md "Layouts", docs/report-layouts/) on a
+# machine that has jax with CUDA but no package index (the other dependencies install from the
+# wheels of `make wheels`, .whl/). Two stages, each fits one call of a 10-minute machine:
+#
+#   STAGE=train OUT=dir bash scripts/gpu_layouts.sh
+#       `textile_mjx train EXP --seeds $SEEDS --profile gpu` for every experiment of EXPS
+#       (default layout_em_sac,layout_em_ppo) side by side on the one card, an empty compile
+#       cache; then `textile_mjx eval RUN --episodes 100` of each (native replay on every
+#       core). The runs (without their checkpoints) and the logs go to $OUT/runs.tgz, refreshed
+#       every 30 s, so a call cut short keeps what it had.
+#   STAGE=plan RUNS=dir OUT=dir bash scripts/gpu_layouts.sh
+#       on the runs of the first stage (unpacked under RUNS): `textile_mjx baselines
+#       --experiment layout_em_sac --policies RUNS/*/gpu` on the 100 held-out (spool, layout)
+#       queries, the machine otherwise idle -> $OUT/layout_baselines.json; then each policy's
+#       time per query at batches of BATCHES (default 100,1000,10000) -> $OUT/batches.json.
+set -u
+OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
+SITE=${SITE:-/tmp/textile-site}
+[ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" \
+  .whl/*.whl 2>&1 | grep -v WARNING
+export PYTHONPATH="$SITE:$PWD" XLA_PYTHON_CLIENT_PREALLOCATE=false
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+python3 -c 'import jax; print(jax.devices(), "jax", jax.__version__)' || exit 1
+date -u +"start %F %T UTC"
+
+if [ "${STAGE:-train}" = train ]; then
+  RUNS=${RUNS:-runs/layouts-$(date -u +%Y%m%d-%H%M%S)}; mkdir -p "$RUNS/_logs"
+  export JAX_COMPILATION_CACHE_DIR=/tmp/layouts-cache-$$  # empty: the cold start counts
+  snapshot() { tar czf "$OUT/.runs.tgz" --exclude=checkpoints "$RUNS" 2>/dev/null \
+                 && mv "$OUT/.runs.tgz" "$OUT/runs.tgz"; }
+  ( while sleep 30; do snapshot; done ) &
+  SNAP=$!
+  pids=()
+  IFS=, read -r -a exps <<<"${EXPS:-layout_em_sac,layout_em_ppo}"
+  for exp in "${exps[@]}"; do
+    echo "start $(date -u +%T) $exp"
+    python3 -m textile_mjx train "$exp" --seeds "${SEEDS:-5}" --profile gpu --runs-dir "$RUNS" \
+      --run-id gpu --no-progress ${TRAIN_ARGS:-} >"$RUNS/_logs/$exp.log" 2>&1 &
+    pids+=($!)
+  done
+  for p in "${pids[@]}"; do wait "$p"; echo "run $p exit $? at $(date -u +%T)"; done
+  for exp in "${exps[@]}"; do
+    tail -4 "$RUNS/_logs/$exp.log"
+    python3 -m textile_mjx eval "$RUNS/$exp/gpu" --episodes 100 2>&1 | grep -v -i warp \
+      | tee "$RUNS/_logs/$exp-eval.log" | grep -E "success|collision|native|written"
+  done
+  kill "$SNAP" 2>/dev/null
+  snapshot
+  ls -la "$OUT"
+else
+  RUNS=${RUNS:?the unpacked runs of STAGE=train}
+  python3 -m textile_mjx baselines --experiment layout_em_sac --episodes 100 \
+    --policies "$RUNS"/*/gpu --out "$OUT/layout_baselines.json" 2>&1 | grep -v -i warp
+  python3 - "$RUNS" "$OUT/batches.json" "${BATCHES:-100,1000,10000}" <<'EOF'
+import glob, json, sys
+from textile_mjx.baselines import compare
+runs, out, sizes = sys.argv[1], sys.argv[2], [int(b) for b in sys.argv[3].split(",")]
+res = {str(n): compare.time_policies(sorted(glob.glob(f"{runs}/*/gpu")), n) for n in sizes}
+for n, per in res.items():
+    for exp, t in per.items():
+        print(f"{exp}: batch {n}: {1e3 * t['seconds_per_query']:.4g} ms per query "
+              f"(compile {t['compile_seconds']:.1f} s)")
+json.dump(res, open(out, "w"), indent=1)
+EOF
+fi
+date -u +"end %F %T UTC"
