@@ -6,14 +6,15 @@
 #   STAGE=train OUT=dir bash scripts/gpu_layouts.sh
 #       `textile_mjx train EXP --seeds $SEEDS --profile gpu` for every experiment of EXPS
 #       (default layout_em_sac,layout_em_ppo) side by side on the one card, an empty compile
-#       cache; then `textile_mjx eval RUN --episodes 100` of each (native replay on every
-#       core). The runs (without their checkpoints) and the logs go to $OUT/runs.tgz, refreshed
+#       cache. The runs (without their checkpoints) and the logs go to $OUT/runs.tgz, refreshed
 #       every 30 s, so a call cut short keeps what it had.
 #   STAGE=plan RUNS=dir OUT=dir bash scripts/gpu_layouts.sh
-#       on the runs of the first stage (unpacked under RUNS): `textile_mjx baselines
-#       --experiment layout_em_sac --policies RUNS/*/gpu` on the 100 held-out (spool, layout)
-#       queries, the machine otherwise idle -> $OUT/layout_baselines.json; then each policy's
-#       time per query at batches of BATCHES (default 100,1000,10000) -> $OUT/batches.json.
+#       on the runs of the first stage (unpacked under RUNS): `textile_mjx eval RUN --episodes
+#       100` of each (native replay on every core) -> $OUT/runs.tgz; `textile_mjx baselines
+#       --experiment layout_em_sac --policies RUNS/*/gpu` on the same 100 held-out (spool,
+#       layout) queries, the machine otherwise idle -> $OUT/layout_baselines.json; then each
+#       policy's time per query at batches of BATCHES (default 100,1000,10000) ->
+#       $OUT/batches.json.
 set -u
 OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
 SITE=${SITE:-/tmp/textile-site}
@@ -40,16 +41,17 @@ if [ "${STAGE:-train}" = train ]; then
     pids+=($!)
   done
   for p in "${pids[@]}"; do wait "$p"; echo "run $p exit $? at $(date -u +%T)"; done
-  for exp in "${exps[@]}"; do
-    tail -4 "$RUNS/_logs/$exp.log"
-    python3 -m textile_mjx eval "$RUNS/$exp/gpu" --episodes 100 2>&1 | grep -v -i warp \
-      | tee "$RUNS/_logs/$exp-eval.log" | grep -E "success|collision|native|written"
-  done
+  for exp in "${exps[@]}"; do grep -v -i warp "$RUNS/_logs/$exp.log" | tail -5; done
   kill "$SNAP" 2>/dev/null
   snapshot
   ls -la "$OUT"
 else
   RUNS=${RUNS:?the unpacked runs of STAGE=train}
+  for run in "$RUNS"/*/gpu; do
+    [ -f "$run/eval.json" ] || python3 -m textile_mjx eval "$run" --episodes 100 2>&1 \
+      | grep -v -i warp | tee "$run/eval.log" | grep -E "success|collision|native|written"
+  done
+  tar czf "$OUT/runs.tgz" "$RUNS"
   python3 -m textile_mjx baselines --experiment layout_em_sac --episodes 100 \
     --policies "$RUNS"/*/gpu --out "$OUT/layout_baselines.json" 2>&1 | grep -v -i warp
   python3 - "$RUNS" "$OUT/batches.json" "${BATCHES:-100,1000,10000}" <<'EOF'
