@@ -6,12 +6,16 @@
 #   STAGE=train OUT=dir bash scripts/gpu_layouts.sh
 #       `textile_mjx train EXP --seeds $SEEDS --profile gpu` for every experiment of EXPS
 #       (default layout_em_sac,layout_em_ppo) side by side on the one card, an empty compile
-#       cache. The runs (without their checkpoints) and the logs go to $OUT/runs.tgz, refreshed
-#       every 30 s, so a call cut short keeps what it had.
+#       cache, NVIDIA's Multi-Process Service on when the machine has it; EXTRA adds runs of
+#       other settings beside them ("EXP|RUN_ID|--set k=v ...", several separated by ";").
+#       EVAL=1 then evaluates every run (as the second stage does, the runs side by side).
+#       The runs (without their checkpoints) and the logs go to $OUT/runs.tgz, refreshed every
+#       30 s, so a call cut short keeps what it had.
 #   STAGE=plan RUNS=dir OUT=dir bash scripts/gpu_layouts.sh
 #       on the runs of the first stage (unpacked under RUNS): `textile_mjx eval RUN --episodes
 #       100` of each (native replay on every core) -> $OUT/runs.tgz; `textile_mjx baselines
-#       --experiment layout_em_sac --policies RUNS/*/gpu` on the same 100 held-out (spool,
+#       --experiment layout_em_sac --policies $POLICIES` (default RUNS/*/gpu, one run per
+#       experiment) on the same 100 held-out (spool,
 #       layout) queries, the machine otherwise idle -> $OUT/layout_baselines.json; then each
 #       policy's time per query at batches of BATCHES (default 100,1000,10000) ->
 #       $OUT/batches.json.
@@ -32,33 +36,55 @@ if [ "${STAGE:-train}" = train ]; then
                  && mv "$OUT/.runs.tgz" "$OUT/runs.tgz"; }
   ( while sleep 30; do snapshot; done ) &
   SNAP=$!
-  pids=()
-  IFS=, read -r -a exps <<<"${EXPS:-layout_em_sac,layout_em_ppo}"
-  for exp in "${exps[@]}"; do
-    echo "start $(date -u +%T) $exp"
+  command -v nvidia-cuda-mps-control >/dev/null && nvidia-cuda-mps-control -d && echo "MPS on"
+  pids=() logs=()
+  launch() {  # EXP RUN_ID [train arguments]
+    local exp=$1 id=$2; shift 2
+    echo "start $(date -u +%T) $exp $id $*"
     python3 -m textile_mjx train "$exp" --seeds "${SEEDS:-5}" --profile gpu --runs-dir "$RUNS" \
-      --run-id gpu --no-progress ${TRAIN_ARGS:-} >"$RUNS/_logs/$exp.log" 2>&1 &
-    pids+=($!)
+      --run-id "$id" --no-progress ${TRAIN_ARGS:-} "$@" >"$RUNS/_logs/$exp-$id.log" 2>&1 &
+    pids+=($!) logs+=("$RUNS/_logs/$exp-$id.log")
+  }
+  IFS=, read -r -a exps <<<"${EXPS:-layout_em_sac,layout_em_ppo}"
+  for exp in "${exps[@]}"; do launch "$exp" gpu; done
+  IFS=';' read -r -a extra <<<"${EXTRA:-}"
+  for spec in "${extra[@]}"; do
+    IFS='|' read -r exp id args <<<"$spec"
+    # shellcheck disable=SC2086  # the arguments split as given
+    launch "$exp" "$id" $args
   done
   for p in "${pids[@]}"; do wait "$p"; echo "run $p exit $? at $(date -u +%T)"; done
-  for exp in "${exps[@]}"; do grep -v -i warp "$RUNS/_logs/$exp.log" | tail -5; done
+  for log in "${logs[@]}"; do echo "== $log"; grep -v -i warp "$log" | tail -5; done
+  if [ -n "${EVAL:-}" ]; then  # EVAL=1: the held-out evaluation of every run, side by side
+    pids=()
+    for run in "$RUNS"/*/gpu*; do
+      python3 -m textile_mjx eval "$run" --episodes 100 >"$run/eval.log" 2>&1 &
+      pids+=($!)
+    done
+    for p in "${pids[@]}"; do wait "$p"; done
+    for run in "$RUNS"/*/gpu*; do echo "== $run"; grep -E "^  (success|collision) |native" \
+      "$run/eval.log"; done
+    date -u +"evaluated %T"
+  fi
   kill "$SNAP" 2>/dev/null
   snapshot
   ls -la "$OUT"
 else
   RUNS=${RUNS:?the unpacked runs of STAGE=train}
-  for run in "$RUNS"/*/gpu; do
+  for run in "$RUNS"/*/gpu*; do
     [ -f "$run/eval.json" ] || python3 -m textile_mjx eval "$run" --episodes 100 2>&1 \
       | grep -v -i warp | tee "$run/eval.log" | grep -E "success|collision|native|written"
   done
   tar czf "$OUT/runs.tgz" "$RUNS"
   python3 -m textile_mjx baselines --experiment layout_em_sac --episodes 100 \
-    --policies "$RUNS"/*/gpu --out "$OUT/layout_baselines.json" 2>&1 | grep -v -i warp
-  python3 - "$RUNS" "$OUT/batches.json" "${BATCHES:-100,1000,10000}" <<'EOF'
-import glob, json, sys
+    --policies ${POLICIES:-"$RUNS"/*/gpu} --out "$OUT/layout_baselines.json" 2>&1 \
+    | grep -v -i warp
+  # shellcheck disable=SC2086
+  python3 - "$OUT/batches.json" "${BATCHES:-100,1000,10000}" ${POLICIES:-"$RUNS"/*/gpu} <<'EOF'
+import json, sys
 from textile_mjx.baselines import compare
-runs, out, sizes = sys.argv[1], sys.argv[2], [int(b) for b in sys.argv[3].split(",")]
-res = {str(n): compare.time_policies(sorted(glob.glob(f"{runs}/*/gpu")), n) for n in sizes}
+out, sizes, runs = sys.argv[1], [int(b) for b in sys.argv[2].split(",")], sys.argv[3:]
+res = {str(n): compare.time_policies(runs, n) for n in sizes}
 for n, per in res.items():
     for exp, t in per.items():
         print(f"{exp}: batch {n}: {1e3 * t['seconds_per_query']:.4g} ms per query "
