@@ -75,7 +75,7 @@ else
     [ -f "$run/eval.json" ] || python3 -m textile_mjx eval "$run" --episodes 100 2>&1 \
       | grep -v -i warp | tee "$run/eval.log" | grep -E "success|collision|native|written"
   done
-  tar czf "$OUT/runs.tgz" "$RUNS"
+  tar czf "$OUT/runs.tgz" --exclude=checkpoints "$RUNS"
   python3 -m textile_mjx baselines --experiment layout_em_sac --episodes 100 \
     --policies ${POLICIES:-"$RUNS"/*/gpu} --out "$OUT/layout_baselines.json" 2>&1 \
     | grep -v -i warp
