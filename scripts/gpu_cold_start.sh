@@ -13,13 +13,8 @@
 # Everything goes to $OUT (BENCHMARKS.md blocks, logs, metrics). COMPILE=0 skips step 1;
 # TRAIN_ARGS are added to step 2's command (e.g. a shorter --steps).
 set -u
-OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
-SITE=${SITE:-/tmp/textile-site}
-[ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" \
-  .whl/*.whl 2>&1 | grep -v WARNING
-export PYTHONPATH="$SITE:$PWD" XLA_PYTHON_CLIENT_PREALLOCATE=false
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-python3 -c 'import jax; print(jax.devices(), "jax", jax.__version__)' || exit 1
+# shellcheck source=scripts/gpu_setup.sh
+source "$(dirname "$0")/gpu_setup.sh"
 
 if [ "${COMPILE:-1}" = 1 ]; then  # COMPILE=0: the training runs only
 TEXTILE_COMPILE_BENCH_EXPERIMENTS=${COMPILE_EXPS:-em_sac} \

@@ -20,13 +20,8 @@
 #       policy's time per query at batches of BATCHES (default 100,1000,10000) ->
 #       $OUT/batches.json.
 set -u
-OUT=${OUT:-gpu-out}; mkdir -p "$OUT"
-SITE=${SITE:-/tmp/textile-site}
-[ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" \
-  .whl/*.whl 2>&1 | grep -v WARNING
-export PYTHONPATH="$SITE:$PWD" XLA_PYTHON_CLIENT_PREALLOCATE=false
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
-python3 -c 'import jax; print(jax.devices(), "jax", jax.__version__)' || exit 1
+# shellcheck source=scripts/gpu_setup.sh
+source "$(dirname "$0")/gpu_setup.sh"
 date -u +"start %F %T UTC"
 
 if [ "${STAGE:-train}" = train ]; then
