@@ -329,13 +329,11 @@ class ReachEnv(EpisodeStarts, Env):
                       jnp.where(inserting, others, clear.d_min))
 
     def _flags(self, q, frame: _Frame, b):
-        cfg = self.cfg
-        margin = cfg.joint_limit_margin
+        cfg, margin = self.cfg, self.cfg.joint_limit_margin
         at_limit = jnp.any((q <= self._lower + margin) | (q >= self._upper - margin))
         dist = safe_norm(frame.tcp - b)
         tilt_ok = frame.tilt <= np.deg2rad(cfg.success_angle_deg)
-        collision = frame.clear.d_min < 0.0
-        # a step that reaches B touching an obstacle is a collision, not a success
+        collision = frame.clear.d_min < 0.0  # reaching B touching an obstacle: not a success
         success = (dist <= cfg.success_tolerance) & tilt_ok & ~collision
         return dist, success, collision, at_limit
 

@@ -183,16 +183,9 @@ def _outcome(ep: dict) -> str:
     return "collision" if ep.get("collision") else "no success"
 
 
-def fig18_layouts(groups: dict[str, ExperimentRuns], data: dict | None, out: Path,
-                  episodes: tuple[int, ...] = (0, 1, 2, 3, 4, 5), cell=None) -> FigureOut | None:
-    """Figure 18: one panel per held-out episode of ``episodes``, its layout's boxes, the
-    gantry and the table, and the TCP path of each layout experiment's best seed and of
-    RRT-Connect and trajectory optimisation on the same query."""
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from textile_mjx import scene
-    from textile_mjx.report.paths import _box_faces, _draw_spool, frame_axes, scene_boxes
-
+def _methods(groups: dict[str, ExperimentRuns], data: dict | None) -> dict[str, list[dict]]:
+    """Figure 18's paths: ``{label: episodes}`` of each layout experiment's best seed, then of
+    the planners of :data:`_FIG_PLANNERS` in ``data``."""
     methods: dict[str, list[dict]] = {}
     for name in layout_experiments(groups):
         best = evals._best_seed(groups[name]) if groups[name].evaluated else None
@@ -202,6 +195,43 @@ def fig18_layouts(groups: dict[str, ExperimentRuns], data: dict | None, out: Pat
         rec = (data or {}).get("planners", {}).get(name)
         if rec is not None and rec.get("episodes"):
             methods[PLANNER_NAMES.get(name, name)] = rec["episodes"]
+    return methods
+
+
+def _panel(ax, e: int, boxes: list, n_fixed: int, first: dict, methods: dict, lo, hi) -> None:
+    """One panel of Figure 18: episode ``e``'s boxes, spool, target and every method's path."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from textile_mjx.report.paths import _box_faces, _draw_spool, frame_axes
+
+    for b in boxes:
+        ax.add_collection3d(Poly3DCollection(_box_faces(b, lo, hi), facecolor=b.color,
+                                             alpha=0.25, edgecolor="0.3", lw=0.3))
+    spool, target = evals.spool_of(first), evals.target_of(first)
+    if spool is not None:
+        _draw_spool(ax, spool)
+    if target is not None:
+        ax.scatter(*target, color="k", marker="x", s=40)
+    for (label, eps), color in zip(methods.items(), _COLORS, strict=False):
+        tcp = evals.tcp_path(eps[e]) if e < len(eps) else None
+        if tcp is not None:
+            ax.plot(*tcp.T, color=color, lw=1.8, label=f"{label}: {_outcome(eps[e])}")
+            ax.scatter(*tcp[-1], color=color, s=16)
+    ax.set_title(f"held-out episode {e}: {'the paper’s cell' if e == 0 else 'a new layout'}"
+                 f", {len(boxes) - n_fixed} boxes", fontsize=10)
+    frame_axes(ax, lo, hi)
+    ax.legend(fontsize=6.5, loc="upper left")
+
+
+def fig18_layouts(groups: dict[str, ExperimentRuns], data: dict | None, out: Path,
+                  episodes: tuple[int, ...] = (0, 1, 2, 3, 4, 5), cell=None) -> FigureOut | None:
+    """Figure 18: one panel per held-out episode of ``episodes``, its layout's boxes, the
+    gantry and the table, and the TCP path of each layout experiment's best seed and of
+    RRT-Connect and trajectory optimisation on the same query."""
+    from textile_mjx import scene
+    from textile_mjx.report.paths import _box_faces, scene_boxes
+
+    methods = _methods(groups, data)
     if not methods:
         return None
     first = next(iter(methods.values()))
@@ -220,27 +250,7 @@ def fig18_layouts(groups: dict[str, ExperimentRuns], data: dict | None, out: Pat
     fig = Figure(figsize=(5.2 * cols, 4.8 * rows), layout="constrained")
     for i, e in enumerate(shown):
         ax = fig.add_subplot(rows, cols, i + 1, projection="3d")
-        boxes = fixed + layout_boxes(first[e])
-        for b in boxes:
-            ax.add_collection3d(Poly3DCollection(_box_faces(b, lo, hi), facecolor=b.color,
-                                                 alpha=0.25, edgecolor="0.3", lw=0.3))
-        spool = evals.spool_of(first[e])
-        if spool is not None:
-            _draw_spool(ax, spool)
-        target = evals.target_of(first[e])
-        if target is not None:
-            ax.scatter(*target, color="k", marker="x", s=40)
-        for (label, eps), color in zip(methods.items(), _COLORS, strict=False):
-            tcp = evals.tcp_path(eps[e]) if e < len(eps) else None
-            if tcp is None:
-                continue
-            ax.plot(*tcp.T, color=color, lw=1.8, label=f"{label}: {_outcome(eps[e])}")
-            ax.scatter(*tcp[-1], color=color, s=16)
-        n_boxes = len(boxes) - len(fixed)
-        ax.set_title(f"held-out episode {e}: {'the paper’s cell' if e == 0 else 'a new layout'}"
-                     f", {n_boxes} boxes", fontsize=10)
-        frame_axes(ax, lo, hi)
-        ax.legend(fontsize=6.5, loc="upper left")
+        _panel(ax, e, fixed + layout_boxes(first[e]), len(fixed), first[e], methods, lo, hi)
     fig.suptitle("Held-out layouts: the policies trained on drawn layouts and the planners")
     path = _save(fig, out / "fig18_layouts.png")
     caption = ("Figure 18 (beyond the paper). TCP paths on held-out (spool, layout) queries "

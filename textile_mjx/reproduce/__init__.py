@@ -6,10 +6,8 @@
 replay (:func:`textile_mjx.evaluate.evaluate_run`), plans the same spools with the baselines
 (:func:`textile_mjx.baselines.compare.compare`, the policies timed beside them) and builds the
 report (:func:`textile_mjx.report.build_report`) into ``OUT``: ``OUT/index.md`` and the rest of
-the report, ``OUT/runs/<experiment>/reproduce/`` the runs, ``OUT/runs/baselines.json``. The
-experiments on drawn layouts (``layout_em_sac``, ``layout_em_ppo``: ``--experiments``) have
-queries of their own, every one in its held-out layout: the planners plan those too, into
-``OUT/runs/layout_baselines.json``, and time those policies there (:func:`.steps.query_sets`).
+the report, ``OUT/runs/<experiment>/reproduce/`` the runs, ``OUT/runs/baselines.json`` (and
+``layout_baselines.json`` for experiments on drawn layouts: :func:`.steps.query_sets`).
 
 Resume: what is done is read off the files, with no state file of its own, because every step
 already ends by writing its result atomically or as its last act, and a separate record could

@@ -100,6 +100,16 @@ def _beside(n: int, at_once: int) -> str:
             "shared")
 
 
+def _still_to_do(cfg: ReproduceConfig, exps: Sequence) -> tuple[list, set[str]]:
+    """The query sets whose planners are not done yet, and the experiments whose policies
+    their files do not time yet."""
+    sets = query_sets(exps)
+    planned = {q.file: _planned(cfg, q) for q in sets}
+    to_time = {n for q in sets for n in q.experiments
+               if n not in (planned[q.file] or {}).get("policies", {})}
+    return [q for q in sets if planned[q.file] is None], to_time
+
+
 def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
                   ) -> tuple[dict[str, list[float]], dict[str, dict]]:
     """Every experiment in a ``spawn`` process of its own, ``jobs`` at a time, and the
@@ -123,11 +133,7 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
     ctx = multiprocessing.get_context("spawn")
     cache = compile_cache.folder()
     cache = None if cache is None else str(cache)
-    sets = query_sets(exps)
-    planned = {q.file: _planned(cfg, q) for q in sets}
-    to_time = {n for q in sets for n in q.experiments
-               if n not in (planned[q.file] or {}).get("policies", {})}
-    unplanned = [q for q in sets if planned[q.file] is None]
+    unplanned, to_time = _still_to_do(cfg, exps)
     at_once = min(jobs, len(exps))
     success, timing, failed = {}, {}, {}
     with ctx.Manager() as manager, ProcessPoolExecutor(at_once + bool(unplanned),
