@@ -116,21 +116,21 @@ class Capsules(NamedTuple):
 
 
 def box_clearance(capsules: Capsules, center, half, yaw) -> jax.Array:
-    """Signed distance [m] between ``capsules`` and upright boxes (``center`` (..., 3),
-    ``half`` (..., 3), ``yaw`` (...)): (...,) the minimum over the capsules, exact
+    """Signed distance [m] between ``capsules`` and M upright boxes (``center`` (M, 3),
+    ``half`` (M, 3), ``yaw`` (M,)): (M,) the minimum over the capsules, exact
     (:func:`textile_mjx.collision.sdf.segment_box_distance` less each radius)."""
     from textile_mjx.collision.sdf import segment_box_distance
 
-    c, s = jnp.cos(yaw)[..., None], jnp.sin(yaw)[..., None]
-    d = capsules.ends[:, :, None] - center  # (C, 2, ..., 3) from each box centre
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    d = capsules.ends[:, :, None] - center  # (C, 2, M, 3) from each box centre
 
     def local(v):  # world -> the box frame (turned by yaw about z)
-        return jnp.stack([c[..., 0] * v[..., 0] + s[..., 0] * v[..., 1],
-                          -s[..., 0] * v[..., 0] + c[..., 0] * v[..., 1], v[..., 2]], -1)
+        return jnp.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1],
+                          v[..., 2]], -1)
 
-    a, b = local(d[:, 0]), local(d[:, 1])
-    r = capsules.radius.reshape((-1,) + (1,) * (a.ndim - 2))
-    return jnp.min(segment_box_distance(a, b, jnp.broadcast_to(half, a.shape)) - r, axis=0)
+    a, b = local(d[:, 0]), local(d[:, 1])  # (C, M, 3)
+    dist = segment_box_distance(a, b, jnp.broadcast_to(half, a.shape))
+    return jnp.min(dist - capsules.radius[:, None], axis=0)
 
 
 def sample(key: jax.Array, cfg: LayoutConfig, table: Table, spool_xy: jax.Array,
