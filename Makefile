@@ -17,11 +17,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $@
 
-train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [DEVICES=n|all] [RESUME=1] [PROFILE=gpu|cpu|none] [ARGS=...]
+train: setup  ## train an experiment: make train EXP=em_sac [SEEDS=n] [STEPS=n] [DEVICES=n|all] [RESUME=1] [PROFILE=gpu|cpu|paper|none] [ARGS=...]
 	$(PY) -m textile_mjx train $(EXP) $(if $(SEEDS),--seeds $(SEEDS)) $(if $(STEPS),--steps $(STEPS)) $(if $(DEVICES),--devices $(DEVICES)) $(if $(RESUME),--resume) $(if $(PROFILE),--profile $(PROFILE)) $(ARGS)
 
-reproduce: setup  ## the whole paper, resumable -> OUT/: make reproduce [SEEDS=5] [PROFILE=gpu|cpu] [OUT=reproduce] [EXPERIMENTS=a,b] [EPISODES=100] [NO_NATIVE=1] [ARGS=...]
-	$(PY) -m textile_mjx reproduce --seeds $(or $(SEEDS),5) --out $(or $(OUT),reproduce) $(if $(PROFILE),--profile $(PROFILE)) $(if $(EXPERIMENTS),--experiments $(EXPERIMENTS)) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(ARGS)
+reproduce: setup  ## the whole paper, resumable -> OUT/: make reproduce [SEEDS=5] [PROFILE=gpu|cpu|paper] [OUT=reproduce] [EXPERIMENTS=a,b] [EPISODES=100] [NO_NATIVE=1] [NO_BASELINES=1] [ARGS=...]
+	$(PY) -m textile_mjx reproduce --seeds $(or $(SEEDS),5) --out $(or $(OUT),reproduce) $(if $(PROFILE),--profile $(PROFILE)) $(if $(EXPERIMENTS),--experiments $(EXPERIMENTS)) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(if $(NO_BASELINES),--no-baselines) $(ARGS)
 
 eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-id> [EPISODES=100] [NO_NATIVE=1] [EXPORT=dir]
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }
@@ -73,13 +73,14 @@ WHEEL_PY ?= 3.12
 WHEEL_DIR ?= .whl
 OFFLINE_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 flax==0.12.8 optax==0.2.9 \
 	orbax-checkpoint==0.12.13 mink==1.3.0 qpsolvers daqp gymnasium trimesh glfw pyopengl jaxopt \
-	ml_collections tensorboardX flask flask_cors filelock flatbuffers ompl==2.0.1
+	ml_collections tensorboardX flask flask_cors filelock flatbuffers ompl==2.0.1 'arch<8'
 
 wheels:  ## wheels for an offline machine with jax preinstalled -> .whl/: make wheels [WHEEL_PY=3.12]
 	$(PYTHON) -m pip download -q --no-deps --only-binary=:all: --python-version $(WHEEL_PY) \
 	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 	  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 --platform manylinux1_x86_64 \
 	  -d $(WHEEL_DIR) $(OFFLINE_WHEELS)
+	$(PYTHON) -m pip wheel -q --no-deps -w $(WHEEL_DIR) rliable==1.2.0  # an sdist on the index
 
 view: setup  ## MuJoCo viewer on the cell (needs a display)
 	$(PY) -m textile_mjx view

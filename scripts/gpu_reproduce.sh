@@ -1,26 +1,35 @@
 #!/usr/bin/env bash
-# The whole paper on one GPU (`python -m textile_mjx reproduce --profile gpu`) on a machine that
+# The whole paper on one GPU (`python -m textile_mjx reproduce --profile P`) on a machine that
 # has jax with CUDA but no package index (the other dependencies install from .whl/):
 #
-#   OUT=dir [SEEDS=5] [WAIT=560] [MPS=1] [ARGS=...] bash scripts/gpu_reproduce.sh
+#   OUT=dir [PROFILES="paper:10 gpu:5"] [WAIT=560] [MPS=1] [ARGS=...] bash scripts/gpu_reproduce.sh
 #
-# MPS=1 starts the CUDA Multi-Process Service first (nvidia-cuda-mps-control -d), so that the
-# kernels of the experiments' processes run on the card at once instead of in turns.
-# The reproduce runs in a process session of its own (setsid) in $REP (default
-# /tmp/reproduce), so it outlives a command cut short; this script waits for it at most WAIT
-# seconds, and a second call on the same machine waits for the same process again (or resumes
-# it, if it is gone unfinished). Every 30 s and at the end, $OUT gets: reproduce.log, the
-# report as report.tgz, each run's small files (metrics, selection, experiment, and
-# baselines.json) as runs.tgz, each experiment's eval.json files as evals-<experiment>.tgz (no
-# checkpoints or policies), and the card's memory and utilisation every 5 s (smi.csv).
+# PROFILES: the reproduces to run one after the other, PROFILE:SEEDS each (default "gpu:5"),
+# each into $REP/PROFILE (default REP=/tmp/reproduce); ARGS go to every one (e.g.
+# --no-baselines). MPS=1 starts the CUDA Multi-Process Service first (nvidia-cuda-mps-control
+# -d), so that the kernels of the experiments' processes run on the card at once instead of in
+# turns. The chain runs in a process session of its own (setsid), so it outlives a command cut
+# short; this script waits for it at most WAIT seconds, and a second call on the same machine
+# waits for the same chain again. Every 30 s and at the end, $OUT gets: reproduce.log (the
+# host's CPU, the card, each reproduce's lines and wall-clock), the card's memory and
+# utilisation every 5 s (smi.csv), and per profile runs-PROFILE.tgz (each run's metrics,
+# selection, experiment and eval.json files, the last slimmed by scripts/slim_runs.py, and the
+# reproduce's report files; no checkpoints or policies), split into runs-PROFILE.tgz and
+# runs-PROFILE-2.tgz when one would pass 15 MiB.
 set -u
-OUT=${OUT:-gpu-out}; REP=${REP:-/tmp/reproduce}; WAIT=${WAIT:-560}; SEEDS=${SEEDS:-5}
+OUT=${OUT:-gpu-out}; REP=${REP:-/tmp/reproduce}; WAIT=${WAIT:-560}
+PROFILES=${PROFILES:-gpu:${SEEDS:-5}}
 mkdir -p "$OUT" "$REP"
 SITE=${SITE:-/tmp/textile-site}
 [ -d "$SITE/mujoco/mjx" ] || python3 -m pip install -q --no-index --no-deps --target "$SITE" \
   .whl/*.whl 2>&1 | grep -v WARNING
 export PYTHONPATH="$SITE:$PWD" PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null
+LOG="$REP/reproduce.log"
+if [ ! -f "$LOG" ]; then
+  { lscpu | grep -m1 'Model name'; echo "cores: $(nproc)"
+    nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null
+    python3 -c 'import jax; print("jax", jax.__version__, jax.devices())'; } >>"$LOG" 2>&1
+fi
 nvidia-smi --query-gpu=timestamp,memory.used,utilization.gpu --format=csv,noheader -l 5 \
   >>"$REP/smi.csv" 2>/dev/null &
 SMI=$!
@@ -30,39 +39,48 @@ if [ "${MPS:-0}" = 1 ]; then
   mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
   pgrep -x nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d \
     || { echo "MPS=1: nvidia-cuda-mps-control could not start"; exit 1; }
-  echo "MPS on ($CUDA_MPS_PIPE_DIRECTORY)" | tee -a "$REP/reproduce.log"
+  echo "MPS on ($CUDA_MPS_PIPE_DIRECTORY)" | tee -a "$LOG"
 fi
 
-if ! pgrep -f "textile_mjx reproduce" >/dev/null; then
-  echo "start $(date -u +%T)" | tee -a "$REP/reproduce.log"
-  setsid nohup bash -c "start=\$(date +%s.%N); python3 -m textile_mjx reproduce --seeds $SEEDS \
-    --profile gpu --out $REP --no-progress ${ARGS:-}; rc=\$?; end=\$(date +%s.%N); \
-    echo \"reproduce exit \$rc after \$(python3 -c \"print(round(\$end - \$start, 1))\") s\"" \
-    >>"$REP/reproduce.log" 2>&1 < /dev/null &
+if ! pgrep -f "gpu_reproduce_chain" >/dev/null; then
+  chain=""
+  for spec in $PROFILES; do
+    p=${spec%%:*}; n=${spec##*:}
+    chain+="echo \"reproduce $p: start \$(date -u +%T), $n seeds\"; s=\$(date +%s.%N); \
+python3 -m textile_mjx reproduce --seeds $n --profile $p --out $REP/$p --no-progress ${ARGS:-}; \
+rc=\$?; e=\$(date +%s.%N); echo \"reproduce $p exit \$rc after \$(python3 -c \"print(round(\$e - \$s, 1))\") s\"; "
+  done
+  echo "start $(date -u +%T): $PROFILES ${ARGS:-}" | tee -a "$LOG"
+  setsid nohup bash -c ": gpu_reproduce_chain; $chain" >>"$LOG" 2>&1 < /dev/null &
   sleep 2
 fi
 
 snapshot() {  # each archive under the 16 MiB a returned file may have
-  grep -v -i warp "$REP/reproduce.log" >"$OUT/reproduce.log" 2>/dev/null
+  grep -v -i warp "$LOG" >"$OUT/reproduce.log" 2>/dev/null
   cp "$REP/smi.csv" "$OUT/smi.csv" 2>/dev/null
-  (cd "$REP" && tar czf "$OUT/.report.tgz" --exclude=runs --exclude='*.log' --exclude=smi.csv . \
-    2>/dev/null) && mv "$OUT/.report.tgz" "$OUT/report.tgz"
-  (cd "$REP" && { find runs -maxdepth 1 -name '*.json'; find runs -mindepth 3 -maxdepth 3 \
-    \( -name metrics.jsonl -o -name selection.json -o -name experiment.json \); } \
-    | tar czf "$OUT/.runs.tgz" -T - 2>/dev/null) && mv "$OUT/.runs.tgz" "$OUT/runs.tgz"
-  for d in "$REP"/runs/*/; do  # one archive per experiment: all twelve in one pass 16 MiB
-    e=$(basename "$d")
-    (cd "$REP" && find "runs/$e" -name eval.json | tar czf "$OUT/.evals-$e.tgz" -T - \
-      2>/dev/null) && mv "$OUT/.evals-$e.tgz" "$OUT/evals-$e.tgz"
+  for spec in $PROFILES; do
+    p=${spec%%:*}; [ -d "$REP/$p" ] || continue
+    python3 scripts/slim_runs.py "$REP/$p" "/tmp/slim/$p" 2>/dev/null
+    (cd "/tmp/slim/$p" && find . -type f | sort >"/tmp/files-$p" \
+      && tar cJf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p") || continue
+    if [ "$(stat -c %s "$OUT/.runs-$p.tgz")" -gt 15728640 ]; then  # two halves
+      half=$(( $(wc -l <"/tmp/files-$p") / 2 ))
+      head -n "$half" "/tmp/files-$p" >"/tmp/files-$p-1"
+      tail -n +"$((half + 1))" "/tmp/files-$p" >"/tmp/files-$p-2"
+      (cd "/tmp/slim/$p" && tar cJf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p-1" \
+        && tar cJf "$OUT/.runs-$p-2.tgz" -T "/tmp/files-$p-2") \
+        && mv "$OUT/.runs-$p-2.tgz" "$OUT/runs-$p-2.tgz"
+    fi
+    mv "$OUT/.runs-$p.tgz" "$OUT/runs-$p.tgz"
   done
 }
 t0=$(date +%s)
-while pgrep -f "textile_mjx reproduce" >/dev/null && [ $(( $(date +%s) - t0 )) -lt "$WAIT" ]; do
+while pgrep -f "gpu_reproduce_chain" >/dev/null && [ $(( $(date +%s) - t0 )) -lt "$WAIT" ]; do
   sleep 10
-  [ $(( ($(date +%s) - t0) % 30 )) -lt 10 ] && snapshot
+  [ $(( ($(date +%s) - t0) % 60 )) -lt 10 ] && snapshot
 done
 snapshot
 kill $SMI 2>/dev/null
-tail -40 "$OUT/reproduce.log"
-pgrep -f "textile_mjx reproduce" >/dev/null && echo "still running after ${WAIT} s"
+grep -v -i warp "$LOG" | tail -40
+pgrep -f "gpu_reproduce_chain" >/dev/null && echo "still running after ${WAIT} s"
 exit 0

@@ -71,7 +71,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         cfg = reproduce.ReproduceConfig(
             out=Path(args.out), seeds=args.seeds, profile=args.profile,
             experiments=names, episodes=args.episodes, native=not args.no_native,
-            overrides=experiments.parse_overrides(args.set), workers=args.workers,
+            baselines=not args.no_baselines, overrides=experiments.parse_overrides(args.set),
+            workers=args.workers,
             jobs=args.jobs, progress=not args.no_progress)
         reproduce.plan(cfg)  # every experiment validated before anything trains
     except (KeyError, ValueError) as err:

@@ -43,7 +43,8 @@ def _add_reproduce(sub) -> None:
     rep = sub.add_parser("reproduce", help="the whole paper: train, evaluate, baselines, report")
     rep.add_argument("--seeds", type=int, default=5, help="seeds per experiment (vmapped)")
     rep.add_argument("--profile", default="auto",
-                     help="experiments/profiles/<name>.toml: gpu, cpu, none, auto (the device's)")
+                     help="experiments/profiles/<name>.toml: gpu, cpu, paper, none, auto "
+                     "(the device's)")
     rep.add_argument("--out", default="reproduce",
                      help="the folder: the report, and the runs under OUT/runs")
     rep.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -53,6 +54,8 @@ def _add_reproduce(sub) -> None:
     rep.add_argument("--episodes", type=int, default=100,
                      help="held-out spools per seed and for the baselines")
     rep.add_argument("--no-native", action="store_true", help="skip the native-MuJoCo replay")
+    rep.add_argument("--no-baselines", action="store_true", help="skip the baselines' planners "
+                     "(they do not depend on the profile: one reproduce of them serves both)")
     rep.add_argument("--workers", type=int, default=None, help="processes of the native "
                      "replay and RRT-Connect (default: every core when more than two; 0: none)")
     rep.add_argument("--jobs", type=int, default=None, help="experiments training at once, "

@@ -70,6 +70,11 @@ class RunConfig:
     # end (textile_mjx.train, "Keeping the best policy"); with eval_episodes = 0 there is
     # nothing to choose by, and the last policy is saved (the run's log says so)
     keep_best: bool = False
+    # True with keep_best false: the evaluations during training roll out on the validation
+    # spools and each seed's best policy is tracked as with keep_best, but the saved policy is
+    # the last one (the one judged); the kept one's held-out evaluation goes to selection.json
+    # beside it (textile_mjx.selection)
+    track_best: bool = False
     checkpoint_every: int = 50  # updates between orbax checkpoints
     log_every: int = 1  # updates between metrics lines
     time_limit_s: int = 0  # stop (evaluate, checkpoint, save) after this wall time; 0: none
@@ -82,10 +87,12 @@ class RunConfig:
                                           and self.devices >= 1):
             raise ExperimentError(f"run.devices must be an integer >= 1 or 'all', "
                                   f"got {self.devices!r}")
-        if not isinstance(self.keep_best, bool):
-            raise ExperimentError(f"run.keep_best must be true or false, got {self.keep_best!r}")
+        for flag in ("keep_best", "track_best"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ExperimentError(f"run.{flag} must be true or false, "
+                                      f"got {getattr(self, flag)!r}")
         for f in dataclasses.fields(self):
-            if f.name in ("devices", "keep_best"):
+            if f.name in ("devices", "keep_best", "track_best"):
                 continue
             value = getattr(self, f.name)
             minimum = 0 if f.name in ("seed", "eval_episodes", "time_limit_s") else 1

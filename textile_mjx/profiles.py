@@ -32,7 +32,7 @@ __all__ = ["CHOICES", "PROFILES", "PROFILES_DIR", "Profile", "UnknownProfileErro
 
 PROFILES_DIR = experiments.EXPERIMENTS_DIR / "profiles"
 #: the profiles there are (one file each)
-PROFILES = ("gpu", "cpu")
+PROFILES = ("gpu", "cpu", "paper")
 #: what a caller may ask for: a profile, ``none`` (the files) or ``auto`` (the device's)
 CHOICES = (*PROFILES, "none", "auto")
 

@@ -1,12 +1,14 @@
-"""Keeping the best policy of a run (``run.keep_best``): the evaluations during training roll
-out on validation spools (:func:`textile_mjx.agents.evaluation.validation_targets`, a draw of
-their own seed) instead of the held-out ones, and each seed keeps the policy params of its best
-evaluation, ranked by success, then return (the earliest of equals). :func:`textile_mjx.train.run`
-saves that policy and evaluates it once on the held-out spools, which took no part in the
-choice, and writes ``selection.json``: which update each seed kept, its validation and held-out
-evaluations. The kept params go into every checkpoint, so a resumed run keeps the same. Without
-evaluations (``run.eval_episodes = 0``) there is nothing to choose by: the last policy is saved.
-Why: BENCHMARKS.md, "Why DDPG falls back".
+"""Keeping the best policy of a run (``run.keep_best``): the evaluations during training roll out
+on validation spools (:func:`textile_mjx.agents.evaluation.validation_targets`, a draw of their
+own seed) instead of the held-out ones, and each seed keeps the policy params of its best
+evaluation, ranked by success, then return (the earliest of equals).
+:func:`textile_mjx.train.run` saves that policy and evaluates it once on the held-out spools,
+which took no part in the choice, and writes ``selection.json``: which update each seed kept,
+its validation and held-out evaluations. ``run.track_best`` does the same but saves and judges
+the last policy, the kept one's held-out evaluation reported in ``selection.json`` beside it
+(``judged: last``). The kept params go into every checkpoint, so a resumed run keeps the same.
+Without evaluations (``run.eval_episodes = 0``) there is nothing to choose by: the last policy
+is saved. Why: BENCHMARKS.md, "Why DDPG falls back".
 """
 
 from __future__ import annotations
@@ -68,10 +70,13 @@ class Kept(NamedTuple):
         return jax.tree_util.tree_map(lambda x, y: jax.device_put(x, y.sharding), self.params,
                                       like)
 
-    def write(self, run_dir: Path, steps_per_update: int, held_out: dict) -> None:
+    def write(self, run_dir: Path, steps_per_update: int, held_out: dict,
+              judged: str = "kept") -> None:
         """``run_dir/selection.json``: the kept update, env steps and validation success and
-        return per seed, and ``held_out``, the kept policies' held-out evaluation."""
-        doc = {"validation_seed": evaluation.VALIDATION_SEED,
+        return per seed, ``held_out``, the kept policies' held-out evaluation, and ``judged``:
+        which policy the run saved and judged (``kept``: these, ``run.keep_best``; ``last``:
+        the last ones, ``run.track_best``)."""
+        doc = {"judged": judged, "validation_seed": evaluation.VALIDATION_SEED,
                "held_out_seed": evaluation.EVAL_SEED,
                "update_per_seed": self.update.tolist(),
                "env_steps_per_seed": (self.update * steps_per_update).tolist(),
@@ -81,7 +86,7 @@ class Kept(NamedTuple):
 
     def summary(self, updates: int) -> str:
         """One line for the run's summary."""
-        return (f"  kept policies (run.keep_best; selection.json): updates "
+        return (f"  kept policies (selection.json): updates "
                 f"{', '.join(map(str, self.update.tolist()))} of {updates}, validation success "
                 f"{', '.join(f'{x:.2f}' for x in self.success.tolist())}")
 

@@ -14,12 +14,14 @@ devices when more than one (:mod:`textile_mjx.parallel`), and writes under
                       updates (the last 3 kept) and at the end
     policy/           the final policy of every seed (normalizer + policy params) and what is
                       needed to rebuild it: :func:`load_policy`
-    selection.json    with ``run.keep_best`` only (:mod:`textile_mjx.selection`): which
-                      update's policy each seed kept, its validation and held-out evaluations
+    selection.json    with ``run.keep_best`` or ``run.track_best`` (:mod:`textile_mjx.selection`):
+                      which update's policy each seed kept, its validation and held-out
+                      evaluations, and which of the two ``policy/`` holds (``judged``)
 
 With ``run.keep_best`` the evaluations during training are on validation spools and each seed
 keeps the policy of its best one (:mod:`textile_mjx.selection`), which the held-out spools then
-judge (the run's ``final_eval``).
+judge (the run's ``final_eval``). ``run.track_best`` (with ``keep_best`` off) tracks the same
+but saves and judges the last policy, the kept one's held-out evaluation written beside it.
 
 Resume (``resume=True``) continues the newest run of the experiment (or ``run_id``) from its
 latest checkpoint; metrics lines written after that checkpoint are dropped first, so the file
@@ -260,13 +262,16 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
         bar.close()
     metrics_log.close()
     last = one_copy(trainer.policy_params(state))
+
+    def judge(params):
+        return evaluate(params, eval_keys, held_out)
+
     if best is None:
         save_policy(run_dir / "policy", exp, last)
-    else:  # the kept policies, judged on the held-out spools
-        def judge(params):
-            return evaluate(params, eval_keys, held_out)
-
+    elif cfg.keep_best:  # the kept policies, judged on the held-out spools
         last_eval = _kept_final(run_dir, exp, best, last, judge, steps_per_update)
+    else:  # run.track_best: the last policies judged, the kept ones reported beside them
+        last_eval = _last_final(run_dir, exp, best, last, judge, steps_per_update)
     result = RunResult(run_dir, u, u * steps_per_update, last_eval, time.time() - t0, state,
                        _cache_delta(cache_before, compile_cache.stats()))
     log(summary(exp, result))
@@ -276,15 +281,15 @@ def run(exp: experiments.Experiment, runs_dir: Path | str = RUNS_DIR, resume: bo
 
 
 def _spools(exp: experiments.Experiment, env, log):
-    """``(held-out, during, keep_best)``: the held-out spools, those of the evaluations during
-    training (the validation ones with ``run.keep_best``) and whether the run keeps its best
-    policies (not without evaluations: then the log says so)."""
+    """``(held-out, during, tracked)``: the held-out spools, those of the evaluations during
+    training (the validation ones with ``run.keep_best`` or ``track_best``) and whether the run
+    tracks its best policies (not without evaluations: then the log says so)."""
     cfg, episodes = exp.run, max(exp.run.eval_episodes, 1)
     held_out = agents.evaluation.held_out_targets(env, episodes)
-    keep_best = cfg.keep_best and cfg.eval_episodes > 0
-    if cfg.keep_best and not keep_best:
-        log(f"{exp.name}: run.keep_best with run.eval_episodes = 0: no evaluations to choose "
-            "by, the last policy is saved")
+    keep_best = (cfg.keep_best or cfg.track_best) and cfg.eval_episodes > 0
+    if (cfg.keep_best or cfg.track_best) and not keep_best:
+        log(f"{exp.name}: run.keep_best / track_best with run.eval_episodes = 0: no "
+            "evaluations to choose by, the last policy is saved")
     during = agents.evaluation.validation_targets(env, episodes) if keep_best else held_out
     return held_out, during, keep_best
 
@@ -298,6 +303,20 @@ def _kept_final(run_dir: Path, exp: experiments.Experiment, best: selection.Kept
     save_policy(run_dir / "policy", exp, best.params)
     if _primary():
         best.write(run_dir, steps_per_update, final)
+    return final
+
+
+def _last_final(run_dir: Path, exp: experiments.Experiment, best: selection.Kept, last,
+                evaluate, steps_per_update: int) -> dict:
+    """Save the last policies (``run.track_best``), evaluate them and the kept ones on the
+    held-out spools, and write ``selection.json`` (``judged: last``); the last policies'
+    evaluation as lists over seeds."""
+    final = {k: np.asarray(v).tolist() for k, v in jax.device_get(evaluate(last)).items()}
+    kept = jax.device_get(evaluate(best.on_device_of(last)))
+    save_policy(run_dir / "policy", exp, last)
+    if _primary():
+        best.write(run_dir, steps_per_update, {k: np.asarray(v).tolist() for k, v in kept.items()},
+                   judged="last")
     return final
 
 

@@ -42,6 +42,7 @@ class ReproduceConfig:
     experiments: tuple[str, ...] = experiments.EXPERIMENTS
     episodes: int = 100  # held-out spools per seed, and for the baselines
     native: bool = True  # replay every path in native MuJoCo
+    baselines: bool = True  # plan the held-out queries with the baselines (and time the policies)
     overrides: dict[str, Any] = field(default_factory=dict)  # section.key -> value, win
     workers: int | None = None  # replay/RRT processes; None: workers.default_workers()
     jobs: int | None = None  # experiments at once, a process each; None: all on an accelerator

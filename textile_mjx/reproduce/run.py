@@ -93,7 +93,10 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
                 ev = _experiment(exp, cfg, pool, f"[{k}/{len(exps)}]", log, bar)
                 success[exp.name] = _success(ev)
                 _drop_compiled()
-        _baselines(cfg, exps, pool, log, timed)
+        if cfg.baselines:
+            _baselines(cfg, exps, pool, log, timed)
+        else:
+            log("reproduce: no baselines (--no-baselines)")
     finally:
         if bar is not None:
             bar.close()

@@ -133,7 +133,7 @@ def _side_by_side(exps: Sequence, cfg: ReproduceConfig, jobs: int, log, bar
     ctx = multiprocessing.get_context("spawn")
     cache = compile_cache.folder()
     cache = None if cache is None else str(cache)
-    unplanned, to_time = _still_to_do(cfg, exps)
+    unplanned, to_time = _still_to_do(cfg, exps) if cfg.baselines else ([], set())
     at_once = min(jobs, len(exps))
     success, timing, failed = {}, {}, {}
     with ctx.Manager() as manager, ProcessPoolExecutor(at_once + bool(unplanned),
