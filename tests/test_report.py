@@ -15,6 +15,7 @@ from scipy import stats as sp_stats
 
 from textile_mjx import cli
 from textile_mjx.report import build_report, claims, evals, rules, runs, stats, tables
+from textile_mjx.report import verdicts as vd
 from textile_mjx.report.runs import ExperimentRuns, Run
 
 # t quantiles t_{0.975, df} from a printed table
@@ -126,62 +127,89 @@ def _metric(name: str, **per_seed: list[float]) -> Run:
     return _run(name, [{k: v[i] for k, v in per_seed.items()} for i in range(n)])
 
 
-def _verdict(groups, cid: str) -> claims.Verdict:
+def _verdict(groups, cid: str, resamples: int = 200) -> claims.Verdict:
     claim = next(c for c in claims.CLAIMS if c.id == cid)
-    return claims.evaluate_claims(groups, (claim,))[0]
+    return claims.evaluate_claims(groups, (claim,), resamples=resamples)[0]
 
 
-def test_greater_claim_is_decided_by_the_welch_interval():
+def _judged(v: claims.Verdict, status: str) -> bool:
+    """``v`` was judged (p and stability known) and has the verdict ``status``."""
+    return (v.status == status and not v.missing and math.isfinite(v.p)
+            and 0.0 <= v.stability <= 1.0)
+
+
+def _not_judged(v: claims.Verdict, missing: str) -> bool:
+    """``v`` could not be judged for ``missing`` and counts as inconclusive."""
+    return (v.status == vd.INCONCLUSIVE and v.missing == missing and math.isnan(v.p)
+            and math.isnan(v.stability) and v.numbers.startswith(f"Not judged ({missing})"))
+
+
+def test_greater_claim_is_decided_by_the_welch_test():
     longer = _groups(_metric("ea_sac", path_length_success=[1.30, 1.25, 1.28]),
                      _metric("sac", path_length_success=[1.00, 1.03, 0.98]))
     v = _verdict(longer, "C12-sac")
-    assert v.status == rules.REPRODUCED
+    assert _judged(v, vd.REPRODUCED) and v.p < vd.ALPHA and v.stability >= vd.STABLE
     assert "EA-SAC 1.28" in v.numbers and "SAC 1" in v.numbers and "n=3" in v.numbers
+    # the row's p is the one-sided Welch p (one row: Holm changes nothing)
+    ref = sp_stats.ttest_ind([1.30, 1.25, 1.28], [1.00, 1.03, 0.98], equal_var=False,
+                             alternative="greater")
+    assert v.p == pytest.approx(ref.pvalue, rel=1e-9) and "Welch t, one-sided" in v.numbers
     shorter = _groups(_metric("ea_sac", path_length_success=[1.00, 1.03, 0.98]),
                       _metric("sac", path_length_success=[1.30, 1.25, 1.28]))
     v = _verdict(shorter, "C12-sac")
-    assert v.status == rules.NOT_REPRODUCED and "other way" in v.numbers
+    assert _judged(v, vd.CONTRADICTED) and "other way" in v.numbers
+    assert v.p == pytest.approx(ref.pvalue, rel=1e-9)
     overlap = _groups(_metric("ea_sac", path_length_success=[1.0, 1.3, 1.1]),
                       _metric("sac", path_length_success=[1.1, 1.0, 1.2]))
     v = _verdict(overlap, "C12-sac")
-    assert v.status == rules.NOT_REPRODUCED and "not significant" in v.numbers
+    assert _judged(v, vd.INCONCLUSIVE) and v.p >= vd.ALPHA and "not significant" in v.numbers
 
 
 def test_claims_without_enough_seeds_or_runs_or_metric_say_so():
     one_seed = _groups(_metric("ea_sac", path_length_success=[1.3]),
                        _metric("sac", path_length_success=[1.0, 1.1]))
     v = _verdict(one_seed, "C12-sac")
-    assert v.status == rules.NOT_ENOUGH and "n=1" in v.numbers
+    assert _not_judged(v, vd.NOT_ENOUGH) and "n=1" in v.numbers
     missing = _groups(_metric("sac", path_length_success=[1.0, 1.1]))
     v = _verdict(missing, "C12-sac")
-    assert v.status == rules.NOT_ENOUGH and "ea_sac" in v.numbers
+    assert _not_judged(v, vd.NOT_ENOUGH) and "ea_sac" in v.numbers
     no_dmin = _groups(_metric("em_sac", success=[1.0, 1.0]), _metric("sac", success=[1.0, 0.0]))
-    assert _verdict(no_dmin, "C18-sac").status == rules.NOT_MEASURED
+    assert _not_judged(_verdict(no_dmin, "C18-sac"), vd.NOT_MEASURED)
     # recorded, but null for seeds without a success (left out of the seed metrics)
     no_success = _groups(_run("em_sac", [{"success": 0.0}, {"success": 0.0}]),
                          _metric("sac", success=[1.0, 1.0], min_clearance_success=[0.1, 0.2]))
     no_success["em_sac"].used[0].eval["seeds"][0]["metrics"]["min_clearance_success"] = None
     v = _verdict(no_success, "C18-sac")
-    assert v.status == rules.NOT_ENOUGH and "without a successful episode" in v.numbers
+    assert _not_judged(v, vd.NOT_ENOUGH) and "without a successful episode" in v.numbers
     unevaluated = _groups(_run("em_sac"), _metric("sac", min_clearance_success=[0.1, 0.2]))
     v = _verdict(unevaluated, "C18-sac")
-    assert v.status == rules.NOT_ENOUGH and "not evaluated" in v.numbers
+    assert _not_judged(v, vd.NOT_ENOUGH) and "not evaluated" in v.numbers
 
 
 def test_less_similar_at_least_and_not_lower_claims():
     g = _groups(_metric("ea_ddpg", joint_speed_success=[0.40, 0.42, 0.41]),
                 _metric("ddpg", joint_speed_success=[0.60, 0.62, 0.61]))
-    assert _verdict(g, "C15-ddpg").status == rules.REPRODUCED
+    assert _judged(_verdict(g, "C15-ddpg"), vd.REPRODUCED)
     g = _groups(_metric("ea_ppo", joint_speed_success=[0.40, 0.42, 0.41],
                         success=[0.9, 0.92, 0.91]),
                 _metric("ppo", joint_speed_success=[0.60, 0.62, 0.61], success=[0.88, 0.9, 0.89]))
-    # the paper's exception says EA-PPO's joints are not slower; here they are, significantly
-    assert _verdict(g, "C15-ppo").status == rules.NOT_REPRODUCED
-    assert _verdict(g, "C2").status == rules.REPRODUCED  # within +-0.1
-    assert _verdict(g, "C1").status == rules.REPRODUCED
+    # the paper's exception says EA-PPO's joints are not slower; here they are, by more than
+    # the margin (10% of PPO's 0.61), significantly
+    v = _verdict(g, "C15-ppo")
+    assert _judged(v, vd.CONTRADICTED) and "significantly lower" in v.numbers
+    v = _verdict(g, "C2")  # diff 0.02, inside +-0.05: TOST
+    assert _judged(v, vd.REPRODUCED) and "TOST" in v.numbers
+    w = stats.welch([0.9, 0.92, 0.91], [0.88, 0.9, 0.89])
+    assert v.p == pytest.approx(float(stats.tost_p(w, 0.05)), rel=1e-9)
+    assert _judged(_verdict(g, "C1"), vd.REPRODUCED)
     g = _groups(_metric("ea_ppo", success=[0.2, 0.3, 0.25]), _metric("ppo", success=[0.9, 0.9]))
-    assert _verdict(g, "C2").status == rules.NOT_REPRODUCED
-    assert _verdict(g, "C1").status == rules.NOT_REPRODUCED
+    v = _verdict(g, "C2")
+    assert _judged(v, vd.CONTRADICTED) and "beyond" in v.numbers
+    v = _verdict(g, "C1")
+    assert _judged(v, vd.CONTRADICTED) and "significantly below 0.5" in v.numbers
+    # EA-PPO below 0.5, one-sided, Bonferroni over the two experiments
+    ref = sp_stats.ttest_1samp([0.2, 0.3, 0.25], 0.5, alternative="less").pvalue
+    assert v.p == pytest.approx(2 * ref, rel=1e-9)
 
 
 def _success_rows(per_seed_levels: list[list[float]], stability: list[float] | None = None,
@@ -205,7 +233,9 @@ def test_convergence_claims_read_the_per_seed_training_curves():
     fast = _run("sac", rows=_success_rows([learns_at(3), learns_at(4), learns_at(5)]))
     slow = _run("ea_sac", rows=_success_rows([learns_at(12), learns_at(14), learns_at(13)]))
     v = _verdict(_groups(fast, slow), "C5")
-    assert v.status == rules.REPRODUCED
+    assert _judged(v, vd.REPRODUCED) and "log-rank, one-sided" in v.numbers
+    # complete separation of 3 against 3: z = 1.85 / sqrt(0.6775), one-sided p 0.0123
+    assert v.p == pytest.approx(0.01230, abs=1e-4) and "KM median 1,400" in v.numbers
     # one point per update: steps to 50% = (k + 1) * 100 with the trailing window of 1
     assert rules.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
                                                                                    600]
@@ -218,11 +248,12 @@ def test_convergence_claims_read_the_per_seed_training_curves():
     assert rules.steps_to_learn(explored).v.tolist() == [400, 500, 600]
     never = _run("ea_sac", rows=_success_rows([[0.0] * 30] * 3))
     got = rules.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
-    assert got.v.tolist() == [3000] * 3 and "3 censored" in got.note
+    assert got.v.tolist() == [3000] * 3 and "3 censored" in got.note and got.censored.all()
     v = _verdict(_groups(fast, never), "C5")
-    assert v.status == rules.REPRODUCED and "censored" in v.numbers
-    assert _verdict(_groups(never, _run("sac", rows=_success_rows([[0.0] * 30] * 3))),
-                    "C5").status == rules.NOT_REPRODUCED
+    assert _judged(v, vd.REPRODUCED) and "3 censored" in v.numbers
+    assert "not reached" in v.numbers  # no Kaplan-Meier median
+    v = _verdict(_groups(never, _run("sac", rows=_success_rows([[0.0] * 30] * 3))), "C5")
+    assert _judged(v, vd.INCONCLUSIVE) and v.p == 1.0  # no events: no information
 
 
 def test_error_band_and_stability_trend_claims():
@@ -232,23 +263,24 @@ def test_error_band_and_stability_trend_claims():
     wild = [list(np.clip(np.linspace(0, 1, 40) + rng.normal(0, 0.3, 40), 0, 1))
             for _ in range(3)]
     g = _groups(_run("ddpg", rows=_success_rows(calm)), _run("ea_ddpg", rows=_success_rows(wild)))
-    assert _verdict(g, "C7").status == rules.REPRODUCED
+    assert _judged(_verdict(g, "C7"), vd.REPRODUCED)
     g = _groups(_run("ddpg", rows=_success_rows(wild)), _run("ea_ddpg", rows=_success_rows(calm)))
-    assert _verdict(g, "C7").status == rules.NOT_REPRODUCED
+    v = _verdict(g, "C7")
+    assert _judged(v, vd.CONTRADICTED) and "narrower" in v.numbers
     two = _groups(_run("ddpg", rows=_success_rows(calm[:2])),
                   _run("ea_ddpg", rows=_success_rows(wild[:2])))
-    assert _verdict(two, "C7").status == rules.NOT_ENOUGH
+    assert _not_judged(_verdict(two, "C7"), vd.NOT_ENOUGH)
 
     down = [[0.3 - 0.01 * t + 0.001 * s for s in range(3)] for t in range(20)]
     up = [[0.1 + 0.01 * t + 0.002 * s for s in range(3)] for t in range(20)]
     rows = _success_rows(calm, stability=down + down, per_seed_stability=True)
-    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == rules.REPRODUCED
+    assert _judged(_verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3"), vd.REPRODUCED)
     rows = _success_rows(calm, stability=up + up, per_seed_stability=True)
     v = _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3")
-    assert v.status == rules.NOT_REPRODUCED and "S rose" in v.numbers
+    assert _judged(v, vd.CONTRADICTED) and "S rose" in v.numbers
     # the seeds' mean only (one curve per run): not enough
     rows = _success_rows(calm, stability=[float(np.mean(r)) for r in down + down])
-    assert _verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3").status == rules.NOT_ENOUGH
+    assert _not_judged(_verdict(_groups(_run("ea_td3", rows=rows)), "C11-td3"), vd.NOT_ENOUGH)
 
 
 def test_joint_jitter_and_episode_choice():
@@ -272,7 +304,7 @@ def test_joint_jitter_and_episode_choice():
     assert picks["sac"].seed_index == 0  # first of equals
     assert picks["em_sac"].episode_index == picks["sac"].episode_index == 1  # both succeeded
     g = _groups(em, base)
-    assert _verdict(g, "C20-sac").status == rules.REPRODUCED
+    assert _judged(_verdict(g, "C20-sac"), vd.REPRODUCED)
     with pytest.raises(runs.RunFormatError, match=r"\(T, 6\)"):
         evals.joint_path({"q": [[0.0, 1.0]]})
 
@@ -527,7 +559,7 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     row = next(line for line in claims_md.splitlines() if line.startswith("| C19-sac |"))
     assert "**reproduced**" in row and "EM-SAC 1.11" in row  # 0.8 + 0.3 + 0.01 * mean(s)
     row = next(line for line in claims_md.splitlines() if line.startswith("| C3 |"))
-    assert "not enough runs" in row and "ppo" in row
+    assert "| inconclusive (not enough runs) |" in row and "ppo" in row
     csv_rows = list(csv.DictReader(io.StringIO((out / "metrics.csv").read_text())))
     f1 = next(r for r in csv_rows if (r["experiment"], r["metric"]) == ("ddpg", "f1_success"))
     assert float(f1["mean"]) == pytest.approx(1.1) and f1["n_seeds"] == "3"

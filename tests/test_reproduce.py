@@ -9,15 +9,17 @@ tests run the real commands with tiny budgets.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
 
-from textile_mjx import cli, experiments, profiles, reproduce
+from textile_mjx import cli, cli_options, envs, experiments, profiles, reproduce
 from textile_mjx.baselines import compare
 from textile_mjx.reproduce import run as reproduce_run
 
@@ -214,7 +216,7 @@ def test_bad_reproduce_input_is_a_named_error(tmp_path, monkeypatch, capsys):
     fakes = Fakes().install(monkeypatch)
     with pytest.raises(reproduce.ReproduceError, match="seeds must be an integer >= 1"):
         reproduce.ReproduceConfig(seeds=0)
-    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
+    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, paper, none, auto"):
         reproduce.ReproduceConfig(profile="tpu")
     for jobs in (0, 1.5, True):
         with pytest.raises(reproduce.ReproduceError, match="jobs must be an integer >= 1"):
@@ -251,7 +253,7 @@ def test_the_profile_follows_the_device_unless_one_is_asked_for(capsys, monkeypa
     # the experiments train one after the other on a CPU, all at once on an accelerator
     assert reproduce.default_jobs("cpu") == 1
     assert reproduce.default_jobs("gpu") == reproduce.ALL_JOBS == len(experiments.EXPERIMENTS)
-    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, none, auto"):
+    with pytest.raises(profiles.UnknownProfileError, match="valid: gpu, cpu, paper, none, auto"):
         profiles.pick("h100", backend="cpu")
     # the CPU profile is the files themselves; the GPU one changes the PPO and DDPG families
     assert profiles.load_profile("cpu").overrides == {}
@@ -295,6 +297,77 @@ def test_a_profile_with_an_unknown_experiment_or_key_is_a_named_error(tmp_path):
     with pytest.raises(experiments.ExperimentError, match="not a section"):
         profiles.load_profile("gpu", tmp_path)
 
+
+
+_ABSENT = object()
+
+
+def _flat(exp: experiments.Experiment) -> dict:
+    """Every setting of ``exp`` as ``{"section.key": value}`` (env: the file's and overrides')."""
+    out = {f"agent.{k}": v for k, v in dataclasses.asdict(exp.agent).items()}
+    out.update({f"run.{k}": v for k, v in dataclasses.asdict(exp.run).items()})
+    out.update({f"env.{k}": v for k, v in exp.env_overrides.items()})
+    return out
+
+
+def test_the_paper_profile_changes_only_what_its_tables_name():
+    """Each experiment under ``paper`` differs from its file in the keys of its table only,
+    and each of those takes the table's value."""
+    with open(profiles.PROFILES_DIR / "paper.toml", "rb") as fh:
+        tables = tomllib.load(fh)
+    paper = profiles.load_profile("paper")  # validated whole: every table, every key
+    assert "paper" in profiles.PROFILES and profiles.pick("paper", backend="gpu") == "paper"
+    assert set(tables) == set(paper.overrides) == set(experiments.EXPERIMENTS)
+    for name in experiments.EXPERIMENTS:
+        listed = {f"{section}.{key}": tuple(v) if isinstance(v, list) else v
+                  for section, values in tables[name].items() for key, v in values.items()}
+        assert set(paper.of(name)) == set(listed), name
+        under, file = _flat(profiles.load(name, "paper")), _flat(experiments.load(name))
+        differing = {k for k in under.keys() | file.keys()
+                     if under.get(k, _ABSENT) != file.get(k, _ABSENT)}
+        assert differing and differing <= set(listed), (name, sorted(differing - set(listed)))
+        assert {k: under[k] for k in listed} == listed, name
+    # explicit options still win over it
+    exp = profiles.load("sac", "paper", {"run.total_steps": 4096})
+    assert (exp.run.total_steps, exp.agent.num_envs) == (4096, 16)
+
+
+def test_under_the_paper_profile_the_aids_are_off_and_the_last_policy_is_judged():
+    for name in experiments.EXPERIMENTS:
+        exp, file = profiles.load(name, "paper"), experiments.load(name)
+        cfg = envs.default_config(exp.env, **exp.env_overrides)
+        assert (cfg.explore_start_prob, cfg.goal_direction_scale) == (0.0, 0.0), name
+        assert exp.run.keep_best is False and exp.run.track_best is True, name
+        # what the profile turns off is on in the file
+        assert file.env_overrides["explore_start_prob"] > 0, name
+        assert file.env_overrides["goal_direction_scale"] > 0 and file.run.keep_best, name
+
+
+def test_reproduce_no_baselines_parses_and_skips_the_baselines(tmp_path, monkeypatch):
+    parser = cli_options.build_parser("textile_mjx")
+    assert parser.parse_args(["reproduce", "--no-baselines", "--profile", "paper"]).no_baselines
+    assert not parser.parse_args(["reproduce"]).no_baselines
+    # the command line hands it to the config
+    monkeypatch.delenv(reproduce.SHARED_CARD[0], raising=False)  # cli.main sets it; put back
+    real, got = reproduce.reproduce, []
+    monkeypatch.setattr(reproduce, "reproduce", lambda cfg: got.append(cfg))
+    assert cli.main(["reproduce", "--out", str(tmp_path / "cli"), "--no-baselines",
+                     "--profile", "paper", "--no-progress"]) == 0
+    assert (got[0].baselines, got[0].profile) == (False, "paper")
+    # and the reproduce trains, evaluates and reports, with no baselines planned or timed
+    fakes = Fakes().install(monkeypatch)
+    lines: list[str] = []
+    cfg = _cfg(tmp_path, experiments=("ppo", "sac"), profile="paper", baselines=False)
+    assert real(cfg, backend="cpu", log=lines.append).profile == "paper"
+    assert fakes.calls == [("train", "ppo", False), ("eval", "ppo"), ("train", "sac", False),
+                           ("eval", "sac"), ("report",)]
+    assert lines[0].startswith("reproduce: 2 experiment(s) x 2 seed(s), profile paper "
+                               "(changing ppo, sac)")
+    assert "reproduce: no baselines (--no-baselines)" in lines
+    assert not (cfg.out / "runs" / "baselines.json").exists()
+    saved = json.loads((cfg.out / "runs" / "sac" / reproduce.RUN_ID / "experiment.json")
+                       .read_text())
+    assert saved["run"]["keep_best"] is False and saved["agent"]["num_envs"] == 16
 
 # ----------------------------------------------------------------------------- slow
 #: one update of every experiment, tiny networks where the keys are common to the algorithms

@@ -1,4 +1,5 @@
-"""The quantities and decision rules of the report's claims (:mod:`textile_mjx.report.claims`).
+"""The quantities, margins and decision rules of the report's claims
+(:mod:`textile_mjx.report.claims`).
 
 Every claim compares values per seed (the unit of replication):
 
@@ -6,25 +7,17 @@ Every claim compares values per seed (the unit of replication):
   the properties of the planned paths the ``<name>_success`` means over the successful
   episodes, so a seed without a success gives no value);
 * ``steps to 50% success``: the first env step at which a seed's training success rate (the
-  trailing mean of Figure 10) reaches :data:`LEARNED`; a seed that never does counts as its
-  budget (censored, so the number is a lower bound);
+  trailing mean of Figure 10) reaches :data:`LEARNED`; a seed that never does is right-censored
+  at its budget;
 * ``change of S``: on a stability curve over training (Figure 11), the mean of its last
   quarter minus the mean of its first quarter;
 * ``error band``: the mean over training of the across-seed standard deviation of the training
   success rate (one number per experiment).
 
-Decision rules (95% intervals, Student t / Welch):
-
-* *greater* / *less*: reproduced when the interval of the difference excludes 0 on the claimed
-  side; otherwise not reproduced (not significant, or significant the other way).
-* *similar*: reproduced when the interval of the difference lies inside +-``margin``.
-* *at least*: reproduced when every interval's lower end is >= the threshold.
-* *not lower*: reproduced unless the interval of the difference lies entirely below 0.
-* *decreases*: reproduced when the interval of the mean change lies below 0.
-* *wider band*: reproduced when the band is wider (a direction, no test), with >= 3 seeds each.
-
-Fewer than two seeds on a side (three for the band) or a missing experiment: ``not enough
-runs``; a metric the evaluation did not record: ``not measured``.
+Each rule turns the values into a :class:`~textile_mjx.report.verdicts.Trial` whose tests grant
+the verdicts reproduced / contradicted / equivalent; :mod:`textile_mjx.report.verdicts` decides
+the rows (Holm's correction, bootstrap stability). :data:`RULES` states the rules and
+:data:`MARGINS` the equivalence margins.
 """
 
 from __future__ import annotations
@@ -34,25 +27,37 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
+from scipy import stats as _sp
 
 from textile_mjx.report import evals, stats
 from textile_mjx.report.runs import ExperimentRuns
 from textile_mjx.report.tables import display
+from textile_mjx.report.verdicts import (
+    ALPHA,
+    CONTRADICTED,
+    EQUIVALENT,
+    NOT_ENOUGH,
+    NOT_MEASURED,
+    REPRODUCED,
+    RESAMPLES,
+    STABLE,
+    Test,
+    Trial,
+)
 
 __all__ = [
     "LEARNED",
-    "NOT_ENOUGH",
-    "NOT_MEASURED",
-    "NOT_REPRODUCED",
-    "REPRODUCED",
+    "MARGINS",
     "RULES",
-    "SIMILAR_MARGIN",
     "Claim",
     "EvalMetric",
+    "Evidence",
+    "Margin",
     "Values",
     "at_least",
     "band_width",
     "compare",
+    "compare_steps",
     "decreases",
     "not_lower",
     "s_change",
@@ -61,15 +66,8 @@ __all__ = [
     "wider_band",
 ]
 
-REPRODUCED = "reproduced"
-NOT_REPRODUCED = "not reproduced"
-NOT_ENOUGH = "not enough runs"
-NOT_MEASURED = "not measured"
-
 #: Training success rate at which a seed counts as having found suitable paths.
 LEARNED = 0.5
-#: Margin of a *similar* claim on the success rate.
-SIMILAR_MARGIN = 0.1
 
 Groups = dict[str, ExperimentRuns]
 
@@ -78,7 +76,52 @@ class Values(NamedTuple):
     """Values per seed of one quantity of one experiment, and how to say them."""
 
     v: np.ndarray
-    note: str = ""  # e.g. "2 censored"
+    note: str = ""  # e.g. "2 censored at the budget"
+    censored: np.ndarray | None = None  # (n,) bool: the value is a lower bound (right-censored)
+
+
+class Margin(NamedTuple):
+    """An equivalence margin: ``+-value`` in ``unit`` (``"absolute"``), ``+-value`` times the
+    reference experiment's mean (``"relative"``), or ``|log(a / b)| <= log(1 + value)``
+    (``"log"``)."""
+
+    value: float
+    unit: str
+    kind: str = "absolute"
+
+    def width(self, ref_mean: float = math.nan) -> float:
+        """The margin on the scale of the test: absolute, ``value |ref_mean|`` or
+        ``log(1 + value)``."""
+        if self.kind == "relative":
+            return self.value * abs(ref_mean)
+        if self.kind == "log":
+            return math.log1p(self.value)
+        return self.value
+
+    def text(self) -> str:
+        """E.g. ``"±0.05 m"``, ``"±10% of the reference mean (s)"``."""
+        if self.kind == "relative":
+            return f"±{self.value:.0%} of the reference mean ({self.unit})"
+        if self.kind == "log":
+            return f"±{self.value:.0%} of {self.unit} (|log ratio| <= log {1 + self.value:g})"
+        return f"±{self.value:g} {self.unit}"
+
+
+#: Equivalence margins per quantity (the reference is the compared-against experiment, e.g. the
+#: base algorithm of an EA-vs-base claim; for the change of S, the first quarter's mean S).
+MARGINS: dict[str, Margin] = {
+    "success": Margin(0.05, "(success rate, absolute)"),
+    "path_length_success": Margin(0.05, "m"),
+    "f1_success": Margin(0.10, "s, motion time", "relative"),
+    "steps_success": Margin(0.10, "steps per episode", "relative"),
+    "joint_speed_success": Margin(0.10, "rad/s", "relative"),
+    "stability_success": Margin(0.10, "S, dimensionless", "relative"),
+    "f2_success": Margin(0.10, "rad, joint mileage", "relative"),
+    "min_clearance_success": Margin(0.01, "m"),
+    "q_jitter_success": Margin(0.10, "rad", "relative"),
+    "steps_to_learn": Margin(0.10, "env steps", "log"),
+    "s_change": Margin(0.10, "S, of the first quarter's mean S", "relative"),
+}
 
 
 # ----------------------------------------------------------------------------- quantities
@@ -88,47 +131,72 @@ TRAINING_SUCCESS = ("success_from_a", "success")
 
 
 def steps_to_learn(er: ExperimentRuns) -> Values:
-    """Env steps per seed until the trailing-mean training success reaches :data:`LEARNED`."""
+    """Env steps per seed until the trailing-mean training success reaches :data:`LEARNED`;
+    a seed that never does gets its budget, flagged in ``censored``."""
     _, cs = er.first_curves(*TRAINING_SUCCESS)
     if cs is None:
-        return Values(np.zeros(0))
+        return Values(np.zeros(0), censored=np.zeros(0, dtype=bool))
     window = stats.default_window(cs.x.size)
-    out, censored = [], 0
+    out, censored = [], []
     for row in cs.y:
         t = stats.steps_to_level(cs.x, stats.smooth(row, window), LEARNED)
-        if math.isnan(t):
-            t, censored = float(cs.x[-1]), censored + 1
-        out.append(t)
-    return Values(np.array(out), f"{censored} censored at the budget" if censored else "")
+        censored.append(math.isnan(t))
+        out.append(float(cs.x[-1]) if math.isnan(t) else t)
+    k = sum(censored)
+    return Values(np.array(out), f"{k} censored at the budget" if k else "",
+                  np.array(censored, dtype=bool))
+
+
+def _s_quarters(er: ExperimentRuns) -> tuple[np.ndarray, np.ndarray]:
+    """Per stability curve over training: the means of its first and last quarters."""
+    cs = er.curves("eval/stability")
+    first, last = [], []
+    for row in [] if cs is None else cs.y:
+        y = row[np.isfinite(row)]
+        if y.size < 2:
+            continue
+        k = max(1, y.size // 4)
+        first.append(float(np.mean(y[:k])))
+        last.append(float(np.mean(y[-k:])))
+    return np.array(first), np.array(last)
 
 
 def s_change(er: ExperimentRuns) -> Values:
     """Per stability curve over training: mean of its last quarter minus mean of its first
     quarter."""
-    cs = er.curves("eval/stability")
+    first, last = _s_quarters(er)
+    return Values(last - first)
+
+
+def _smoothed_success(er: ExperimentRuns) -> np.ndarray | None:
+    """The trailing-mean training success curves ``(n, T)``, None if never logged."""
+    _, cs = er.first_curves(*TRAINING_SUCCESS)
     if cs is None:
-        return Values(np.zeros(0))
-    out = []
-    for row in cs.y:
-        y = row[np.isfinite(row)]
-        if y.size < 2:
-            continue
-        k = max(1, y.size // 4)
-        out.append(float(np.mean(y[-k:]) - np.mean(y[:k])))
-    return Values(np.array(out))
+        return None
+    window = stats.default_window(cs.x.size)
+    return np.vstack([stats.smooth(r, window) for r in cs.y])
+
+
+def _band_widths(curves: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Band width of ``curves`` ``(n, T)`` with seed ``i`` drawn ``counts[..., i]`` times:
+    the mean over the points with >= 2 values of the across-seed std (ddof 1) ``(...,)``."""
+    ok = np.isfinite(curves)
+    x = np.where(ok, curves, 0.0)
+    cnt = counts @ ok.astype(np.float64)
+    s1, s2 = counts @ x, counts @ (x * x)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = np.maximum(s2 - s1 * s1 / cnt, 0.0) / (cnt - 1)
+        std = np.where(cnt >= 2, np.sqrt(var), np.nan)
+        use = np.isfinite(std)
+        return np.where(use.any(-1), np.where(use, std, 0).sum(-1) / use.sum(-1), np.nan)
 
 
 def band_width(er: ExperimentRuns) -> tuple[float, int]:
     """Mean over training of the across-seed std of the training success (and the seeds)."""
-    _, cs = er.first_curves(*TRAINING_SUCCESS)
-    if cs is None or cs.y.shape[0] < 2:
-        return math.nan, 0 if cs is None else cs.y.shape[0]
-    window = stats.default_window(cs.x.size)
-    sm = np.vstack([stats.smooth(r, window) for r in cs.y])
-    ok = np.isfinite(sm).sum(axis=0) >= 2
-    if not ok.any():
-        return math.nan, cs.y.shape[0]
-    return float(np.mean(np.nanstd(sm[:, ok], axis=0, ddof=1))), cs.y.shape[0]
+    sm = _smoothed_success(er)
+    if sm is None or sm.shape[0] < 2:
+        return math.nan, 0 if sm is None else sm.shape[0]
+    return float(_band_widths(sm, np.ones(sm.shape[0]))), sm.shape[0]
 
 
 # ----------------------------------------------------------------------------- formatting
@@ -168,29 +236,13 @@ class EvalMetric(NamedTuple):
         return Values(evals.values(er, self.metric))
 
 
-def _gather(groups: Groups, names: tuple[str, ...], source: Source,
-            need: int = 2) -> tuple[dict[str, Values] | None, str, str]:
-    """Values of each experiment, or why there are not enough (status, numbers)."""
-    missing = [n for n in names if n not in groups or not groups[n].used]
-    if missing:
-        return None, NOT_ENOUGH, "no finished runs of " + ", ".join(missing)
-    vals = {n: source(groups[n]) for n in names}
-    if isinstance(source, EvalMetric):
-        metric = source.metric
-        unevaluated = [n for n in names if not groups[n].evaluated]
-        if unevaluated:
-            return None, NOT_ENOUGH, "not evaluated: " + ", ".join(unevaluated)
-        recorded = {n for n in names for run in groups[n].evaluated
-                    for seed in run.eval["seeds"] if metric in seed["metrics"]}
-        if metric != "q_jitter_success" and not recorded:
-            return None, NOT_MEASURED, f"eval.json records no {metric!r}"
-    short = [n for n in names if np.isfinite(vals[n].v).sum() < need]
-    if short:
-        text = "; ".join(_side(n, vals[n]) for n in names)
-        if isinstance(source, EvalMetric) and source.metric.endswith("_success"):
-            text += " (a seed without a successful episode has no value)"
-        return None, NOT_ENOUGH, f"{text}; need >= {need} seeds each"
-    return vals, "", ""
+class Evidence(NamedTuple):
+    """What a claim's check found: the numbers, and the trial to decide (None where the data
+    are missing, ``missing`` then saying which status)."""
+
+    numbers: str
+    trial: Trial | None = None
+    missing: str = ""  # NOT_ENOUGH or NOT_MEASURED when trial is None
 
 
 class Claim(NamedTuple):
@@ -200,111 +252,309 @@ class Claim(NamedTuple):
     figure: str
     claim: str
     test: str
-    check: Callable[[Groups], tuple[str, str]]
+    check: Callable[[Groups], Evidence]
 
 
-def _pairwise(a: str, b: str, source: Source, decide: Callable, suffix: str = "") -> Callable:
-    """A check of ``a`` against ``b``: the Welch interval ``d`` of ``a - b`` over seeds and the
-    text naming both sides, handed to ``decide(d, text) -> (status, text)``."""
+def _gather(groups: Groups, names: tuple[str, ...], source: Source,
+            need: int = 2) -> tuple[dict[str, Values] | None, Evidence | None]:
+    """Values of each experiment, or the evidence of why there are not enough."""
+    missing = [n for n in names if n not in groups or not groups[n].used]
+    if missing:
+        return None, Evidence("no finished runs of " + ", ".join(missing), missing=NOT_ENOUGH)
+    vals = {n: source(groups[n]) for n in names}
+    if isinstance(source, EvalMetric):
+        metric = source.metric
+        unevaluated = [n for n in names if not groups[n].evaluated]
+        if unevaluated:
+            return None, Evidence("not evaluated: " + ", ".join(unevaluated), missing=NOT_ENOUGH)
+        recorded = {n for n in names for run in groups[n].evaluated
+                    for seed in run.eval["seeds"] if metric in seed["metrics"]}
+        if metric != "q_jitter_success" and not recorded:
+            return None, Evidence(f"eval.json records no {metric!r}", missing=NOT_MEASURED)
+    short = [n for n in names if np.isfinite(vals[n].v).sum() < need]
+    if short:
+        text = "; ".join(_side(n, vals[n]) for n in names)
+        if isinstance(source, EvalMetric) and source.metric.endswith("_success"):
+            text += " (a seed without a successful episode has no value)"
+        return None, Evidence(f"{text}; need >= {need} seeds each", missing=NOT_ENOUGH)
+    return vals, None
 
-    def check(groups: Groups) -> tuple[str, str]:
-        vals, status, text = _gather(groups, (a, b), source)
+
+def _margin_of(source: Source) -> Margin | None:
+    return MARGINS.get(source.metric) if isinstance(source, EvalMetric) else None
+
+
+def _welch_check(a: str, b: str, source: Source, tests: Callable, margin: Margin | None,
+                 ) -> Callable[[Groups], Evidence]:
+    """A two-sample check of ``a`` against ``b``: ``tests(w, m) -> [Test]`` on the Welch
+    difference ``w`` of ``a - b`` and the margin's width ``m`` (relative to ``b``'s mean)."""
+
+    def check(groups: Groups) -> Evidence:
+        vals, why = _gather(groups, (a, b), source)
         if vals is None:
-            return status, text
-        d = stats.welch_diff(vals[a].v, vals[b].v)
-        return decide(d, f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(d)}{suffix}")
+            return why
+        va, vb = stats.finite(vals[a].v), stats.finite(vals[b].v)
+        m = math.nan if margin is None else margin.width(float(np.mean(vb)))
+        text = f"{_side(a, vals[a])} vs {_side(b, vals[b])}; {_diff(stats.welch_diff(va, vb))}"
+        if margin is not None:
+            text += f"; margin ±{_g(m)} ({margin.text()})"
+
+        def run(sides):
+            (xa,), (xb,) = sides
+            return tests(stats.welch(xa, xb), m)
+
+        return Evidence(text, Trial(((va,), (vb,)), run))
 
     return check
 
 
-def compare(a: str, b: str, source: Source, sign: int) -> Callable[[Groups], tuple[str, str]]:
-    """a > b (``sign`` +1) or a < b (-1), by the Welch interval of ``a - b``."""
-
-    def decide(d, text):
-        if (sign > 0 and d.lo > 0) or (sign < 0 and d.hi < 0):
-            return REPRODUCED, text
-        wrong = (sign > 0 and d.hi < 0) or (sign < 0 and d.lo > 0)
-        return NOT_REPRODUCED, text + ("; significant the other way" if wrong
-                                       else "; not significant")
-
-    return _pairwise(a, b, source, decide)
+_WELCH = "Welch t, one-sided"
 
 
-def similar(a: str, b: str, source: Source, margin: float) -> Callable:
-    def decide(d, text):
-        if -margin <= d.lo and d.hi <= margin:
-            return REPRODUCED, text
-        return NOT_REPRODUCED, text + "; the interval leaves the margin"
-
-    return _pairwise(a, b, source, decide, f", margin ±{margin:g}")
+def _sides_of(sign: int) -> tuple[str, str]:
+    """The one-sided alternatives ``(claimed, opposite)`` of a claimed sign (+1: greater)."""
+    if sign not in (1, -1):
+        raise ValueError(f"sign must be +1 or -1, got {sign}")
+    return ("greater", "less") if sign > 0 else ("less", "greater")
 
 
-def not_lower(a: str, b: str, source: Source) -> Callable:
-    def decide(d, text):
-        if d.hi < 0:
-            return NOT_REPRODUCED, text + f"; {display(a)} significantly lower"
-        return REPRODUCED, text
+def compare(a: str, b: str, source: Source, sign: int,
+            margin: Margin | None = None) -> Callable[[Groups], Evidence]:
+    """a > b (``sign`` +1) or a < b (-1): the one-sided Welch t test of ``a - b`` in the
+    claimed direction (reproduced) or the opposite one (contradicted), else TOST within
+    ``margin`` (default :data:`MARGINS` of the metric; equivalent).
 
-    return _pairwise(a, b, source, decide)
+    Tests, in order: ``p_R = P(T >= t)`` for ``sign`` +1 (``P(T <= t)`` for -1), ``p_C`` the
+    opposite tail, ``p_E`` = :func:`~textile_mjx.report.stats.tost_p`; ``t = d / se`` of
+    :func:`~textile_mjx.report.stats.welch`.
+    """
+    margin = margin or _margin_of(source)
+    claimed, opposite = _sides_of(sign)
+
+    def tests(w: stats.Welch, m: float) -> list[Test]:
+        out = [Test(REPRODUCED, stats.t_p(w, 0.0, claimed), _WELCH),
+               Test(CONTRADICTED, stats.t_p(w, 0.0, opposite), _WELCH,
+                    "significant the other way")]
+        if margin is not None:
+            out.append(Test(EQUIVALENT, stats.tost_p(w, m), "TOST",
+                            f"the difference lies within ±{_g(m)}"))
+        return out
+
+    return _welch_check(a, b, source, tests, margin)
+
+
+def similar(a: str, b: str, source: Source, margin: Margin) -> Callable[[Groups], Evidence]:
+    """a and b similar within ``+-margin``: reproduced by TOST; contradicted when the 95%
+    interval of ``a - b`` lies beyond the margin (``p = 2 min`` of the one-sided p of
+    ``d > m`` and ``d < -m``)."""
+
+    def tests(w: stats.Welch, m: float) -> list[Test]:
+        beyond = 2.0 * np.minimum(stats.t_p(w, m, "greater"), stats.t_p(w, -m, "less"))
+        return [Test(REPRODUCED, stats.tost_p(w, m), "TOST", f"within ±{_g(m)}"),
+                Test(CONTRADICTED, np.minimum(1.0, beyond), "Welch t beyond the margin",
+                     f"the difference lies beyond ±{_g(m)}")]
+
+    return _welch_check(a, b, source, tests, margin)
+
+
+def not_lower(a: str, b: str, source: Source,
+              margin: Margin | None = None) -> Callable[[Groups], Evidence]:
+    """a not lower than b (non-inferiority): reproduced when the one-sided Welch test shows
+    ``a - b > -m``; contradicted when it shows ``a - b < -m``."""
+    margin = margin or _margin_of(source)
+
+    def tests(w: stats.Welch, m: float) -> list[Test]:
+        return [Test(REPRODUCED, stats.t_p(w, -m, "greater"), "Welch t, one-sided, non-inferior"),
+                Test(CONTRADICTED, stats.t_p(w, -m, "less"), "Welch t, one-sided",
+                     f"{display(a)} significantly lower by more than the margin")]
+
+    return _welch_check(a, b, source, tests, margin)
 
 
 def at_least(names: tuple[str, ...], source: Source, threshold: float) -> Callable:
-    def check(groups: Groups) -> tuple[str, str]:
-        vals, status, text = _gather(groups, names, source)
+    """Every experiment's mean above ``threshold``: reproduced when every one-sided
+    one-sample t test puts its mean above it (``p = max`` over the experiments, an
+    intersection-union test); contradicted when one puts a mean below it (``p = k min``,
+    Bonferroni over the ``k`` experiments)."""
+
+    def check(groups: Groups) -> Evidence:
+        vals, why = _gather(groups, names, source)
         if vals is None:
-            return status, text
-        lows = {n: stats.mean_ci(vals[n].v).lo for n in names}
-        text = "; ".join(f"{_side(n, vals[n])}, lower end {_g(lows[n])}" for n in names)
-        if all(lo >= threshold for lo in lows.values()):
-            return REPRODUCED, text
-        return NOT_REPRODUCED, text + f"; a lower end is below {threshold:g}"
+            return why
+        text = "; ".join(f"{_side(n, vals[n])}, one-sided 95% lower bound "
+                         f"{_g(stats.mean_ci(vals[n].v, 0.90).lo)}" for n in names)
+
+        def run(sides):
+            ws = [stats.one_sample(x, threshold) for (x,) in sides]
+            above = np.max([stats.t_p(w, 0.0, "greater") for w in ws], axis=0)
+            below = np.min([stats.t_p(w, 0.0, "less") for w in ws], axis=0)
+            return [Test(REPRODUCED, above, "one-sample t, one-sided, each"),
+                    Test(CONTRADICTED, np.minimum(1.0, len(ws) * below),
+                         "one-sample t, one-sided, Bonferroni",
+                         f"a mean lies significantly below {threshold:g}")]
+
+        return Evidence(text + f"; threshold {threshold:g}",
+                        Trial(tuple((stats.finite(vals[n].v),) for n in names), run))
 
     return check
 
 
-def decreases(name: str) -> Callable:
-    def check(groups: Groups) -> tuple[str, str]:
-        vals, status, text = _gather(groups, (name,), s_change)
+def decreases(name: str) -> Callable[[Groups], Evidence]:
+    """S falls during training: the one-sided one-sample t test of the per-seed change of S
+    below 0 (reproduced) or above 0 (contradicted), else TOST within ``MARGINS["s_change"]``
+    (equivalent)."""
+    margin = MARGINS["s_change"]
+
+    def check(groups: Groups) -> Evidence:
+        vals, why = _gather(groups, (name,), s_change)
         if vals is None:
-            return status, text.replace("no values", "no stability curve over training")
-        m = stats.mean_ci(vals[name].v)
+            return Evidence(why.numbers.replace("no values", "no stability curve over training"),
+                            missing=why.missing)
+        first, _ = _s_quarters(groups[name])
+        m = margin.width(float(np.mean(first)))
+        ci = stats.mean_ci(vals[name].v)
         text = (f"change of S, last minus first quarter of training: "
-                f"{_side(name, vals[name])}, interval [{_g(m.lo)}, {_g(m.hi)}]")
-        if m.hi < 0:
-            return REPRODUCED, text
-        return NOT_REPRODUCED, text + ("; S rose" if m.lo > 0 else "; not significant")
+                f"{_side(name, vals[name])}, interval [{_g(ci.lo)}, {_g(ci.hi)}]; "
+                f"margin ±{_g(m)} ({margin.text()})")
+
+        def run(sides):
+            ((x,),) = sides
+            w = stats.one_sample(x)
+            return [Test(REPRODUCED, stats.t_p(w, 0.0, "less"), "one-sample t, one-sided"),
+                    Test(CONTRADICTED, stats.t_p(w, 0.0, "greater"), "one-sample t, one-sided",
+                         "S rose"),
+                    Test(EQUIVALENT, stats.tost_p(w, m), "TOST", "S stayed within the margin")]
+
+        return Evidence(text, Trial(((stats.finite(vals[name].v),),), run))
 
     return check
 
 
-def wider_band(a: str, b: str) -> Callable:
-    def check(groups: Groups) -> tuple[str, str]:
+def compare_steps(a: str, b: str, sign: int) -> Callable[[Groups], Evidence]:
+    """Env steps to :data:`LEARNED`: a later than b (``sign`` +1) or earlier (-1) by the
+    one-sided log-rank test (:func:`~textile_mjx.report.stats.logrank`; a seed that never
+    reaches it enters right-censored at its budget), the opposite tail contradicting, else
+    equivalent within ``MARGINS["steps_to_learn"]`` by TOST on log steps when no seed is
+    censored (a censored seed is a lower bound, which cannot show equivalence)."""
+    margin = MARGINS["steps_to_learn"]
+    m = margin.width()
+    claimed, opposite = _sides_of(sign)
+
+    def side(name: str, v: Values) -> str:
+        med = stats.km_median(v.v, ~v.censored)
+        med_text = _g(med) if math.isfinite(med) else f"> {_g(float(np.max(v.v)))} (not reached)"
+        note = f", {v.note}" if v.note else ""
+        return f"{display(name)} KM median {med_text} (n={v.v.size}{note})"
+
+    def check(groups: Groups) -> Evidence:
+        vals, why = _gather(groups, (a, b), steps_to_learn)
+        if vals is None:
+            return why
+        va, vb = vals[a], vals[b]
+        z, _ = stats.logrank(va.v, ~va.censored, vb.v, ~vb.censored)
+        text = (f"{side(a, va)} vs {side(b, vb)}; log-rank z {float(z):.2f} (> 0: "
+                f"{display(a)} later); margin {margin.text()}, shown only without censored seeds")
+
+        def run(sides):
+            (ta, ca), (tb, cb) = sides
+            _, p_claimed = stats.logrank(ta, ~ca, tb, ~cb, claimed)
+            _, p_opposite = stats.logrank(ta, ~ca, tb, ~cb, opposite)
+            observed = ~ca.any(-1) & ~cb.any(-1)
+            logs = stats.welch(np.log(np.maximum(ta, 1.0)), np.log(np.maximum(tb, 1.0)))
+            eq = np.where(observed, stats.tost_p(logs, m), 1.0)
+            return [Test(REPRODUCED, p_claimed, "log-rank, one-sided"),
+                    Test(CONTRADICTED, p_opposite, "log-rank, one-sided",
+                         "significant the other way"),
+                    Test(EQUIVALENT, eq, "TOST on log steps",
+                         f"within {margin.text()}")]
+
+        return Evidence(text, Trial(((va.v, va.censored), (vb.v, vb.censored)), run))
+
+    return check
+
+
+def wider_band(a: str, b: str, resamples: int = RESAMPLES,
+               seed: int = 0) -> Callable[[Groups], Evidence]:
+    """a's band wider than b's: ``z = (w_a - w_b) / se`` with ``se`` the std of the difference
+    over ``resamples`` bootstrap resamples of the seeds (seeded); one-sided normal p:
+    ``1 - Phi(z)`` reproduces (wider), ``Phi(z)`` contradicts (narrower)."""
+
+    def check(groups: Groups) -> Evidence:
         missing = [n for n in (a, b) if n not in groups or not groups[n].used]
         if missing:
-            return NOT_ENOUGH, "no finished runs of " + ", ".join(missing)
+            return Evidence("no finished runs of " + ", ".join(missing), missing=NOT_ENOUGH)
         (wa, na), (wb, nb) = band_width(groups[a]), band_width(groups[b])
         text = (f"mean across-seed std of the training success: {display(a)} {_g(wa)} "
                 f"(n={na}) vs {display(b)} {_g(wb)} (n={nb})")
         if na < 3 or nb < 3 or not (math.isfinite(wa) and math.isfinite(wb)):
-            return NOT_ENOUGH, text + "; need >= 3 seeds each with per-seed curves"
-        return (REPRODUCED if wa > wb else NOT_REPRODUCED), text + "; direction only, no test"
+            return Evidence(text + "; need >= 3 seeds each with per-seed curves",
+                            missing=NOT_ENOUGH)
+        ca, cb = _smoothed_success(groups[a]), _smoothed_success(groups[b])
+
+        def diffs(ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+            counts = [(i[..., None] == np.arange(c.shape[0])).sum(-2).astype(np.float64)
+                      for i, c in ((ia, ca), (ib, cb))]
+            return _band_widths(ca, counts[0]) - _band_widths(cb, counts[1])
+
+        rng = np.random.default_rng(seed)
+        boot = diffs(rng.integers(0, na, (resamples, na)), rng.integers(0, nb, (resamples, nb)))
+        se = float(np.nanstd(boot, ddof=1))
+
+        def run(sides):
+            (ia,), (ib,) = sides
+            d = diffs(ia, ib)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                z = np.where(se > 0, d / se, np.sign(d) * np.inf)
+            none = np.isnan(z) | (z == 0)
+            wider = np.where(none, 1.0, _sp.norm.sf(z))
+            narrower = np.where(none, 1.0, _sp.norm.cdf(z))
+            return [Test(REPRODUCED, wider, "bootstrap z, one-sided"),
+                    Test(CONTRADICTED, narrower, "bootstrap z, one-sided",
+                         f"{display(a)}'s band significantly narrower")]
+
+        return Evidence(f"{text}; diff {_g(wa - wb)}, bootstrap se {_g(se)}",
+                        Trial(((np.arange(na),), (np.arange(nb),)), run))
 
     return check
 
 
 #: The decision rules, as the claims page states them.
 RULES = (
-    "*greater* / *less*: reproduced when the interval of the difference excludes 0 on the "
-    "claimed side; otherwise not reproduced (not significant, or significant the other way)",
-    f"*similar*: reproduced when the interval of the difference lies within ±{SIMILAR_MARGIN:g}",
-    "*at least*: reproduced when every 95% CI lower end reaches the threshold",
-    "*not lower*: reproduced unless the interval of the difference lies entirely below 0",
-    "*decreases*: reproduced when the 95% CI of the mean change lies below 0",
-    "*wider band*: reproduced when the band is wider (direction only, no test; >= 3 seeds each)",
+    "four verdicts: *reproduced* (the paper's direction, significant), *contradicted* "
+    "(significant the opposite way), *equivalent* (the difference shown inside the quantity's "
+    "margin by TOST) and *inconclusive* (anything else)",
+    f"every test runs at alpha {ALPHA:g}; a row's p is the p of the test that grants its "
+    "verdict (the first significant one of its rule, in the order below; else the smallest); "
+    f"Holm's correction runs over the decided rows of the table (family-wise alpha {ALPHA:g}) "
+    "and a verdict whose adjusted p is not below alpha is *inconclusive*",
+    f"stability: the share of {RESAMPLES} bootstrap resamples of the seeds (drawn with "
+    "replacement, independently per experiment, seeded) that repeat the verdict, the row's "
+    f"Holm factor held fixed; a verdict below {STABLE:g} is *inconclusive* ('unstable: x')",
+    "*greater* / *less*: the one-sided Welch t test of the difference of the means in the "
+    "claimed direction *reproduced*, the one-sided test the other way *contradicted*; else "
+    "*equivalent* when TOST (two one-sided Welch tests) puts the difference inside the "
+    "metric's margin",
+    "*similar*: *reproduced* when TOST puts the difference inside the margin; *contradicted* "
+    "when the 95% interval of the difference lies entirely beyond it",
+    "*at least*: *reproduced* when every experiment's mean is significantly above the "
+    "threshold (one-sided one-sample t, each: its one-sided 95% lower bound above it); "
+    "*contradicted* when one is significantly below (Bonferroni over the experiments)",
+    "*not lower*: non-inferiority: *reproduced* when the one-sided Welch test shows the "
+    "difference above -margin; *contradicted* when it shows it below -margin",
+    "*decreases*: one-sided one-sample t test of the per-seed change of S: below 0 "
+    "*reproduced*, above 0 *contradicted*; else *equivalent* by TOST within the margin",
+    "*wider band*: z = difference of the band widths over its bootstrap standard error (seeds "
+    "resampled per experiment), one-sided normal p: wider *reproduced*, narrower *contradicted*",
     f"steps to {LEARNED:.0%} training success: first env step at which a seed's trailing-mean "
-    "training success rate reaches it; a seed that never does counts as its budget (censored)",
+    "training success rate reaches it; a seed that never does is right-censored at its budget "
+    "(never dropped, never given a made-up value). Direction by the one-sided log-rank test "
+    "(Kaplan-Meier medians shown); *equivalent* by TOST on log steps within ±10%, only when no "
+    "seed is censored (a censored seed cannot show equivalence)",
+    "margins: " + "; ".join(f"{k} {v.text()}" for k, v in MARGINS.items()),
     "path properties (length, time, steps, joint speed, S, mileage, clearance, jitter) are "
     "each seed's means over its successful held-out episodes (the `_success` metrics)",
-    "not enough runs: an experiment has no finished or no evaluated runs, or fewer than 2 "
-    "seeds (3 for the band) give the value; not measured: eval.json does not record the metric",
+    "rows that cannot be judged count as *inconclusive* in the tally, their numbers saying "
+    "why: not enough runs (an experiment has no finished or no evaluated runs, or fewer than 2 "
+    "seeds, 3 for the band, give the value) or not measured (eval.json does not record the "
+    "metric); they are not in Holm's family",
 )
