@@ -27,8 +27,8 @@ eval: setup  ## evaluate a run -> RUN/eval.json: make eval RUN=runs/<exp>/<run-i
 	@test -n "$(RUN)" || { echo "usage: make eval RUN=runs/<exp>/<run-id> [EPISODES=n] [NO_NATIVE=1] [EXPORT=dir]" >&2; exit 1; }
 	$(PY) -m textile_mjx eval $(RUN) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_NATIVE),--no-native) $(if $(EXPORT),--export $(EXPORT))
 
-report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPISODES=100] [NO_EVAL=1]
-	$(PY) -m textile_mjx report --runs-dir $(or $(RUNS),runs) --out $(or $(OUT),report) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_EVAL),--no-eval)
+report: setup  ## report/ from runs/: make report [RUNS=runs] [OUT=report] [EPISODES=100] [NO_EVAL=1] [PROTOCOL=paper|ours] [BESIDE=ours=DIR]
+	$(PY) -m textile_mjx report --runs-dir $(or $(RUNS),runs) --out $(or $(OUT),report) $(if $(EPISODES),--episodes $(EPISODES)) $(if $(NO_EVAL),--no-eval) $(if $(PROTOCOL),--protocol $(PROTOCOL)) $(foreach b,$(BESIDE),--beside $(b))
 
 baselines: setup  ## straight-line IK, trajectory optimisation, RRT-Connect on the held-out spools -> runs/baselines.json: make baselines [EPISODES=100] [RUNS=runs] [POLICIES="runs/em_sac/<id> ..."] [ARGS=...]
 	$(PY) -m textile_mjx baselines --out $(or $(RUNS),runs)/baselines.json $(if $(EPISODES),--episodes $(EPISODES)) $(if $(POLICIES),--policies $(POLICIES)) $(ARGS)

@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -560,6 +561,40 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     assert "**reproduced**" in row and "EM-SAC 1.11" in row  # 0.8 + 0.3 + 0.01 * mean(s)
     row = next(line for line in claims_md.splitlines() if line.startswith("| C3 |"))
     assert "| inconclusive (not enough runs) |" in row and "ppo" in row
+    # one tally line per protocol, summing to the claim rows; ours unless told otherwise
+    tally = re.search(r"^Tally \(ours\): reproduced: (\d+), contradicted: (\d+), "
+                      r"equivalent: (\d+), inconclusive: (\d+)$", claims_md, re.M)
+    assert tally and sum(map(int, tally.groups())) == len(claims.CLAIMS)
+    assert "Tally (paper protocol)" not in claims_md
+    # the aggregate statistics (rliable): every seed scores 2/3, so IQM 0.667 and P = 0.5
+    metrics_md = (out / "metrics.md").read_text()
+    assert "## Aggregate statistics of the held-out success rate (rliable)" in metrics_md
+    assert "| EM-SAC | 3 | 0.667 [0.667, 0.667] |" in metrics_md
+    assert "| EA-SAC > SAC | 0.5 [0.5, 0.5] | 3, 3 |" in metrics_md
+    assert "(fig19_aggregate.png)" in page and (out / "fig19_aggregate.png").stat().st_size > 0
+    # the paper protocol's report with ours beside it: both tallies, one row per claim
+    both = tmp_path / "both"
+    assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(both),
+                     "--protocol", "paper", "--beside", f"ours={tmp_path / 'runs'}"]) == 0
+    text = (both / "claims.md").read_text()
+    assert "| id | claim (Section 6.3) | paper protocol: verdict | paper protocol: stability | " \
+           "ours: verdict | ours: stability |" in text
+    lines = [x for x in text.splitlines() if x.startswith("Tally (")]
+    assert [x.split(")")[0] for x in lines] == ["Tally (paper protocol", "Tally (ours",
+                                                 "Tally (paper protocol"]
+    assert len({x.split(": ", 1)[1] for x in lines}) == 1  # the same runs: the same verdicts
+    side = [x for x in text.split("### Paper protocol, row by row")[0].splitlines()
+            if x.startswith("| C")]
+    assert len(side) == len(claims.CLAIMS)
+    assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(both),
+                     "--beside", "ours"]) == 1
+    assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(both),
+                     "--beside", f"paper={tmp_path / 'nowhere'}"]) == 1
+    with pytest.raises(ValueError, match="its own protocol|own protocol"):
+        build_report(tmp_path / "runs", both, beside={"ours": tmp_path / "runs"},
+                     log=lambda *_: None)
+    with pytest.raises(ValueError, match="unknown protocol 'sb3'"):
+        build_report(tmp_path / "runs", both, protocol="sb3", log=lambda *_: None)
     csv_rows = list(csv.DictReader(io.StringIO((out / "metrics.csv").read_text())))
     f1 = next(r for r in csv_rows if (r["experiment"], r["metric"]) == ("ddpg", "f1_success"))
     assert float(f1["mean"]) == pytest.approx(1.1) and f1["n_seeds"] == "3"

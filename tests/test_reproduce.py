@@ -68,8 +68,8 @@ class Fakes:
         self.calls.append(("time", tuple(Path(d).parent.name for d in run_dirs)))
         return {Path(d).parent.name: {"seconds_per_query": 1e-3} for d in run_dirs}
 
-    def report(self, runs_dir, out, evaluate, episodes, log):
-        self.calls.append(("report",))
+    def report(self, runs_dir, out, evaluate, episodes, log, protocol):
+        self.calls.append(("report",) if protocol == "ours" else ("report", protocol))
         (Path(out) / "index.md").write_text("# report\n")
         return "report"
 
@@ -360,7 +360,7 @@ def test_reproduce_no_baselines_parses_and_skips_the_baselines(tmp_path, monkeyp
     cfg = _cfg(tmp_path, experiments=("ppo", "sac"), profile="paper", baselines=False)
     assert real(cfg, backend="cpu", log=lines.append).profile == "paper"
     assert fakes.calls == [("train", "ppo", False), ("eval", "ppo"), ("train", "sac", False),
-                           ("eval", "sac"), ("report",)]
+                           ("eval", "sac"), ("report", "paper")]
     assert lines[0].startswith("reproduce: 2 experiment(s) x 2 seed(s), profile paper "
                                "(changing ppo, sac)")
     assert "reproduce: no baselines (--no-baselines)" in lines

@@ -93,10 +93,22 @@ def _report(args: argparse.Namespace) -> int:
         print(f"error: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
         return BAD_INPUT
     try:
-        build_report(args.runs_dir, args.out, evaluate=not args.no_eval, episodes=args.episodes)
-    except ReportError as err:
+        beside = dict(_protocol_dir(spec) for spec in args.beside)
+        build_report(args.runs_dir, args.out, evaluate=not args.no_eval, episodes=args.episodes,
+                     protocol=args.protocol, beside=beside)
+    except (ReportError, ValueError) as err:
         return _error(err)
     return 0
+
+
+def _protocol_dir(spec: str) -> tuple[str, str]:
+    """``"ours=runs/gpu"`` -> ``("ours", "runs/gpu")``; ValueError without ``=`` or a folder."""
+    protocol, sep, folder = spec.partition("=")
+    if not sep or not protocol or not folder:
+        raise ValueError(f"--beside takes PROTOCOL=DIR, got {spec!r}")
+    if not Path(folder).is_dir():
+        raise ValueError(f"--beside {spec}: {folder} is not a directory")
+    return protocol, folder
 
 
 def _eval(args: argparse.Namespace) -> int:

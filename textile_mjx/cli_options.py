@@ -72,6 +72,12 @@ def _add_report(sub) -> None:
     rep.add_argument("--no-eval", action="store_true",
                      help="do not evaluate runs that lack eval.json (they stay out of the "
                           "evaluation-based figures and tables)")
+    rep.add_argument("--protocol", choices=("paper", "ours"), default="ours",
+                     help="the protocol the runs were trained under: paper (--profile paper) or "
+                          "ours (the experiment files); it names the claims' tally line")
+    rep.add_argument("--beside", action="append", default=[], metavar="PROTOCOL=DIR",
+                     help="evaluated runs of another protocol, whose claims are shown beside "
+                          "these (e.g. --beside ours=runs/gpu); repeatable")
 
 
 def _add_eval(sub) -> None:

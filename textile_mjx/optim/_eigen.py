@@ -1,6 +1,6 @@
-"""Eigendecompositions of K-FAC's factors (:mod:`textile_mjx.optim.kfac`, step 2), refreshed
-every few updates, and safe under ``vmap``: a batched step count keeps the ``lax.cond``, and on
-the CPU a batched decomposition runs as a loop of unbatched LAPACK calls."""
+"""Eigendecompositions of K-FAC's factors (``damping_type='exact'``, and the fallback of the
+damped inverses of :mod:`textile_mjx.optim._inverse`); on the CPU a batched decomposition runs
+as a loop of unbatched LAPACK calls."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
-from textile_mjx.batching import broadcast_unbatched, unbatched_on_cpu
+from textile_mjx.batching import unbatched_on_cpu
 
 Array = jax.Array
 Path = tuple[str, ...]
@@ -22,6 +22,7 @@ _eigh = unbatched_on_cpu(jnp.linalg.eigh)
 
 
 def _eig(mat: Array) -> tuple[Array, Array]:
+    """Eigenvalues (clamped at 0) and eigenvectors of the symmetric part of ``mat``."""
     s, q = _eigh(0.5 * (mat + mat.T))
     return jnp.maximum(s, 0.0), q
 
@@ -35,26 +36,7 @@ def _eigen_of(factors: Mapping[Path, Mapping[str, Array]]) -> dict:
     return out
 
 
-@jax.custom_batching.custom_vmap
-def _refresh_eigen(refresh: Array, factors: dict, stale: dict) -> dict:
-    """The eigendecompositions of ``factors`` if ``refresh`` else ``stale`` (a ``lax.cond``).
-
-    Under ``vmap`` a plain ``cond`` on a batched predicate becomes a select that computes the
-    decompositions on every update.  Trainers vmap their whole state over seeds, so the step
-    count is batched though equal in every member; this rule decomposes (the whole batch)
-    only when some member's ``refresh`` is true, then selects per member.
-    """
-    return jax.lax.cond(refresh, lambda: _eigen_of(factors), lambda: stale)
-
-
-@_refresh_eigen.def_vmap
-def _refresh_eigen_vmap(axis_size: int, in_batched, refresh, factors, stale):
-    refresh, factors, stale = broadcast_unbatched(axis_size, in_batched, refresh, factors, stale)
-
-    def fresh():
-        new = jax.vmap(_eigen_of)(factors)
-        pick = lambda a, b: jnp.where(refresh.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
-        return jax.tree.map(pick, new, stale)
-
-    out = jax.lax.cond(jnp.any(refresh), fresh, lambda: stale)
-    return out, jax.tree.map(lambda _: True, out)
+def _eigen_inverse(mat: Array, shift: Array) -> Array:
+    """``Q diag(1 / (max(s, 0) + shift)) Qᵀ`` of the symmetric part of ``mat``."""
+    s, q = _eig(mat)
+    return (q / (s + shift)) @ q.T

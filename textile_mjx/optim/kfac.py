@@ -8,11 +8,14 @@ preconditioned gradient is ``A⁻¹ ∇W G⁻¹``.
 
 On each update, for every layer that has factors, :func:`scale_by_kfac` (1) averages the
 factors, ``F ← ema_decay F + (1 - ema_decay) F_batch`` (the first update takes the batch's);
-(2) every ``inverse_update_period`` updates eigendecomposes ``A`` and ``G`` (a ``lax.cond`` on
-the count that stays a ``cond`` under ``vmap``, :mod:`textile_mjx.optim._eigen`); (3) damps by
-``λ = damping``, factored with the π correction (``damping_type='pi'``, Martens & Grosse Sec
-6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``) or exactly (``'exact'``: ``A ⊗ G + λ I``); (4) steps
-``A⁻¹ ∇W G⁻¹`` (``g / (F + λ)`` for a ``{'diag': F}`` entry; the plain gradient elsewhere);
+(2) every ``inverse_update_period`` updates recomputes what the step needs from ``A`` and ``G``
+(a ``lax.cond`` on the count that stays a ``cond`` under ``vmap``,
+:mod:`textile_mjx.optim._refresh`), as it (3) damps by ``λ = damping``: factored with the π
+correction (``damping_type='pi'``, Martens & Grosse Sec 6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``,
+whose two damped inverses come from Cholesky factorisations, :mod:`textile_mjx.optim._inverse`)
+or exactly (``'exact'``: ``A ⊗ G + λ I``, through the eigendecompositions of ``A`` and ``G``,
+:mod:`textile_mjx.optim._eigen`); (4) steps ``A⁻¹ ∇W G⁻¹`` with the damped factors
+(``g / (F + λ)`` for a ``{'diag': F}`` entry; the plain gradient elsewhere);
 (5) optionally scales the step ``Δ = α η F̂⁻¹ g``: ``kl_clip=δ`` (ACKTR) bounds
 ``½ Δᵀ F̂ Δ ≤ δ``, ``norm_constraint=c`` bounds ``||Δ||₂ ≤ c``. Updates stay finite for zero
 gradients and factors as long as ``damping > 0``.
@@ -26,6 +29,7 @@ and why kfac-jax is not used: ``docs/notes/kfac.md``. An example: :mod:`textile_
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from typing import Any, Literal, NamedTuple
 
@@ -33,7 +37,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from textile_mjx.optim._eigen import _eigen_of, _refresh_eigen
+from textile_mjx.optim._eigen import _eigen_of
+from textile_mjx.optim._inverse import _pi_inverses_of
+from textile_mjx.optim._refresh import refreshed
 from textile_mjx.optim._trees import (
     _dense_layers,
     _factor_layers,
@@ -47,7 +53,9 @@ from textile_mjx.optim._trees import (
 Array = jax.Array
 Path = tuple[str, ...]
 
-_PI_RANGE = (1e-6, 1e6)
+#: what the state keeps per dense layer for each damping type (refreshed every
+#: ``inverse_update_period`` updates)
+_INVERSE_KEYS = {"pi": ("Ainv", "Ginv"), "exact": ("sA", "QA", "sG", "QG")}
 
 
 class ScaleByKFACState(NamedTuple):
@@ -56,30 +64,29 @@ class ScaleByKFACState(NamedTuple):
     Attributes:
       count: number of updates so far (int32).
       factors: running averages ``{'A', 'G'}`` per dense layer, mirroring the params.
-      eigen: the last eigendecompositions ``{'sA', 'QA', 'sG', 'QG'}`` per dense layer.
+      inverses: per dense layer, as of the last refresh: the damped inverses
+        ``{'Ainv', 'Ginv'}`` = ``(A + π √λ I)⁻¹, (G + √λ / π I)⁻¹`` (``damping_type='pi'``;
+        π and λ baked in) or the eigendecompositions ``{'sA', 'QA', 'sG', 'QG'}`` of ``A``
+        and ``G`` (``'exact'``).
     """
 
     count: Array
     factors: Any
-    eigen: Any
+    inverses: Any
 
 
 # ---------------------------------------------------------------------------------------------
 # the transformation
 
 
-def _precondition(w: Array, e: Mapping[str, Array], damping: float, damping_type: str) -> Array:
-    """``(A ⊗ G)_damped⁻¹ vec(w)`` from the eigendecompositions of ``A`` and ``G``."""
-    s_a, q_a, s_g, q_g = e["sA"], e["QA"], e["sG"], e["QG"]
+def _precondition(w: Array, inv: Mapping[str, Array], damping: float,
+                  damping_type: str) -> Array:
+    """``(A ⊗ G)_damped⁻¹ vec(w)``: ``Ainv w Ginv`` (``'pi'``), or through the
+    eigendecompositions of ``A`` and ``G`` (``'exact'``)."""
     if damping_type == "pi":
-        t_a, t_g = jnp.mean(s_a), jnp.mean(s_g)
-        ok = (t_a > 0) & (t_g > 0)
-        pi = jnp.sqrt(jnp.where(ok, t_a, 1.0) / jnp.where(ok, t_g, 1.0))
-        pi = jnp.clip(pi, *_PI_RANGE)
-        gamma = jnp.sqrt(damping)
-        denom = jnp.outer(s_a + pi * gamma, s_g + gamma / pi)
-    else:
-        denom = jnp.outer(s_a, s_g) + damping
+        return inv["Ainv"] @ w @ inv["Ginv"]
+    s_a, q_a, s_g, q_g = inv["sA"], inv["QA"], inv["sG"], inv["QG"]
+    denom = jnp.outer(s_a, s_g) + damping
     return q_a @ ((q_a.T @ w @ q_g) / denom) @ q_g.T
 
 
@@ -98,18 +105,19 @@ def _moving_average(factors: dict, batch: dict, active: list, w: Array) -> dict:
     return out
 
 
-def _preconditioned_steps(grads: dict, factors: dict, eigen: dict, active: list,
+def _preconditioned_steps(grads: dict, factors: dict, inverses: dict, active: list,
                           damping: float, damping_type: str, fdtype) -> tuple[dict, Array]:
     """``A⁻¹ ∇W G⁻¹`` per ``active`` layer (as ``{'kernel', 'bias'}``) and ``gᵀ F̂⁻¹ g``."""
     steps, quad = {}, jnp.zeros([], fdtype)
     for p in active:
-        g, e = grads[p], eigen[p]
+        g = grads[p]
         has_bias = "bias" in g
         w_grad = (jnp.concatenate([g["kernel"], g["bias"][None]], axis=0)
                   if has_bias else g["kernel"])
         if w_grad.shape[0] != factors[p]["A"].shape[0]:
             raise ValueError(f"layer {p}: gradient rows {w_grad.shape[0]} do not match A")
-        step = _precondition(w_grad.astype(e["QA"].dtype), e, damping, damping_type)
+        step = _precondition(w_grad.astype(factors[p]["A"].dtype), inverses[p], damping,
+                             damping_type)
         quad = quad + jnp.sum(w_grad * step).astype(quad.dtype)
         step = step.astype(g["kernel"].dtype)
         steps[p] = {"kernel": step[:-1], "bias": step[-1]} if has_bias else {"kernel": step}
@@ -149,35 +157,39 @@ def _step_scale(lr2: Array, quad: Array, updates: Any, kl_clip: float | None,
     return eta
 
 
-def _init_state(params) -> ScaleByKFACState:
-    """Zero factors and eigendecompositions for every dense layer of ``params``."""
-    factors, eigen = {}, {}
+def _init_state(params, damping_type: str = "pi") -> ScaleByKFACState:
+    """Zero factors and inverses (of ``damping_type``) for every dense layer of ``params``."""
+    factors, inverses = {}, {}
     for path, layer in _dense_layers(params).items():
         d_in, d_out = layer["kernel"].shape
         d_in += "bias" in layer
         dt = layer["kernel"].dtype
         factors[path] = {"A": jnp.zeros((d_in, d_in), dt), "G": jnp.zeros((d_out, d_out), dt)}
-        eigen[path] = {
-            "sA": jnp.zeros((d_in,), dt), "QA": jnp.zeros((d_in, d_in), dt),
-            "sG": jnp.zeros((d_out,), dt), "QG": jnp.zeros((d_out, d_out), dt),
-        }
-    return ScaleByKFACState(jnp.zeros([], jnp.int32), _nest(factors), _nest(eigen))
+        if damping_type == "pi":
+            inverses[path] = {"Ainv": jnp.zeros((d_in, d_in), dt),
+                              "Ginv": jnp.zeros((d_out, d_out), dt)}
+        else:
+            inverses[path] = {
+                "sA": jnp.zeros((d_in,), dt), "QA": jnp.zeros((d_in, d_in), dt),
+                "sG": jnp.zeros((d_out,), dt), "QG": jnp.zeros((d_out, d_out), dt),
+            }
+    return ScaleByKFACState(jnp.zeros([], jnp.int32), _nest(factors), _nest(inverses))
 
 
-def _updated_curvature(factors: dict, eigen: dict, batch: dict, active: list, count: Array,
-                       ema_decay: float, period: int) -> tuple[dict, dict]:
+def _updated_curvature(factors: dict, inverses: dict, batch: dict, active: list, count: Array,
+                       ema_decay: float, period: int, compute, refresh) -> tuple[dict, dict]:
     """Steps 1 and 2: the moving average of the ``active`` layers' factors (the first update
-    takes the batch factors) and their eigendecompositions, recomputed every ``period``
-    updates."""
+    takes the batch factors) and their inverses, ``compute(factors)``, recomputed every
+    ``period`` updates (``refresh``: ``compute`` under :func:`._refresh.refreshed`)."""
     w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
     new_factors = {**factors, **_moving_average(factors, batch, active, w)}
     act_factors = {p: new_factors[p] for p in active}
     if period == 1:
-        new_active = _eigen_of(act_factors)
+        new_active = compute(act_factors)
     else:
-        new_active = _refresh_eigen(count % period == 0, act_factors,
-                                    {p: eigen[p] for p in active})
-    return new_factors, {**eigen, **new_active}
+        new_active = refresh(count % period == 0, (act_factors,),
+                             {p: inverses[p] for p in active})
+    return new_factors, {**inverses, **new_active}
 
 
 def _check_options(damping_type: str, ema_decay: float, inverse_update_period: int,
@@ -193,19 +205,20 @@ def _check_options(damping_type: str, ema_decay: float, inverse_update_period: i
         raise ValueError("kl_clip and norm_constraint need the learning_rate")
 
 
-def _read_factors(kfac_factors: Any, state: ScaleByKFACState):
-    """``(batch, diag, factors, eigen, active)``: the batch's dense-layer factors and diagonal
-    entries, the state's running factors and eigendecompositions (by layer path), and the
+def _read_factors(kfac_factors: Any, state: ScaleByKFACState, damping_type: str):
+    """``(batch, diag, factors, inverses, active)``: the batch's dense-layer factors and
+    diagonal entries, the state's running factors and inverses (by layer path), and the
     layers that have both."""
     if kfac_factors is None:
         raise ValueError("scale_by_kfac needs the batch factors: update(..., kfac_factors=...)")
     batch, diag = _factor_layers(kfac_factors)
     factors = _flatten_nested(state.factors, {"A", "G"}) if state.factors else {}
-    eigen = _flatten_nested(state.eigen, {"sA", "QA", "sG", "QG"}) if state.eigen else {}
+    inverses = (_flatten_nested(state.inverses, set(_INVERSE_KEYS[damping_type]))
+                if state.inverses else {})
     unknown = set(batch) - set(factors)
     if unknown:
         raise ValueError(f"factors for layers not in the params: {sorted(unknown)}")
-    return batch, diag, factors, eigen, [p for p in factors if p in batch]
+    return batch, diag, factors, inverses, [p for p in factors if p in batch]
 
 
 def scale_by_kfac(
@@ -223,7 +236,8 @@ def scale_by_kfac(
     Args:
       damping: Tikhonov damping ``λ > 0`` (see the module docstring for the two schemes).
       ema_decay: decay of the moving average of the factors, in ``[0, 1)``.
-      inverse_update_period: recompute the eigendecompositions every this many updates.
+      inverse_update_period: recompute the damped inverses (``'pi'``) or the
+        eigendecompositions (``'exact'``) every this many updates.
       damping_type: ``'pi'`` (factored, π-corrected; default) or ``'exact'`` (``A ⊗ G + λ I``).
       learning_rate: the learning rate (float or schedule of the update count) the step will
         be scaled with downstream; only needed by ``kl_clip`` and ``norm_constraint``.
@@ -238,21 +252,31 @@ def scale_by_kfac(
     _check_options(damping_type, ema_decay, inverse_update_period, learning_rate,
                    kl_clip is not None or norm_constraint is not None)
     period = int(inverse_update_period)
+    if damping_type == "pi":
+        compute = functools.partial(_pi_inverses_of, damping=damping)
+    else:
+        compute = _eigen_of
+    refresh = refreshed(compute)
+
+    def init_fn(params):
+        return _init_state(params, damping_type)
 
     def update_fn(updates, state, params=None, *, kfac_factors=None, **extra_args):
         del params, extra_args
-        batch, diag, factors, eigen, active = _read_factors(kfac_factors, state)
+        batch, diag, factors, inverses, active = _read_factors(kfac_factors, state,
+                                                               damping_type)
 
-        # 1./2. moving average of the factors, eigendecompositions every `period` updates
-        new_factors, new_eigen = _updated_curvature(factors, eigen, batch, active,
-                                                    state.count, ema_decay, period)
+        # 1./2. moving average of the factors, inverses every `period` updates
+        new_factors, new_inverses = _updated_curvature(factors, inverses, batch, active,
+                                                       state.count, ema_decay, period,
+                                                       compute, refresh)
 
         # 3./4. damped preconditioning, layer by layer, and of the diagonal entries
         leaves = jax.tree.leaves(updates)
         fdtype = jnp.result_type(*leaves) if leaves else jnp.float32
         steps, quad = _preconditioned_steps(_dense_layers(updates), factors,
-                                            {p: new_eigen[p] for p in active}, active, damping,
-                                            damping_type, fdtype)
+                                            {p: new_inverses[p] for p in active}, active,
+                                            damping, damping_type, fdtype)
         diag_steps, diag_quad = _diagonal_steps(updates, diag, damping)
         quad = quad + diag_quad.astype(quad.dtype)
         new_updates = _replace_leaves(_replace(updates, steps), diag_steps)
@@ -265,9 +289,9 @@ def scale_by_kfac(
         return new_updates, ScaleByKFACState(
             optax.safe_int32_increment(state.count),
             _nest(new_factors) if new_factors else state.factors,
-            _nest(new_eigen) if new_eigen else state.eigen)
+            _nest(new_inverses) if new_inverses else state.inverses)
 
-    return optax.GradientTransformationExtraArgs(_init_state, update_fn)
+    return optax.GradientTransformationExtraArgs(init_fn, update_fn)
 
 
 def _constrained(updates, quad, count, learning_rate, kl_clip, norm_constraint, fdtype):

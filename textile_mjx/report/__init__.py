@@ -7,8 +7,16 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
     fig12_radar.png            radar chart of the held-out metrics (Fig. 12)
     fig13_paths.png            3-D TCP paths among the obstacles (Fig. 13)
     fig14_joint_angles.png     joint angles along those paths (Fig. 14)
-    metrics.md, metrics.csv    held-out metrics, mean +- 95% CI across seeds
-    claims.md                  each claim of Section 6.3: reproduced or not, with the numbers
+    fig19_aggregate.png        the aggregate statistics of :mod:`.aggregate` (rliable): IQM,
+                               probability of improvement, performance profiles, sample
+                               efficiency
+    metrics.md, metrics.csv    held-out metrics, mean +- 95% CI across seeds, and the IQM and
+                               probability-of-improvement tables
+    claims.md                  each claim of Section 6.3 with one of four verdicts
+                               (:mod:`.verdicts`), its p, stability and numbers, and the tally
+                               line ``Tally (<protocol>): reproduced: N, contradicted: N,
+                               equivalent: N, inconclusive: N``; with ``beside``, the claims of
+                               each protocol side by side
     baselines.md               straight-line IK, trajectory optimisation and RRT-Connect beside
                                the policies, and fig15_baseline_paths.png (when the runs
                                directory holds baselines.json: python -m textile_mjx baselines)
@@ -25,8 +33,9 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
 
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
-:mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`,
-:mod:`.baselines`, :mod:`.robustness`, :mod:`.cycle`, :mod:`.layouts`, :mod:`.page`.
+:mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`
+(with :mod:`.rules` and :mod:`.verdicts`), :mod:`.aggregate`, :mod:`.baselines`,
+:mod:`.robustness`, :mod:`.cycle`, :mod:`.layouts`, :mod:`.page`.
 """
 
 from __future__ import annotations
@@ -36,7 +45,13 @@ from typing import NamedTuple
 
 from textile_mjx.report.runs import NoRunsError, ReportError, RunFormatError
 
-__all__ = ["NoRunsError", "Report", "ReportError", "RunFormatError", "build_report"]
+__all__ = ["PROTOCOLS", "NoRunsError", "Report", "ReportError", "RunFormatError",
+           "build_report"]
+
+#: The protocols a report names its runs by, and the label of each in the tally lines: the
+#: paper's (``experiments/profiles/paper.toml``, docs/protocols.md) and ours (the experiment
+#: files with their training aids, under the gpu or cpu profile).
+PROTOCOLS = {"paper": "paper protocol", "ours": "ours"}
 
 
 class Report(NamedTuple):
@@ -49,12 +64,18 @@ class Report(NamedTuple):
 
 
 def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
-                 evaluate: bool = True, episodes: int = 100, log=print) -> Report:
+                 evaluate: bool = True, episodes: int = 100, log=print, protocol: str = "ours",
+                 beside: dict[str, Path | str] | None = None) -> Report:
     """Build the report of the runs under ``runs_dir`` into ``out`` (see the module docstring).
 
     Args:
         evaluate: evaluate runs that have no ``eval.json`` (``episodes`` held-out episodes per
             seed); False leaves them out of the evaluation-based parts.
+        protocol: the protocol the runs were trained under, a key of :data:`PROTOCOLS`; it
+            names the tally line.
+        beside: ``{protocol: runs directory}`` of runs under other protocols (never evaluated
+            here: their runs need ``eval.json``), whose claims ``claims.md`` and the page show
+            beside these, row by row, each protocol with its own Holm family.
 
     Raises:
         NoRunsError: no training run under ``runs_dir``.
@@ -62,12 +83,19 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import claims, evals, figures, page, paths, runs
+    from textile_mjx.report import aggregate, claims, evals, figures, page, paths, runs
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    beside = dict(beside or {})
+    for p in (protocol, *beside):
+        if p not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {p!r}; valid: {', '.join(PROTOCOLS)}")
+    if protocol in beside:
+        raise ValueError(f"beside names the report's own protocol {protocol!r}")
     runs_dir, out = Path(runs_dir), Path(out)
     groups = runs.discover(runs_dir)
+    others = {p: runs.discover(Path(d)) for p, d in beside.items()}
     evaluated_now = evals.evaluate_missing(groups, episodes, log) if evaluate else []
     out.mkdir(parents=True, exist_ok=True)
     names = list(EXPERIMENTS) + sorted(set(groups) - set(EXPERIMENTS))
@@ -78,6 +106,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig12_radar.png": figures.fig12_radar(groups, out),
         "fig13_paths.png": paths.fig13_paths(groups, out),
         "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
+        "fig19_aggregate.png": aggregate.fig_aggregate(groups, out),
     }
     extra_figs, extra_md = _beyond_the_paper(runs_dir, groups, out)
     figs.update(extra_figs)
@@ -86,7 +115,15 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
             (out / file).unlink()
     metrics_md = _write_metrics(groups, names, out)
     verdicts = claims.evaluate_claims(groups)
-    claims_md = claims.claims_markdown(verdicts)
+    claims_md = claims.claims_markdown(verdicts, PROTOCOLS[protocol])
+    if others:
+        by_protocol = {PROTOCOLS[protocol]: verdicts}
+        by_protocol.update({PROTOCOLS[p]: claims.evaluate_claims(g) for p, g in others.items()})
+        where = ", ".join(f"{PROTOCOLS[p]}: `{d}`" for p, d in beside.items())
+        claims_md = (f"### Both protocols\n\nEach protocol's verdicts come from its own runs "
+                     f"(this report's: `{runs_dir}`; {where}), each with its own Holm family.\n\n"
+                     + claims.claims_side_by_side(by_protocol)
+                     + f"\n### {PROTOCOLS[protocol].capitalize()}, row by row\n\n" + claims_md)
     (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
                                                      claims_md, evaluated_now, **extra_md))
@@ -99,16 +136,19 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
 
 
 def _write_metrics(groups: dict, names: list[str], out: Path) -> str:
-    """``metrics.md`` and ``metrics.csv``; returns the key-metrics table for the page."""
-    from textile_mjx.report import tables
+    """``metrics.md`` and ``metrics.csv``; returns the key-metrics table and the aggregate
+    statistics' tables (:func:`.aggregate.markdown`) for the page."""
+    from textile_mjx.report import aggregate, tables
 
     rows = tables.metrics_rows(groups, names)
     metrics_md = tables.metrics_markdown(rows, groups, names, tables.KEY_METRICS)
+    aggregate_md = aggregate.markdown(groups)  # under a "## " heading of its own
     (out / "metrics.md").write_text(
         "# Held-out metrics\n\n" + tables.METRICS_NOTE + "\n\n## Key metrics\n\n" + metrics_md
-        + "\n## Every metric\n\n" + tables.metrics_by_metric_markdown(rows))
+        + "\n" + aggregate_md + "\n## Every metric\n\n"
+        + tables.metrics_by_metric_markdown(rows))
     (out / "metrics.csv").write_text(tables.metrics_csv(rows))
-    return metrics_md
+    return metrics_md + "\n" + aggregate_md.replace("## ", "### ", 1)
 
 
 def _beyond_the_paper(runs_dir: Path, groups: dict, out: Path):

@@ -34,6 +34,8 @@ FIGURES = (
      "cycle.json in the runs directory (python -m textile_mjx cycle)"),
     ("fig18_layouts.png", "Figure 18 (beyond the paper): held-out layouts and the planned paths",
      "evaluated runs of an experiment on drawn layouts (layout_em_sac, layout_em_ppo)"),
+    ("fig19_aggregate.png", "Figure 19 (beyond the paper): aggregate statistics (rliable)",
+     "evaluated runs (eval.json)"),
 )
 
 

@@ -103,6 +103,6 @@ def reproduce(cfg: ReproduceConfig, backend: str | None = None,
         if pool is not None:
             pool.shutdown()
     rep = report.build_report(cfg.out / "runs", cfg.out, evaluate=False, episodes=cfg.episodes,
-                              log=log)
+                              log=log, protocol="paper" if profile == "paper" else "ours")
     log(f"reproduce: done in {time.time() - t0:.0f} s; the report is {cfg.out / 'index.md'}")
     return Reproduced(cfg.out, profile, success, rep)
