@@ -37,7 +37,7 @@ SMI=$!
 if [ "${MPS:-0}" = 1 ]; then
   export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
   mkdir -p "$CUDA_MPS_PIPE_DIRECTORY" "$CUDA_MPS_LOG_DIRECTORY"
-  pgrep -x nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d \
+  pgrep -f nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d \
     || { echo "MPS=1: nvidia-cuda-mps-control could not start"; exit 1; }
   echo "MPS on ($CUDA_MPS_PIPE_DIRECTORY)" | tee -a "$LOG"
 fi
@@ -55,6 +55,7 @@ rc=\$?; e=\$(date +%s.%N); echo \"reproduce $p exit \$rc after \$(python3 -c \"p
   sleep 2
 fi
 
+XZ="xz -1 -T2"  # fast: a snapshot must not hold up the end of a call
 snapshot() {  # each archive under the 16 MiB a returned file may have
   grep -v -i warp "$LOG" >"$OUT/reproduce.log" 2>/dev/null
   cp "$REP/smi.csv" "$OUT/smi.csv" 2>/dev/null
@@ -62,13 +63,13 @@ snapshot() {  # each archive under the 16 MiB a returned file may have
     p=${spec%%:*}; [ -d "$REP/$p" ] || continue
     python3 scripts/slim_runs.py "$REP/$p" "/tmp/slim/$p" 2>/dev/null
     (cd "/tmp/slim/$p" && find . -type f | sort >"/tmp/files-$p" \
-      && tar cJf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p") || continue
+      && tar -I "$XZ" -cf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p") || continue
     if [ "$(stat -c %s "$OUT/.runs-$p.tgz")" -gt 15728640 ]; then  # two halves
       half=$(( $(wc -l <"/tmp/files-$p") / 2 ))
       head -n "$half" "/tmp/files-$p" >"/tmp/files-$p-1"
       tail -n +"$((half + 1))" "/tmp/files-$p" >"/tmp/files-$p-2"
-      (cd "/tmp/slim/$p" && tar cJf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p-1" \
-        && tar cJf "$OUT/.runs-$p-2.tgz" -T "/tmp/files-$p-2") \
+      (cd "/tmp/slim/$p" && tar -I "$XZ" -cf "$OUT/.runs-$p.tgz" -T "/tmp/files-$p-1" \
+        && tar -I "$XZ" -cf "$OUT/.runs-$p-2.tgz" -T "/tmp/files-$p-2") \
         && mv "$OUT/.runs-$p-2.tgz" "$OUT/runs-$p-2.tgz"
     fi
     mv "$OUT/.runs-$p.tgz" "$OUT/runs-$p.tgz"

@@ -6,6 +6,7 @@ Kronecker products, never from the functions under test.
 """
 
 import functools
+import importlib
 import re
 
 import jax
@@ -22,6 +23,8 @@ from flax import linen
 from textile_mjx import optim
 from textile_mjx.agents.networks import LogStdTanhDistribution
 
+# the module (the package's `optim.kfac` is the function of the same name)
+kfac_module = importlib.import_module("textile_mjx.optim.kfac")
 # one object per sample loss and network, so that jitted functions are compiled once per shape
 TANH = optim.tanh_normal_sample_loss()
 TANH_EXACT = optim.tanh_normal_sample_loss(exact=True)
@@ -455,6 +458,110 @@ def test_damping_scales_down_step_and_zero_factors_give_gradient_over_damping(x6
         np.testing.assert_allclose(step, g / 0.5, rtol=1e-10)
 
 
+
+# ---------------------------------------------------------------------------------------------
+# damping_type='pi': the Cholesky inverses against numpy eigendecompositions
+
+
+def np_psd(rng, d, spectrum):
+    """A random symmetric positive semi-definite d x d matrix (float64) of a named spectrum."""
+    q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    s = {"spread": rng.uniform(0.5, 2.0, d),
+         "wide": np.logspace(-12, 1, d),  # condition number 1e13
+         "rank_deficient": np.concatenate([np.zeros(d // 3), rng.uniform(0.1, 3.0, d - d // 3)]),
+         }[spectrum]
+    return (q * s) @ q.T
+
+
+def np_pi_step(a, g, w, damping):
+    """The factored-damping step in float64 by numpy eigendecompositions of A and G:
+    Q_A (Q_Aᵀ W Q_G / ((s_A + π√λ)(s_G + √λ/π)ᵀ)) Q_Gᵀ, eigenvalues clamped at 0,
+    π = sqrt((tr A / dim A) / (tr G / dim G))."""
+    s_a, q_a = np.linalg.eigh(a)
+    s_g, q_g = np.linalg.eigh(g)
+    pi = np.sqrt((np.trace(a) / a.shape[0]) / (np.trace(g) / g.shape[0]))
+    gamma = np.sqrt(damping)
+    denom = np.outer(np.maximum(s_a, 0) + pi * gamma, np.maximum(s_g, 0) + gamma / pi)
+    return q_a @ ((q_a.T @ w @ q_g) / denom) @ q_g.T
+
+
+def one_layer_problem(rng, d_in, d_out, spectrum, dtype):
+    """(W, A, G) of one dense layer in ``dtype``, as float64 numpy (G on another scale)."""
+    w = rng.standard_normal((d_in + 1, d_out))
+    a, g = np_psd(rng, d_in + 1, spectrum), 0.01 * np_psd(rng, d_out, spectrum)
+    return tuple(np.asarray(np.asarray(m, dtype), np.float64) for m in (w, a, g))
+
+
+def one_layer_trees(w, a, g, dtype):
+    layer = {"kernel": jnp.asarray(w[:-1], dtype), "bias": jnp.asarray(w[-1], dtype)}
+    return ({"params": {"hidden_0": layer}},
+            {"params": {"hidden_0": {"A": jnp.asarray(a, dtype), "G": jnp.asarray(g, dtype)}}})
+
+
+@functools.cache
+def pi_update(damping, period=1):
+    tx = optim.scale_by_kfac(damping, ema_decay=0.0, inverse_update_period=period)
+    return tx, jax.jit(tx.update)
+
+
+def pi_step(w, a, g, damping, dtype):
+    """scale_by_kfac's step (float64 numpy) and state for one layer, from a fresh state."""
+    params, factors = one_layer_trees(w, a, g, dtype)
+    tx, update = pi_update(damping)
+    upd, state = update(params, tx.init(params), kfac_factors=factors)
+    return stacked(upd["params"]["hidden_0"]).astype(np.float64), state
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("spectrum", ["spread", "wide", "rank_deficient"])
+@pytest.mark.parametrize("sizes", [(5, 4), (256, 256)])
+def test_pi_step_equals_the_eigendecomposition_formula(dtype, spectrum, sizes):
+    """The Cholesky inverses of ``damping_type='pi'`` give the step of the eigendecomposition
+    formula (numpy, float64) to 1e-10 in float64 and 1e-4 in float32; on the small layer also
+    the explicit Kronecker solve, and Ainv (A + π√λ I) = I."""
+    rng = np.random.default_rng([sizes[0], len(spectrum), len(dtype)])
+    tol = 1e-10 if dtype == "float64" else 1e-4
+    with jax.enable_x64(dtype == "float64"):
+        for damping in (1e-2, 1e-6):
+            w, a, g = one_layer_problem(rng, *sizes, spectrum, dtype)
+            got, state = pi_step(w, a, g, damping, dtype)
+            assert rel(got, np_pi_step(a, g, w, damping)) < tol, damping
+            if sizes[0] < 10:
+                kron = np.linalg.solve(np_damped(a, g, damping, "pi"), w.ravel())
+                assert rel(got.ravel(), kron) < tol, damping
+            inv = state.inverses["params"]["hidden_0"]
+            assert set(inv) == {"Ainv", "Ginv"}
+            pi = np.sqrt((np.trace(a) / a.shape[0]) / (np.trace(g) / g.shape[0]))
+            damped = a + pi * np.sqrt(damping) * np.eye(a.shape[0])
+            eye = np.asarray(inv["Ainv"], np.float64) @ damped
+            assert np.abs(eye - np.eye(a.shape[0])).max() < (1e-9 if dtype == "float64" else 1e-2)
+
+
+def test_pi_inverse_of_an_indefinite_factor_is_the_clamped_eigendecomposition(x64):
+    """A factor with an eigenvalue below -π√λ (rounding error beyond the damping) has no
+    Cholesky factor: its inverse is Q diag(1 / (max(s, 0) + π√λ)) Qᵀ, as the formula's;
+    vmapped, only that member takes it and the others keep their Cholesky inverses."""
+    rng = np.random.default_rng(7)
+    problems = [one_layer_problem(rng, 5, 4, "spread", "float64") for _ in range(3)]
+    w, a, g = problems[1]
+    v = rng.standard_normal(a.shape[0])
+    a = a - 3.0 * np.outer(v, v) / (v @ v)  # one eigenvalue near -2
+    assert np.linalg.eigvalsh(a)[0] < -1.0
+    problems[1] = (w, a, g)
+    damping = 1e-2
+    got, _ = pi_step(w, a, g, damping, "float64")
+    assert rel(got, np_pi_step(a, g, w, damping)) < 1e-10
+    trees = [one_layer_trees(*p, "float64") for p in problems]
+    params, factors = (jax.tree.map(lambda *x: jnp.stack(x), *[t[i] for t in trees])
+                       for i in (0, 1))
+    tx, update = pi_update(damping)
+    upd, _ = jax.jit(jax.vmap(lambda p, s, f: update(p, s, kfac_factors=f)))(
+        params, jax.vmap(tx.init)(params), factors)
+    for i, (w, a, g) in enumerate(problems):
+        step = stacked(jax.tree.map(lambda x, i=i: x[i], upd["params"]["hidden_0"]))
+        assert rel(step, np_pi_step(a, g, w, damping)) < 1e-10, i
+
+
 def test_per_child_gives_each_network_its_own_kl_ball(x64):
     """``optim.per_child(kfac)`` on PPO's params: each network's update is K-FAC on that
     network alone, and each lies on its own KL ball (not one ball shared with the critic,
@@ -702,11 +809,65 @@ def test_vmap_with_unequal_step_counts_matches_per_member():
             np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("damping_type", ["pi", "exact"])
+def test_vmapped_refresh_runs_only_on_refresh_steps(monkeypatch, damping_type):
+    """Vmapped with a batched step count, the damped inverses ('pi') or eigendecompositions
+    ('exact') are computed only on updates where some member is due (a host callback in the
+    computation records the updates it runs on), and each member's step is its own refresh's:
+    equal counts (a trainer's seeds) refresh at 0, 3, 6; counts 0 and 1 with period 4 at the
+    updates where either is due."""
+    ran, now = [], [None]
+    name = "_pi_inverses_of" if damping_type == "pi" else "_eigen_of"
+    compute = getattr(kfac_module, name)
+
+    def recorded(*args, **kwargs):
+        jax.debug.callback(lambda: ran.append(now[0]))
+        return compute(*args, **kwargs)
+
+    monkeypatch.setattr(kfac_module, name, recorded)
+    base = _policy_setup("float32")[0]
+    factors = [random_factors(jax.random.PRNGKey(30 + i), base) for i in range(8)]
+
+    def stack(trees):
+        return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+    for period, counts, due in [(3, (0, 0), {0, 3, 6}), (4, (0, 1), {0, 3, 4, 7})]:
+        tx = optim.scale_by_kfac(1e-2, ema_decay=0.0, inverse_update_period=period,
+                                 damping_type=damping_type)
+        vstep = jax.jit(jax.vmap(lambda p, st, f, tx=tx: tx.update(p, st, kfac_factors=f)))
+        jstep = jax.jit(lambda p, st, f, tx=tx: tx.update(p, st, kfac_factors=f))
+        params = stack([base, base])
+        state = jax.vmap(tx.init)(params)._replace(count=jnp.asarray(counts, jnp.int32))
+        singles = [tx.init(base)._replace(count=jnp.int32(c)) for c in counts]
+        ran.clear()
+        for i in range(8):
+            now[0] = i
+            member_factors = [factors[i], factors[(i + 3) % 8]]
+            upd, state = jax.block_until_ready(vstep(params, state, stack(member_factors)))
+            for m in range(2):
+                now[0] = None  # the members one by one: not recorded as vmapped refreshes
+                mine, singles[m] = jstep(base, singles[m], member_factors[m])
+                for x, y in zip(jax.tree.leaves(mine), jax.tree.leaves(
+                        jax.tree.map(lambda leaf, m=m: leaf[m], upd)), strict=True):
+                    np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+        assert {r for r in ran if r is not None} == due, (period, counts)
+
+
+def _lapack_batch_dims(hlo: str, kernel: str) -> list[list[str]]:
+    """Operand dims of every ``kernel`` custom call of a compiled HLO text."""
+    calls = [line for line in hlo.splitlines() if kernel in line and "custom-call(" in line]
+    # "%eigh = (f32[5,5]{0,1}, f32[5]{0}, s32[]) custom-call(...)", "%t = f32[5,5]{1,0} ..."
+    return [re.search(r"= \(?\w+\[([\d,]*)\]", line).group(1).split(",") for line in calls]
+
+
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="the CPU LAPACK lowering")
-def test_vmapped_update_makes_no_batched_lapack_eigh_call_on_cpu():
-    """jaxlib's batched CPU eigh can deadlock XLA's thread pool (see ``optim._eigen``): vmapped
-    over seeds, the update must lower to unbatched eigendecomposition calls only."""
-    opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2)
+@pytest.mark.parametrize("damping_type", ["pi", "exact"])
+def test_vmapped_update_makes_no_batched_lapack_call_on_cpu(damping_type):
+    """jaxlib's batched CPU LAPACK kernels can deadlock XLA's thread pool (see
+    ``textile_mjx.batching``): vmapped over seeds, the update must lower to unbatched
+    Cholesky, triangular-solve and eigendecomposition calls only ('pi': Cholesky and its
+    solves, and the eigendecomposition of the fallback; 'exact': the eigendecomposition)."""
+    opt = optim.kfac(0.2, damping=1e-2, inverse_update_period=2, damping_type=damping_type)
     x = jax.random.normal(jax.random.PRNGKey(0), (16, 4))
     base = _policy_setup("float32")[0]
 
@@ -718,11 +879,13 @@ def test_vmapped_update_makes_no_batched_lapack_eigh_call_on_cpu():
     hlo = jax.jit(jax.vmap(step)).lower(
         params, jax.vmap(opt.init)(params), jax.random.split(jax.random.PRNGKey(1), 3)
     ).compile().as_text()
-    calls = [line for line in hlo.splitlines() if "syevd" in line and "custom-call(" in line]
-    assert calls, "no eigendecomposition found in the compiled update"
-    for line in calls:  # "%eigh = (f32[5,5]{0,1}, f32[5]{0}, s32[]) custom-call(...)"
-        dims = re.search(r"= \(\w+\[([\d,]*)\]", line).group(1).split(",")
-        assert len(dims) == 2, f"batched eigh call: {line[:160]}"
+    kernels = ("potrf", "trsm", "syevd") if damping_type == "pi" else ("syevd",)
+    for kernel in kernels:
+        dims = _lapack_batch_dims(hlo, kernel)
+        assert dims, f"no {kernel} call found in the compiled update"
+        assert all(len(d) == 2 for d in dims), (kernel, dims)
+    if damping_type == "exact":
+        assert not _lapack_batch_dims(hlo, "potrf")
 
 
 @pytest.mark.parametrize("damping_type", ["pi", "exact"])

@@ -511,6 +511,10 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
         d = _write_run(tmp_path / "runs", name, "r1", rows, total=4000, seeds=3)
         (d / "eval.json").write_text(json.dumps(
             _synthetic_eval(name, rng, longer=0.3 if name.startswith("em") else 0.0)))
+        if name == "em_sac":  # run.track_best: the kept policies' held-out evaluation
+            (d / "selection.json").write_text(json.dumps({
+                "judged": "last", "env_steps_per_seed": [100, 300, 200],
+                "held_out": {"success": [1.0, 0.0, 1.0]}}))
     out = tmp_path / "report"
     assert cli.main(["report", "--runs-dir", str(tmp_path / "runs"), "--out", str(out)]) == 0
     assert not (out / "baselines.md").exists()
@@ -561,13 +565,20 @@ def test_report_from_run_files_draws_every_figure_and_states_what_is_missing(tmp
     assert "**reproduced**" in row and "EM-SAC 1.11" in row  # 0.8 + 0.3 + 0.01 * mean(s)
     row = next(line for line in claims_md.splitlines() if line.startswith("| C3 |"))
     assert "| inconclusive (not enough runs) |" in row and "ppo" in row
+    metrics_md = (out / "metrics.md").read_text()
+    # the kept policy beside the judged one: success 2/3 on every seed against 1, 0, 1 kept
+    # (t_{0.975, 2} 0.577 / sqrt 3 = 1.43); the other runs have no selection.json
+    kept = next(x for x in metrics_md.splitlines() if x.startswith("| EM-SAC | last"))
+    half = sp_stats.t.ppf(0.975, 2) * np.std([1, 0, 1], ddof=1) / np.sqrt(3)
+    assert kept == (f"| EM-SAC | last | 3 | 0.667 ± 0 (n=3) | 0.667 ± {half:.2g} (n=3) | "
+                    f"+0.000 [{-half:+.3f}, {half:+.3f}] | 200 [100, 300] |")
+    assert "| SAC | last" not in metrics_md
     # one tally line per protocol, summing to the claim rows; ours unless told otherwise
     tally = re.search(r"^Tally \(ours\): reproduced: (\d+), contradicted: (\d+), "
                       r"equivalent: (\d+), inconclusive: (\d+)$", claims_md, re.M)
     assert tally and sum(map(int, tally.groups())) == len(claims.CLAIMS)
     assert "Tally (paper protocol)" not in claims_md
     # the aggregate statistics (rliable): every seed scores 2/3, so IQM 0.667 and P = 0.5
-    metrics_md = (out / "metrics.md").read_text()
     assert "## Aggregate statistics of the held-out success rate (rliable)" in metrics_md
     assert "| EM-SAC | 3 | 0.667 [0.667, 0.667] |" in metrics_md
     assert "| EA-SAC > SAC | 0.5 [0.5, 0.5] | 3, 3 |" in metrics_md

@@ -8,14 +8,15 @@ preconditioned gradient is ``A⁻¹ ∇W G⁻¹``.
 
 On each update, for every layer that has factors, :func:`scale_by_kfac` (1) averages the
 factors, ``F ← ema_decay F + (1 - ema_decay) F_batch`` (the first update takes the batch's);
-(2) every ``inverse_update_period`` updates recomputes what the step needs from ``A`` and ``G``
-(a ``lax.cond`` on the count that stays a ``cond`` under ``vmap``,
-:mod:`textile_mjx.optim._refresh`), as it (3) damps by ``λ = damping``: factored with the π
-correction (``damping_type='pi'``, Martens & Grosse Sec 6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``,
-whose two damped inverses come from Cholesky factorisations, :mod:`textile_mjx.optim._inverse`)
-or exactly (``'exact'``: ``A ⊗ G + λ I``, through the eigendecompositions of ``A`` and ``G``,
-:mod:`textile_mjx.optim._eigen`); (4) steps ``A⁻¹ ∇W G⁻¹`` with the damped factors
-(``g / (F + λ)`` for a ``{'diag': F}`` entry; the plain gradient elsewhere);
+(2) every ``inverse_update_period`` updates refreshes what the damped step needs from ``A``
+and ``G``, stored in between (a ``lax.cond`` on the count that stays a ``cond`` under ``vmap``,
+:mod:`textile_mjx.optim._refresh`); (3) damps by ``λ = damping``, factored with the π
+correction (``damping_type='pi'``, Martens & Grosse Sec 6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``;
+the refresh computes π and the two damped inverses by Cholesky,
+:mod:`textile_mjx.optim._inverse`) or exactly (``'exact'``: ``A ⊗ G + λ I``; the refresh
+eigendecomposes ``A`` and ``G``, :mod:`textile_mjx.optim._eigen`); (4) steps ``A⁻¹ ∇W G⁻¹``
+with the damped factors (``g / (F + λ)`` for a ``{'diag': F}`` entry; the plain gradient
+elsewhere);
 (5) optionally scales the step ``Δ = α η F̂⁻¹ g``: ``kl_clip=δ`` (ACKTR) bounds
 ``½ Δᵀ F̂ Δ ≤ δ``, ``norm_constraint=c`` bounds ``||Δ||₂ ≤ c``. Updates stay finite for zero
 gradients and factors as long as ``damping > 0``.

@@ -143,12 +143,15 @@ def _write_metrics(groups: dict, names: list[str], out: Path) -> str:
     rows = tables.metrics_rows(groups, names)
     metrics_md = tables.metrics_markdown(rows, groups, names, tables.KEY_METRICS)
     aggregate_md = aggregate.markdown(groups)  # under a "## " heading of its own
+    kept_md = tables.kept_markdown(groups, names)
+    kept_md = "" if kept_md is None else "## The kept policy beside the judged one\n\n" + kept_md
     (out / "metrics.md").write_text(
         "# Held-out metrics\n\n" + tables.METRICS_NOTE + "\n\n## Key metrics\n\n" + metrics_md
-        + "\n" + aggregate_md + "\n## Every metric\n\n"
+        + "\n" + kept_md + ("\n" if kept_md else "") + aggregate_md + "\n## Every metric\n\n"
         + tables.metrics_by_metric_markdown(rows))
     (out / "metrics.csv").write_text(tables.metrics_csv(rows))
-    return metrics_md + "\n" + aggregate_md.replace("## ", "### ", 1)
+    return (metrics_md + "\n" + kept_md.replace("## ", "### ", 1) + ("\n" if kept_md else "")
+            + aggregate_md.replace("## ", "### ", 1))
 
 
 def _beyond_the_paper(runs_dir: Path, groups: dict, out: Path):

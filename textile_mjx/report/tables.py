@@ -17,9 +17,9 @@ def display(name: str) -> str:
     """``"ea_ppo"`` -> ``"EA-PPO"``."""
     return name.upper().replace("_", "-")
 
-__all__ = ["KEY_METRICS", "METRICS", "METRICS_NOTE", "MetricInfo", "display", "label",
-           "metrics_by_metric_markdown", "metrics_csv", "metrics_markdown", "metrics_rows",
-           "order_metrics"]
+__all__ = ["KEPT_NOTE", "KEY_METRICS", "METRICS", "METRICS_NOTE", "MetricInfo", "display",
+           "kept_markdown", "label", "metrics_by_metric_markdown", "metrics_csv",
+           "metrics_markdown", "metrics_rows", "order_metrics"]
 
 
 class MetricInfo(NamedTuple):
@@ -164,3 +164,64 @@ def metrics_by_metric_markdown(rows: list[Row]) -> str:
         cells = [by[(e, m)].fmt() if (e, m) in by else "-" for e in exps]
         lines.append(f"| {label(m)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+KEPT_NOTE = (
+    "Runs with `run.track_best` (the paper protocol) judge the last policy and keep, per seed, "
+    "the one its validation evaluations rated best (success, then return; validation spools of "
+    "their own seed), evaluated once on the held-out spools (`selection.json`). *last*: the "
+    "held-out success of the judged policy (`eval.json`); *kept*: that of the kept one; "
+    "*kept - last*: the mean of the per-seed differences with its 95% Student-t interval "
+    "(seeds paired).")
+
+
+def kept_markdown(groups: dict[str, ExperimentRuns], experiments: list[str]) -> str | None:
+    """The kept policy beside the judged one, per experiment whose evaluated runs have a
+    ``selection.json`` (see :data:`KEPT_NOTE`); None when none has.
+
+    Columns: experiment, judged (``last`` or ``kept``), seeds, the last and the kept policy's
+    held-out success (mean ± 95% CI), the paired difference, and the env steps at which the
+    seeds kept their policy (median [min, max]).
+
+    Raises:
+        RunFormatError: a ``selection.json`` that is not JSON or lacks its per-seed lists.
+    """
+    import json
+
+    from textile_mjx.report.runs import RunFormatError
+
+    lines = []
+    for name in experiments:
+        er = groups.get(name)
+        last, kept, steps, judged = [], [], [], set()
+        for r in er.evaluated if er is not None else []:
+            path = r.path / "selection.json"
+            if not path.is_file():
+                continue
+            try:
+                doc = json.loads(path.read_text())
+                held, at = doc["held_out"]["success"], doc["env_steps_per_seed"]
+                judged.add(str(doc["judged"]))
+            except (json.JSONDecodeError, KeyError, TypeError) as err:
+                raise RunFormatError(f"{path}: not a selection.json ({err!r})") from err
+            for s in r.eval["seeds"]:
+                i = int(s["seed_index"])
+                if i >= len(held) or i >= len(at):
+                    raise RunFormatError(f"{path}: no entry for seed {i}")
+                last.append(float(s["metrics"]["success"]))
+                kept.append(float(held[i]))
+                steps.append(int(at[i]))
+        if not last:
+            continue
+        d = stats.mean_ci(list(map(float.__sub__, kept, last)))
+        diff = ("-" if not math.isfinite(d.half) else
+                f"{d.mean:+.3f} [{d.lo:+.3f}, {d.hi:+.3f}]")
+        s = sorted(steps)
+        lines.append(f"| {display(name)} | {'/'.join(sorted(judged))} | {len(last)} | "
+                     f"{stats.mean_ci(last).fmt()} | {stats.mean_ci(kept).fmt()} | {diff} | "
+                     f"{s[len(s) // 2]:,} [{s[0]:,}, {s[-1]:,}] |")
+    if not lines:
+        return None
+    head = ("| experiment | judged | seeds | last: held-out success | kept: held-out success | "
+            "kept - last | kept at env steps, median [min, max] |\n|---|---|---:|---|---|---|---|")
+    return KEPT_NOTE + "\n\n" + head + "\n" + "\n".join(lines) + "\n"
