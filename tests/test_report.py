@@ -369,6 +369,32 @@ def test_discover_selects_runs_and_says_why_others_are_left_out(tmp_path):
     assert not ret.per_seed and ret.y.shape == (2, 2) and np.isnan(ret.y[0, 0])
 
 
+def test_diverged_seeds_are_named_with_the_env_steps_where_their_losses_turned(tmp_path):
+    nan, inf = float("nan"), float("inf")
+    rows = [{"update": 1, "env_steps": 800, "critic_loss_per_seed": [0.1, 0.2, 0.3],
+             "actor_loss_per_seed": [1.0, 1.0, 1.0], "success_per_seed": [0, 0, 0]},
+            {"update": 2, "env_steps": 1600, "critic_loss_per_seed": [0.1, nan, 0.3],
+             "actor_loss_per_seed": [1.0, nan, 1.0], "success_per_seed": [0, 0, 0]},
+            {"update": 3, "env_steps": 2400, "critic_loss_per_seed": [0.1, nan, 0.3],
+             "actor_loss_per_seed": [1.0, nan, -inf], "success_per_seed": [0, 0, 0]}]
+    _write_run(tmp_path, "em_td3", "done", rows, total=2400, seeds=3)
+    _write_run(tmp_path, "em_sac", "cut", rows, total=400_000, seeds=3, policy=False)
+    _write_run(tmp_path, "td3", "fine", rows[:1], total=800, seeds=3)
+    groups = runs.discover(tmp_path)
+    (done,) = groups["em_td3"].used
+    assert done.diverged() == {1: 1600, 2: 2400} and groups["td3"].used[0].diverged() == {}
+    assert done.diverged_text() == ("seeds 1, 2 diverged (non-finite losses from 1,600, 2,400 "
+                                    "env steps)")
+    assert dict(groups["em_sac"].skipped)["cut"] == (
+        "unfinished (no policy/ yet; 2,400 of 400,000 env steps; seeds 1, 2 diverged "
+        "(non-finite losses from 1,600, 2,400 env steps))")
+    from textile_mjx.report import page
+
+    text = page.coverage_markdown(groups, ["td3", "em_td3", "em_sac"])
+    assert "- em_td3/done: seeds 1, 2 diverged (non-finite losses from 1,600, 2,400" in text
+    assert "td3/fine:" not in text and "- em_sac/cut: unfinished (no policy/ yet; 2,400" in text
+
+
 def test_runs_on_different_step_grids_are_interpolated_onto_their_overlap(tmp_path):
     def rows(steps, values):
         return [{"update": i + 1, "env_steps": x, "episodes": 1.0, "success_per_seed": [v, v]}

@@ -54,6 +54,12 @@ def coverage_markdown(groups: dict[str, ExperimentRuns], experiments: list[str])
         runs = ", ".join(r.run_id for r in er.used)
         lines.append(f"| {display(name)} | {status} | {runs} | {er.seeds} | "
                      f"{er.env_steps:,} | {n_eval} |")
+    diverged = [(r.label, r.diverged_text()) for er in groups.values() for r in er.used
+                if r.diverged()]
+    if diverged:
+        lines += ["", "Diverged seeds (their last policies are evaluated as they are, as failures "
+                  "where their actions are non-finite):", ""]
+        lines += [f"- {label}: {text}" for label, text in diverged]
     skipped = [(er.name, rid, why) for er in groups.values() for rid, why in er.skipped]
     if skipped:
         lines += ["", "Runs left out:", ""]

@@ -15,6 +15,7 @@ Curves: a metric of ``metrics.jsonl`` is read per seed where the runner logged i
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -102,6 +103,37 @@ class Run:
     @property
     def finished(self) -> bool:
         return (self.path / "policy").is_dir()
+
+    def diverged(self) -> dict[int, int]:
+        """``{seed index: env steps}``: the seeds whose training losses turned non-finite (a
+        ``*loss_per_seed`` entry of a metrics row NaN or infinite), each with the env steps of
+        the first row that shows it; ``{}`` when none did.
+
+        Example:
+            >>> rows = [{"env_steps": 800, "critic_loss_per_seed": [0.1, 0.2]},
+            ...         {"env_steps": 1600, "critic_loss_per_seed": [float("nan"), 0.2]}]
+            >>> Run("em_td3", "r", Path("."), {}, rows).diverged()
+            {0: 1600}
+        """
+        first: dict[int, int] = {}
+        for row in self.rows:
+            for key, vals in row.items():
+                if not key.endswith("loss_per_seed") or not isinstance(vals, list):
+                    continue
+                for i, v in enumerate(vals):
+                    if i not in first and (v is None or not math.isfinite(float(v))):
+                        first[i] = int(row["env_steps"])
+        return dict(sorted(first.items()))
+
+    def diverged_text(self) -> str:
+        """``"seeds 4, 6 diverged (non-finite losses from 24,800, 20,800 env steps)"``, or
+        ``""``."""
+        d = self.diverged()
+        if not d:
+            return ""
+        word = "seed" if len(d) == 1 else "seeds"
+        return (f"{word} {', '.join(map(str, d))} diverged (non-finite losses from "
+                f"{', '.join(f'{v:,}' for v in d.values())} env steps)")
 
     def series(self, key: str) -> tuple[np.ndarray, np.ndarray, bool]:
         """``(x, y, per_seed)``: env steps ``(T,)`` and values ``(n, T)`` of metric ``key``.
@@ -270,7 +302,10 @@ def _select(name: str, runs: list[Run]) -> ExperimentRuns:
         if not run.rows:
             skipped.append((run.run_id, "no metrics rows"))
         elif not run.finished:
-            skipped.append((run.run_id, "unfinished (no policy/ yet)"))
+            div = run.diverged_text()
+            div = f"; {div}" if div else ""
+            skipped.append((run.run_id, f"unfinished (no policy/ yet; {run.env_steps:,} of "
+                                        f"{run.total_steps:,} env steps{div})"))
         else:
             ok.append(run)
     if ok:
