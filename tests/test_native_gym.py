@@ -132,22 +132,48 @@ def test_peer_trains_each_seed_in_turn_a_row_each(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake(exp, backend, threshold, steps, eval_every, episodes, time_limit, seed, log):
-        calls.append((seed, log))
+    def fake(exp, backend, threshold, steps, eval_every, episodes, time_limit, seed, log,
+             profile):
+        calls.append((seed, log, profile))
         hist = [{"env_steps": 5000 * (seed + 1), "wall_s": 10.0, "success": 0.95,
                  "collision": 0.0, "length": 30}]
         return {"exp": exp, "backend": backend, "threshold": threshold, "episodes": episodes,
                 "seed": seed, "torch_threads": 2, "steps_per_s": 500.0 * (seed + 1),
-                "reached": hist[-1], "history": hist}
+                "reached": hist[-1], "history": hist, "profile": profile}
 
     monkeypatch.setattr(peer, "train_peer", fake)
     out = tmp_path / "B.md"
     assert peer.main(["--seed", "3", "4", "--log", str(tmp_path / "p.jsonl"),
                       "--out", str(out)]) == 0
-    assert calls == [(3, tmp_path / "p.seed3.jsonl"), (4, tmp_path / "p.seed4.jsonl")]
+    assert calls == [(3, tmp_path / "p.seed3.jsonl", "none"),
+                     (4, tmp_path / "p.seed4.jsonl", "none")]
     rows = [line for line in out.read_text().splitlines() if line.startswith("| SB3 SAC")]
     assert len(rows) == 2 and "seed 3;" in rows[0] and "| 20,000 |" in rows[0]
     assert "seed 4;" in rows[1] and "| 25,000 |" in rows[1] and "| 2,500 |" in rows[1]
     with pytest.raises(SystemExit):
         peer.main(["--seed", "1", "1", "--out", ""])
+    for bad in (["--profile", "sb3"], ["--exp", "td3"]):  # refused before anything trains
+        with pytest.raises(SystemExit):
+            peer.main([*bad, "--out", ""])
     assert len(calls) == 2
+    # under the paper protocol: its own block, the profile named in the row
+    assert peer.main(["--profile", "paper", "--seed", "0", "--out", str(out)]) == 0
+    assert calls[-1] == (0, None, "paper")
+    row = next(x for x in out.read_text().splitlines() if "(profile paper)" in x)
+    assert row.startswith("| SB3 SAC on `sac` (profile paper), native env |")
+    assert "peer-sac-native-paper" in out.read_text()
+
+
+def test_the_peer_under_the_paper_protocol_has_no_aids_and_sb3_networks():
+    """``bench.peer --profile paper``: the env and networks of the paper protocol; ``none``:
+    the experiment file's."""
+    from textile_mjx.bench import peer
+
+    paper, ours = peer.peer_experiment("sac", "paper"), peer.peer_experiment("sac")
+    env = paper.make_env().cfg
+    assert (env.explore_start_prob, env.goal_direction_scale) == (0.0, 0.0)
+    assert tuple(paper.agent.hidden_sizes) == (256, 256)
+    assert (paper.agent.learning_rate, paper.agent.batch_size, paper.agent.tau) == (
+        3e-4, 256, 0.005)
+    ours_env = ours.make_env().cfg
+    assert ours_env.explore_start_prob > 0 and ours_env.goal_direction_scale > 0

@@ -1,6 +1,6 @@
 """The peer a reader would compare with: stable-baselines3 SAC (PyTorch, CPU) on the same task.
 
-``python -m textile_mjx.bench.peer [--exp sac] [--backend native] [--threshold 0.9] ...`` trains
+``python -m textile_mjx.bench.peer [--exp sac] [--profile none] [--backend native] ...`` trains
 SB3's ``SAC`` on one Gymnasium env, evaluating its deterministic policy on the experiment's
 held-out spool positions (:func:`textile_mjx.agents.evaluation.held_out_targets`, the set our
 trainers evaluate on) every ``--eval-every`` env steps, and stops at the first evaluation at or
@@ -11,8 +11,10 @@ above ``--threshold`` (or at ``--steps`` / ``--time-limit``). The env is the exp
   native MuJoCo geometry per step, the paper's kind of stack (a simulator + SB3);
 * ``jax``: :class:`~textile_mjx.envs.gym_adapter.TextileReachGym`, our jitted env, one at a time.
 
-SAC's settings: Table 3's (learning rate 3e-4, batch 256, gamma 0.99, tau 0.005), the
-experiment's hidden sizes, SB3's defaults otherwise (one gradient step per env step after 100
+The experiment is loaded under ``--profile`` (default ``none``: the file as it is; ``paper``:
+the paper protocol of ``experiments/profiles/paper.toml``, no training aids and [256, 256]
+networks, see docs/protocols.md). SAC's settings: Table 3's (learning rate 3e-4, batch 256,
+gamma 0.99, tau 0.005), the experiment's hidden sizes, SB3's defaults otherwise (one gradient step per env step after 100
 random steps, a 10^6 replay buffer, the entropy coefficient learnt). Wall-clock counts training
 only (the evaluations are timed apart); env steps/s = env steps / training wall-clock. ``--seed
 0 1 2`` trains each seed in turn; the rows, one per seed, are merged into ``--out``
@@ -29,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["HEADER", "env_rate", "evaluate_policy", "main", "peer_row", "train_peer"]
+__all__ = ["HEADER", "env_rate", "evaluate_policy", "main", "peer_experiment", "peer_row",
+           "train_peer"]
 
 HEADER = ["peer", "env steps/s (training)", "env steps to threshold", "wall s to threshold",
           "held-out success per evaluation (env steps)", "final held-out success",
@@ -81,20 +84,33 @@ def evaluate_policy(model, gym_env, targets: np.ndarray, seed: int = 0) -> dict[
     return {"success": success / n, "collision": collision / n, "length": length / n}
 
 
+def peer_experiment(exp_name: str = "sac", profile: str = "none"):
+    """The SAC experiment ``exp_name`` under ``profile`` (:func:`textile_mjx.profiles.load`)
+    whose env and settings the peer takes.
+
+    Raises:
+        ValueError: the experiment is not a SAC one.
+        textile_mjx.profiles.UnknownProfileError: ``profile`` is not one of its choices.
+    """
+    from textile_mjx import profiles
+
+    exp = profiles.load(exp_name, profiles.pick(profile))
+    if exp.algorithm != "sac":
+        raise ValueError(f"the peer is SB3 SAC: experiment {exp_name!r} is {exp.algorithm}")
+    return exp
+
+
 def train_peer(exp_name: str = "sac", backend: str = "native", threshold: float = 0.9,
                steps: int = 200_000, eval_every: int = 5_000, episodes: int = 32,
                time_limit_s: float = 3600.0, seed: int = 0, log_path: Path | None = None,
-               log=print) -> dict:
+               log=print, profile: str = "none") -> dict:
     """Train SB3 SAC (see the module docstring); returns the run's record."""
     import torch
     from stable_baselines3 import SAC
 
-    from textile_mjx import experiments
     from textile_mjx.agents import evaluation
 
-    exp = experiments.load(exp_name)
-    if exp.algorithm != "sac":
-        raise ValueError(f"the peer is SB3 SAC: experiment {exp_name!r} is {exp.algorithm}")
+    exp = peer_experiment(exp_name, profile)
     if not 0 < threshold <= 1 or steps <= 0 or eval_every <= 0 or episodes <= 0:
         raise ValueError("need 0 < threshold <= 1 and positive steps, eval_every, episodes")
     train_env, eval_env = _gym(exp, backend), _gym(exp, backend)
@@ -130,7 +146,7 @@ def train_peer(exp_name: str = "sac", backend: str = "native", threshold: float 
         if fh:
             fh.close()
     return {"exp": exp_name, "backend": backend, "threshold": threshold, "episodes": episodes,
-            "seed": seed, "history": history, "reached": reached,
+            "seed": seed, "history": history, "reached": reached, "profile": profile,
             "steps_per_s": history[-1]["env_steps"] / max(history[-1]["wall_s"], 1e-9)
             if history else 0.0,
             "torch_threads": torch.get_num_threads()}
@@ -141,7 +157,9 @@ def peer_row(rec: dict) -> list[str]:
     hist, reached = rec["history"], rec["reached"]
     curve = " ".join(f"{h['success']:.2f} ({h['env_steps'] // 1000}k)" for h in hist)
     last = hist[-1] if hist else {"success": float("nan"), "collision": float("nan")}
-    return [f"SB3 SAC on `{rec['exp']}`, {rec['backend']} env",
+    profile = rec.get("profile", "none")
+    under = "" if profile == "none" else f" (profile {profile})"
+    return [f"SB3 SAC on `{rec['exp']}`{under}, {rec['backend']} env",
             f"{rec['steps_per_s']:,.0f}",
             f"{reached['env_steps']:,}" if reached else f"- (not by {last.get('env_steps', 0):,})",
             f"{reached['wall_s']:,.0f}" if reached else "-",
@@ -161,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m textile_mjx.bench.peer", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--exp", default="sac", help="a SAC experiment (sac, ea_sac, em_sac)")
+    p.add_argument("--profile", default="none", help="the experiment's profile: none (the "
+                   "file), paper (the paper protocol), gpu, cpu")
     p.add_argument("--backend", default="native", choices=["native", "jax"])
     p.add_argument("--threshold", type=float, default=0.9)
     p.add_argument("--steps", type=int, default=200_000, help="env steps at most")
@@ -175,13 +195,18 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if len(set(args.seed)) != len(args.seed):
         p.error(f"--seed repeats a seed: {args.seed}")
+    try:
+        peer_experiment(args.exp, args.profile)  # a bad name fails before anything trains
+    except ValueError as err:
+        p.error(str(err))
     rows = []
     for seed in args.seed:
         log_path = args.log
         if log_path is not None and len(args.seed) > 1:
             log_path = log_path.with_name(f"{log_path.stem}.seed{seed}{log_path.suffix}")
         rec = train_peer(args.exp, args.backend, args.threshold, args.steps, args.eval_every,
-                         args.episodes, args.time_limit, seed, log_path)
+                         args.episodes, args.time_limit, seed, log_path,
+                         profile=args.profile)
         rows.append(peer_row(rec))
         print("| " + " | ".join(rows[-1]) + " |")
     if args.out:
@@ -189,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
         section = bench.Section("Peer: stable-baselines3 SAC on this CPU", HEADER, rows, [
             "wall s: training only (SB3's learn), evaluations excluded; env steps/s over the "
             "training wall-clock; success: deterministic policy on the held-out spools."])
-        name = f"peer-{args.exp}-{args.backend}"
+        name = f"peer-{args.exp}-{args.backend}" + ("" if args.profile == "none"
+                                                     else f"-{args.profile}")
         out.write_text(bench.merge(out.read_text() if out.exists() else "", name,
                                    bench.device_kind(), bench.render(section)))
     return 0
