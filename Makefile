@@ -63,7 +63,7 @@ bench: setup  ## benchmarks -> BENCHMARKS.md
 
 # torch's CPU build: PEER_TORCH='torch==2.13.0+cpu' with PyTorch's CPU index in pip's config
 PEER_TORCH ?= torch>=2.3
-peer: setup  ## stable-baselines3 SAC on the native (mink + MuJoCo) env to 90% held-out success -> BENCHMARKS.md: make peer [ARGS="--exp sac --backend native ..."]
+peer: setup  ## stable-baselines3 SAC on the native (mink + MuJoCo) env to 90% held-out success -> BENCHMARKS.md: make peer [ARGS="--exp sac --profile paper --backend native ..."]
 	@$(PY) -c 'import torch, stable_baselines3' 2>/dev/null || $(PY) -m pip install -q '$(PEER_TORCH)' stable-baselines3==2.9.2
 	$(PY) -m textile_mjx.bench.peer $(ARGS)
 

@@ -14,11 +14,11 @@ above ``--threshold`` (or at ``--steps`` / ``--time-limit``). The env is the exp
 The experiment is loaded under ``--profile`` (default ``none``: the file as it is; ``paper``:
 the paper protocol of ``experiments/profiles/paper.toml``, no training aids and [256, 256]
 networks, see docs/protocols.md). SAC's settings: Table 3's (learning rate 3e-4, batch 256,
-gamma 0.99, tau 0.005), the experiment's hidden sizes, SB3's defaults otherwise (one gradient step per env step after 100
-random steps, a 10^6 replay buffer, the entropy coefficient learnt). Wall-clock counts training
-only (the evaluations are timed apart); env steps/s = env steps / training wall-clock. ``--seed
-0 1 2`` trains each seed in turn; the rows, one per seed, are merged into ``--out``
-(BENCHMARKS.md) under section "peer". Needs the ``peer`` extra
+gamma 0.99, tau 0.005), the experiment's hidden sizes, SB3's defaults otherwise (one gradient
+step per env step after 100 random steps, a 10^6 replay buffer, the entropy coefficient
+learnt). Wall-clock counts training only (the evaluations are timed apart); env steps/s = env
+steps / training wall-clock. ``--seed 0 1 2`` trains each seed in turn; the rows, one per seed,
+are merged into ``--out`` (BENCHMARKS.md) under section "peer". Needs the ``peer`` extra
 (``pip install -e .[peer]``: torch, stable-baselines3).
 """
 
