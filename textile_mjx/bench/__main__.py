@@ -11,12 +11,13 @@ from textile_mjx.bench import accuracy as _accuracy  # noqa: F401  (registers "a
 from textile_mjx.bench import compile as _compile  # noqa: F401  (registers "compile")
 from textile_mjx.bench import env as _env  # noqa: F401  (registers "env")
 from textile_mjx.bench import ik as _ik  # noqa: F401  (registers "ik")
+from textile_mjx.bench import kfac as _kfac  # noqa: F401  (registers "kfac")
 from textile_mjx.bench import step_bytes as _step_bytes  # noqa: F401  (registers "step_bytes")
 from textile_mjx.bench import training as _training  # noqa: F401  (registers "training")
 from textile_mjx.compile_cache import enable_compile_cache
 
 #: benchmarks that run only when named with --only (full training runs take long)
-OPT_IN = ("training", "compile")
+OPT_IN = ("training", "compile", "kfac")
 
 
 def main(argv: list[str] | None = None) -> int:
