@@ -392,6 +392,42 @@ def test_td3_policy_delay(point_env):
                          atol=1e-6)
 
 
+def test_td3_vmapped_over_seeds_takes_the_actor_step_only_when_a_seed_is_due(point_env,
+                                                                              monkeypatch):
+    """Under ``vmap`` the delayed actor step stays a ``cond`` (``batching.cond_any``): it is
+    not computed when no seed is due (a select would compute it on every critic step), and
+    with seeds at different steps each gets its own branch."""
+    t, params, opt = _td3_setup(point_env, tau=0.5)
+    norm = _init_norm(point_env)
+    b = _batch(point_env, 16, jax.random.PRNGKey(5))
+    calls = []
+    factors = td3.actor_kfac_factors
+
+    def counted(*args):
+        jax.debug.callback(lambda: calls.append(1))
+        return factors(*args)
+
+    monkeypatch.setattr(td3, "actor_kfac_factors", counted)
+    two = lambda tree: jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), tree)  # noqa: E731
+    keys = jax.random.split(jax.random.PRNGKey(6), 2)
+    step = jax.jit(jax.vmap(functools.partial(td3.sgd_step, t), in_axes=(0, 0, None, None, 0, 0)))
+    out = step(two(params), two(opt), norm, b, keys, jnp.array([0, 2]))
+    jax.block_until_ready(out)
+    assert calls == []  # neither seed due: the actor step is not computed
+    assert _leaves_close(out[0].policy, two(params.policy))
+    out = step(two(params), two(opt), norm, b, keys, jnp.array([0, 1]))
+    jax.block_until_ready(out)
+    assert calls  # seed 1 is due
+    single = jax.jit(functools.partial(td3.sgd_step, t))
+    for i, s_ in enumerate((0, 1)):
+        p_i, _, m_i = single(params, opt, norm, b, keys[i], s_)
+        member = jax.tree_util.tree_map(lambda x, i=i: x[i], out[0])
+        assert _leaves_close(member.policy, p_i.policy, atol=1e-6)
+        assert _leaves_close(member.target_q, p_i.target_q, atol=1e-6)
+        assert float(out[2]["actor_updated"][i]) == float(m_i["actor_updated"]) == float(s_)
+        np.testing.assert_allclose(out[2]["actor_loss"][i], m_i["actor_loss"], rtol=1e-5)
+
+
 def test_ddpg_updates_actor_every_step(point_env):
     t, params, opt = _td3_setup(point_env, "ddpg")
     b = _batch(point_env, 16, jax.random.PRNGKey(5))

@@ -1,4 +1,5 @@
-"""``unbatched_on_cpu``: run a function's batched (vmapped) form as a loop on the CPU.
+"""``unbatched_on_cpu``: run a function's batched (vmapped) form as a loop on the CPU; and
+``cond_any``: a ``lax.cond`` that stays a ``cond`` under ``vmap``.
 
 jaxlib 0.10's LAPACK kernels on the CPU (Cholesky ``lapack_spotrf_ffi``, symmetric eigh
 ``lapack_ssyevd_ffi``, ...) spread a batch over XLA's intra-op thread pool
@@ -30,7 +31,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-__all__ = ["broadcast_unbatched", "unbatched_on_cpu"]
+__all__ = ["broadcast_unbatched", "cond_any", "unbatched_on_cpu"]
 
 
 def broadcast_unbatched(axis_size: int, in_batched, *args) -> tuple:
@@ -64,3 +65,54 @@ def unbatched_on_cpu(fn: Callable) -> Callable:
         return out, jax.tree.map(lambda _: True, out)
 
     return functools.wraps(fn)(wrapped)
+
+
+def cond_any(fn: Callable) -> Callable:
+    """``run(flag, args, otherwise)``: ``fn(*args)`` if ``flag`` else ``otherwise`` (a
+    ``lax.cond``), whose ``vmap`` computes ``fn`` (over the whole batch) only when some
+    member's ``flag`` is true, then selects per member.
+
+    ``fn`` maps a tuple of array pytrees ``args`` to a pytree shaped as ``otherwise``. Under
+    ``vmap`` a plain ``cond`` on a batched predicate becomes a select that computes both
+    branches every time. The trainers vmap their whole state over seeds, so a step count is
+    batched though equal in every member: K-FAC's refresh of its curvature every few updates
+    (:mod:`textile_mjx.optim.kfac`) and TD3's delayed actor step
+    (:func:`textile_mjx.agents.td3.sgd_step`) keep their ``cond`` with this. Not
+    differentiable in reverse mode (``jax.custom_batching.custom_vmap``).
+
+    Example:
+        >>> import jax, jax.numpy as jnp
+        >>> run = cond_any(lambda x: x * 10.0)
+        >>> jax.vmap(run)(jnp.array([True, False]), (jnp.array([1.0, 2.0]),),
+        ...               jnp.array([-1.0, -2.0])).tolist()
+        [10.0, -2.0]
+    """
+
+    def run(flag: jax.Array, args: tuple, otherwise):
+        # flat lists of leaves through custom_vmap: its batched flags are rebuilt into the
+        # arguments' pytree types, which some (brax's normaliser state) do not survive
+        arg_leaves, arg_tree = jax.tree.flatten(args)
+        other_leaves, other_tree = jax.tree.flatten(otherwise)
+
+        def call(leaves):
+            return jax.tree.leaves(fn(*jax.tree.unflatten(arg_tree, leaves)))
+
+        @jax.custom_batching.custom_vmap
+        def flat(flag, leaves, other):
+            return jax.lax.cond(flag, lambda: call(leaves), lambda: other)
+
+        @flat.def_vmap
+        def rule(axis_size: int, in_batched, flag, leaves, other):
+            flag, leaves, other = broadcast_unbatched(axis_size, in_batched, flag, leaves, other)
+
+            def computed():
+                new = jax.vmap(call)(leaves)
+                return [jnp.where(flag.reshape(-1, *(1,) * (a.ndim - 1)), a, b)
+                        for a, b in zip(new, other, strict=True)]
+
+            out = jax.lax.cond(jnp.any(flag), computed, lambda: other)
+            return out, [True] * len(out)
+
+        return jax.tree.unflatten(other_tree, flat(flag, arg_leaves, other_leaves))
+
+    return run

@@ -34,6 +34,7 @@ import optax
 from brax.training import networks, types
 
 from textile_mjx.agents import common, offpolicy, sac
+from textile_mjx.batching import cond_any
 
 __all__ = [
     "DDPG",
@@ -314,23 +315,22 @@ def sgd_step(trainer: TD3, params: TD3Params, opt_state: TD3OptState, normalizer
     updates, q_opt = trainer.q_optimizer.update(q_grads, opt_state.q, params.q, **extra)
     q = optax.apply_updates(params.q, updates)
 
-    def delayed(operand):
-        policy, p_opt, target_policy, target_q = operand
-        a_loss, p_grads = jax.value_and_grad(actor_loss)(policy, trainer, q, normalizer, batch)
+    def delayed(policy, p_opt, target_policy, target_q, q, normalizer, batch, k_fa):
+        p_grads = jax.grad(actor_loss)(policy, trainer, q, normalizer, batch)
         extra = actor_kfac_factors(trainer, policy, normalizer, batch, k_fa)
         p_grads, extra = common.pmean((p_grads, extra), axis)
         updates, p_opt = trainer.policy_optimizer.update(p_grads, p_opt, policy, **extra)
         policy = optax.apply_updates(policy, updates)
         return (policy, p_opt, offpolicy.polyak(target_policy, policy, cfg.tau),
-                offpolicy.polyak(target_q, q, cfg.tau), a_loss)
+                offpolicy.polyak(target_q, q, cfg.tau))
 
-    def hold(operand):
-        return (*operand, actor_loss(operand[0], trainer, q, normalizer, batch))
-
+    # a cond that stays one under the trainers' vmap over seeds (a select would take the
+    # actor step, K-FAC's refresh included, on every critic step)
     update_actor = (jnp.asarray(step) + 1) % cfg.policy_delay == 0
-    policy, p_opt, target_policy, target_q, a_loss = jax.lax.cond(
-        update_actor, delayed, hold,
-        (params.policy, opt_state.policy, params.target_policy, params.target_q))
+    held = (params.policy, opt_state.policy, params.target_policy, params.target_q)
+    policy, p_opt, target_policy, target_q = cond_any(delayed)(
+        update_actor, (*held, q, normalizer, batch, k_fa), held)
+    a_loss = actor_loss(params.policy, trainer, q, normalizer, batch)
     metrics = common.pmean({"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q_mean,
                             "actor_updated": update_actor.astype(jnp.float32)}, axis)
     return TD3Params(policy, q, target_policy, target_q), TD3OptState(p_opt, q_opt), metrics

@@ -110,12 +110,12 @@ def refresh_rows(seeds: int, repeats: int) -> list[list[str]]:
     import jax
     import jax.numpy as jnp
 
+    from textile_mjx.batching import cond_any
     from textile_mjx.optim._eigen import _eigen_of
     from textile_mjx.optim._inverse import _pi_inverses_of
-    from textile_mjx.optim._refresh import refreshed
 
-    old, new = refreshed(_eigen_of), refreshed(functools.partial(_pi_inverses_of,
-                                                                 damping=DAMPING))
+    old, new = cond_any(_eigen_of), cond_any(functools.partial(_pi_inverses_of,
+                                                               damping=DAMPING))
     flags = jnp.ones((seeds,), bool)
     rows = []
     for d_a, d_g in LAYERS:

@@ -10,7 +10,7 @@ On each update, for every layer that has factors, :func:`scale_by_kfac` (1) aver
 factors, ``F ← ema_decay F + (1 - ema_decay) F_batch`` (the first update takes the batch's);
 (2) every ``inverse_update_period`` updates refreshes what the damped step needs from ``A``
 and ``G``, stored in between (a ``lax.cond`` on the count that stays a ``cond`` under ``vmap``,
-:mod:`textile_mjx.optim._refresh`); (3) damps by ``λ = damping``, factored with the π
+:func:`textile_mjx.batching.cond_any`); (3) damps by ``λ = damping``, factored with the π
 correction (``damping_type='pi'``, Martens & Grosse Sec 6.3: ``(A + π √λ I) ⊗ (G + √λ / π I)``;
 the refresh computes π and the two damped inverses by Cholesky,
 :mod:`textile_mjx.optim._inverse`) or exactly (``'exact'``: ``A ⊗ G + λ I``; the refresh
@@ -38,9 +38,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from textile_mjx.batching import cond_any
 from textile_mjx.optim._eigen import _eigen_of
 from textile_mjx.optim._inverse import _pi_inverses_of
-from textile_mjx.optim._refresh import refreshed
 from textile_mjx.optim._trees import (
     _dense_layers,
     _factor_layers,
@@ -181,7 +181,7 @@ def _updated_curvature(factors: dict, inverses: dict, batch: dict, active: list,
                        ema_decay: float, period: int, compute, refresh) -> tuple[dict, dict]:
     """Steps 1 and 2: the moving average of the ``active`` layers' factors (the first update
     takes the batch factors) and their inverses, ``compute(factors)``, recomputed every
-    ``period`` updates (``refresh``: ``compute`` under :func:`._refresh.refreshed`)."""
+    ``period`` updates (``refresh``: ``compute`` under :func:`textile_mjx.batching.cond_any`)."""
     w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
     new_factors = {**factors, **_moving_average(factors, batch, active, w)}
     act_factors = {p: new_factors[p] for p in active}
@@ -257,7 +257,7 @@ def scale_by_kfac(
         compute = functools.partial(_pi_inverses_of, damping=damping)
     else:
         compute = _eigen_of
-    refresh = refreshed(compute)
+    refresh = cond_any(compute)
 
     def init_fn(params):
         return _init_state(params, damping_type)
