@@ -1,6 +1,8 @@
-"""Device profiles: per-experiment overrides of the experiment files for a GPU or a CPU.
+"""Profiles: per-experiment overrides of the experiment files, for a device (``gpu``, ``cpu``)
+or a protocol (``paper``: the paper's Table 3 and stable-baselines3's defaults, no training
+aids, the last policy judged; docs/protocols.md).
 
-A profile is ``experiments/profiles/<name>.toml`` (``gpu``, ``cpu``): one table per
+A profile is ``experiments/profiles/<name>.toml`` (``gpu``, ``cpu``, ``paper``): one table per
 experiment holding the sections of ``--set`` (``agent``, ``env``, ``run``); an experiment
 without a table trains as its file says, and each table's comment says why it departs from the
 file. :func:`load_profile` validates a profile whole (every table an experiment, every key one
@@ -65,7 +67,8 @@ def _flatten(table: dict, where: str) -> dict[str, Any]:
 
 @functools.lru_cache(maxsize=8)
 def load_profile(name: str, directory: Path | str | None = None) -> Profile:
-    """The profile ``name`` (``gpu``, ``cpu`` or ``none``), validated against the experiments.
+    """The profile ``name`` (one of :data:`PROFILES`, or ``none``), validated against the
+    experiments.
 
     Raises:
         UnknownProfileError: ``name`` is not a profile.
