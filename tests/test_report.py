@@ -15,7 +15,7 @@ import pytest
 from scipy import stats as sp_stats
 
 from textile_mjx import cli
-from textile_mjx.report import build_report, claims, evals, rules, runs, stats, tables
+from textile_mjx.report import build_report, claims, evals, quantities, runs, stats, tables
 from textile_mjx.report import verdicts as vd
 from textile_mjx.report.runs import ExperimentRuns, Run
 
@@ -238,7 +238,7 @@ def test_convergence_claims_read_the_per_seed_training_curves():
     # complete separation of 3 against 3: z = 1.85 / sqrt(0.6775), one-sided p 0.0123
     assert v.p == pytest.approx(0.01230, abs=1e-4) and "KM median 1,400" in v.numbers
     # one point per update: steps to 50% = (k + 1) * 100 with the trailing window of 1
-    assert rules.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
+    assert quantities.steps_to_learn(ExperimentRuns("sac", [fast], [])).v.tolist() == [400, 500,
                                                                                    600]
     # a run with exploring starts logs its episodes from A apart: those are what count
     rows = _success_rows([learns_at(3), learns_at(4), learns_at(5)])
@@ -246,9 +246,9 @@ def test_convergence_claims_read_the_per_seed_training_curves():
         r.update(success_from_a=r["success"], success_from_a_per_seed=r["success_per_seed"],
                  episodes_from_a=2.0, success=1.0, success_per_seed=[1.0] * 3)
     explored = ExperimentRuns("sac", [_run("sac", rows=rows)], [])
-    assert rules.steps_to_learn(explored).v.tolist() == [400, 500, 600]
+    assert quantities.steps_to_learn(explored).v.tolist() == [400, 500, 600]
     never = _run("ea_sac", rows=_success_rows([[0.0] * 30] * 3))
-    got = rules.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
+    got = quantities.steps_to_learn(ExperimentRuns("ea_sac", [never], []))
     assert got.v.tolist() == [3000] * 3 and "3 censored" in got.note and got.censored.all()
     v = _verdict(_groups(fast, never), "C5")
     assert _judged(v, vd.REPRODUCED) and "3 censored" in v.numbers

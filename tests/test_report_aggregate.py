@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats as sp_stats
 
-from textile_mjx.report import aggregate
+from textile_mjx.report import aggregate, aggregate_figure
 from textile_mjx.report.runs import ExperimentRuns, Run
 from textile_mjx.report.tables import display
 
@@ -168,11 +168,13 @@ def test_performance_profiles_and_efficiency_curves():
 
 def test_figure_is_written_from_runs_and_none_without_evaluated_runs(tmp_path):
     groups = _full_groups()
-    out = aggregate.fig_aggregate(groups, tmp_path, reps=REPS)
+    out = aggregate_figure.fig_aggregate(groups, tmp_path, reps=REPS)
     assert out is not None and out.path == tmp_path / "fig19_aggregate.png"
     assert out.path.stat().st_size > 10_000
     assert "EA-TD3" in out.caption and "Agarwal" in out.caption
-    partial = aggregate.fig_aggregate(_groups(_run("ppo", [0.2, 0.4])), tmp_path, reps=REPS)
+    partial = aggregate_figure.fig_aggregate(_groups(_run("ppo", [0.2, 0.4])), tmp_path,
+                                             reps=REPS)
     assert partial is not None and "EA-PPO vs PPO" in partial.caption
-    assert aggregate.fig_aggregate(_groups(_run("ppo", None, [[0.1] * 4])), tmp_path) is None
-    assert aggregate.fig_aggregate({}, tmp_path) is None
+    assert aggregate_figure.fig_aggregate(_groups(_run("ppo", None, [[0.1] * 4])),
+                                          tmp_path) is None
+    assert aggregate_figure.fig_aggregate({}, tmp_path) is None

@@ -16,7 +16,7 @@ from statsmodels.duration.survfunc import SurvfuncRight, survdiff
 from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.weightstats import ttost_ind
 
-from textile_mjx.report import claims, rules, stats
+from textile_mjx.report import claims, quantities, rules, stats
 from textile_mjx.report import verdicts as vd
 from textile_mjx.report.runs import ExperimentRuns, Run
 
@@ -200,11 +200,11 @@ def test_near_identical_sides_inside_the_margin_are_equivalent():
     ref, _, _ = ttost_ind(ea, base, -0.05, 0.05, usevar="unequal")
     assert v.p == pytest.approx(ref, rel=1e-9) and v.p < 0.01
     assert vd.STABLE <= v.stability <= 1.0
-    assert rules.MARGINS["path_length_success"] == rules.Margin(0.05, "m")
-    assert rules.MARGINS["success"].width() == 0.05
+    assert quantities.MARGINS["path_length_success"] == quantities.Margin(0.05, "m")
+    assert quantities.MARGINS["success"].width() == 0.05
     # the same 2 mm with a margin of 1 mm: no longer equivalent, and no direction shown
-    tight = rules.Claim("x", "", "", "", rules.compare("ea_sac", "sac", rules.EvalMetric(
-        "path_length_success"), +1, rules.Margin(0.001, "m")))
+    tight = rules.Claim("x", "", "", "", rules.compare("ea_sac", "sac", quantities.EvalMetric(
+        "path_length_success"), +1, quantities.Margin(0.001, "m")))
     v = claims.evaluate_claims(_lengths(ea, base), (tight,), resamples=0)[0]
     assert v.status == vd.INCONCLUSIVE and math.isnan(v.stability)
 
@@ -233,7 +233,7 @@ def test_seeds_that_never_reach_the_threshold_are_censored_and_decide_the_log_ra
     never = [None] * 8
     ea_sac = _run("ea_sac", rows=_learning_rows([2, 3] + never))
     sac = _run("sac", rows=_learning_rows(list(range(8, 18))))
-    vals = rules.steps_to_learn(ExperimentRuns("ea_sac", [ea_sac], []))
+    vals = quantities.steps_to_learn(ExperimentRuns("ea_sac", [ea_sac], []))
     assert vals.v.tolist() == [300, 400] + [3000] * 8  # the budget, flagged, not dropped
     assert vals.censored.tolist() == [False, False] + [True] * 8
     assert vals.note == "8 censored at the budget"
@@ -242,7 +242,7 @@ def test_seeds_that_never_reach_the_threshold_are_censored_and_decide_the_log_ra
     assert "log-rank, one-sided" in v.numbers and "8 censored" in v.numbers
     assert "EA-SAC KM median > 3,000 (not reached)" in v.numbers
     assert "SAC KM median 1,300" in v.numbers  # S of SAC falls to 0.5 at its fifth seed
-    b = rules.steps_to_learn(ExperimentRuns("sac", [sac], []))
+    b = quantities.steps_to_learn(ExperimentRuns("sac", [sac], []))
     _, p = stats.logrank(vals.v, ~vals.censored, b.v, ~b.censored, "greater")
     assert v.p == pytest.approx(float(p), rel=1e-12) and v.p < 1e-3
     # dropping the censored seeds turns the answer round: EA-SAC would look faster
@@ -358,7 +358,7 @@ def test_decide_checks_its_arguments_and_skips_the_bootstrap_on_request():
     with pytest.raises(ValueError, match="resamples"):
         vd.decide({"r": t}, resamples=-1)
     with pytest.raises(ValueError, match="sign"):
-        rules.compare("a", "b", rules.EvalMetric("success"), 0)
+        rules.compare("a", "b", quantities.EvalMetric("success"), 0)
     assert (vd.RESAMPLES, vd.STABLE, vd.ALPHA) == (1000, 0.8, 0.05)
     assert vd.VERDICTS == ("reproduced", "contradicted", "equivalent", "inconclusive")
 

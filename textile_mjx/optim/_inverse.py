@@ -18,7 +18,7 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
-from textile_mjx.batching import broadcast_unbatched, unbatched_on_cpu
+from textile_mjx.batching import cond_any, unbatched_on_cpu
 from textile_mjx.optim._eigen import _eigen_inverse
 
 Array = jax.Array
@@ -51,25 +51,16 @@ def _finite(inv: Array) -> Array:
     return jnp.all(jnp.isfinite(inv), axis=(-2, -1))
 
 
-@jax.custom_batching.custom_vmap
+#: the clamped eigendecomposition's inverse where ``flag`` (a ``cond`` that stays one under
+#: ``vmap``: computed for the batch only when some member's Cholesky failed)
+_eigen_fallback = cond_any(_eigen_inverse)
+
+
 def _damped_inverse(mat: Array, shift: Array) -> Array:
     """``(mat + shift I)⁻¹`` of a symmetric ``mat``, ``shift > 0``: by Cholesky, or by the
-    clamped eigendecomposition where the Cholesky fails (a ``cond`` that stays one under
-    ``vmap``)."""
+    clamped eigendecomposition where the Cholesky fails."""
     inv = _cholesky_inverse(mat, shift)
-    return jax.lax.cond(_finite(inv), lambda: inv, lambda: _eigen_inverse(mat, shift))
-
-
-@_damped_inverse.def_vmap
-def _damped_inverse_vmap(axis_size: int, in_batched, mat, shift):
-    mat, shift = broadcast_unbatched(axis_size, in_batched, mat, shift)
-    inv = jax.vmap(_cholesky_inverse)(mat, shift)
-    ok = _finite(inv)
-
-    def fallback():
-        return jnp.where(ok[:, None, None], inv, jax.vmap(_eigen_inverse)(mat, shift))
-
-    return jax.lax.cond(jnp.all(ok), lambda: inv, fallback), True
+    return _eigen_fallback(~_finite(inv), (mat, shift), inv)
 
 
 def _pi_inverses_of(factors: Mapping[Path, Mapping[str, Array]], damping: float) -> dict:

@@ -178,18 +178,18 @@ def _init_state(params, damping_type: str = "pi") -> ScaleByKFACState:
 
 
 def _updated_curvature(factors: dict, inverses: dict, batch: dict, active: list, count: Array,
-                       ema_decay: float, period: int, compute, refresh) -> tuple[dict, dict]:
+                       ema_decay: float, period: int, compute) -> tuple[dict, dict]:
     """Steps 1 and 2: the moving average of the ``active`` layers' factors (the first update
     takes the batch factors) and their inverses, ``compute(factors)``, recomputed every
-    ``period`` updates (``refresh``: ``compute`` under :func:`textile_mjx.batching.cond_any`)."""
+    ``period`` updates (under :func:`textile_mjx.batching.cond_any`)."""
     w = jnp.where(count == 0, 1.0, 1.0 - ema_decay)
     new_factors = {**factors, **_moving_average(factors, batch, active, w)}
     act_factors = {p: new_factors[p] for p in active}
     if period == 1:
         new_active = compute(act_factors)
     else:
-        new_active = refresh(count % period == 0, (act_factors,),
-                             {p: inverses[p] for p in active})
+        new_active = cond_any(compute)(count % period == 0, (act_factors,),
+                                       {p: inverses[p] for p in active})
     return new_factors, {**inverses, **new_active}
 
 
@@ -257,7 +257,6 @@ def scale_by_kfac(
         compute = functools.partial(_pi_inverses_of, damping=damping)
     else:
         compute = _eigen_of
-    refresh = cond_any(compute)
 
     def init_fn(params):
         return _init_state(params, damping_type)
@@ -269,8 +268,7 @@ def scale_by_kfac(
 
         # 1./2. moving average of the factors, inverses every `period` updates
         new_factors, new_inverses = _updated_curvature(factors, inverses, batch, active,
-                                                       state.count, ema_decay, period,
-                                                       compute, refresh)
+                                                       state.count, ema_decay, period, compute)
 
         # 3./4. damped preconditioning, layer by layer, and of the diagonal entries
         leaves = jax.tree.leaves(updates)

@@ -34,7 +34,8 @@ those without ``eval.json`` (:func:`textile_mjx.evaluate.evaluate_run`), and wri
 A figure no run can feed is not drawn, and the page says what it waits for; experiments without
 runs are listed as missing. Modules: :mod:`.runs` (finding and reading runs), :mod:`.stats`,
 :mod:`.evals` (the held-out evaluation), :mod:`.figures`, :mod:`.tables`, :mod:`.claims`
-(with :mod:`.rules` and :mod:`.verdicts`), :mod:`.aggregate`, :mod:`.baselines`,
+(with :mod:`.quantities`, :mod:`.rules` and :mod:`.verdicts`), :mod:`.aggregate` (Figure 19:
+:mod:`.aggregate_figure`), :mod:`.baselines`,
 :mod:`.robustness`, :mod:`.cycle`, :mod:`.layouts`, :mod:`.page`.
 """
 
@@ -83,7 +84,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         ReportError: evaluation was asked for but is unavailable.
     """
     from textile_mjx.experiments import EXPERIMENTS
-    from textile_mjx.report import aggregate, claims, evals, figures, page, paths, runs
+    from textile_mjx.report import aggregate_figure, evals, figures, page, paths, runs
 
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -95,7 +96,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         raise ValueError(f"beside names the report's own protocol {protocol!r}")
     runs_dir, out = Path(runs_dir), Path(out)
     groups = runs.discover(runs_dir)
-    others = {p: runs.discover(Path(d)) for p, d in beside.items()}
+    others = {p: (Path(d), runs.discover(Path(d))) for p, d in beside.items()}
     evaluated_now = evals.evaluate_missing(groups, episodes, log) if evaluate else []
     out.mkdir(parents=True, exist_ok=True)
     names = list(EXPERIMENTS) + sorted(set(groups) - set(EXPERIMENTS))
@@ -106,7 +107,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         "fig12_radar.png": figures.fig12_radar(groups, out),
         "fig13_paths.png": paths.fig13_paths(groups, out),
         "fig14_joint_angles.png": paths.fig14_joint_angles(groups, out),
-        "fig19_aggregate.png": aggregate.fig_aggregate(groups, out),
+        "fig19_aggregate.png": aggregate_figure.fig_aggregate(groups, out),
     }
     extra_figs, extra_md = _beyond_the_paper(runs_dir, groups, out)
     figs.update(extra_figs)
@@ -114,17 +115,7 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
         if fig is None and (out / file).exists():
             (out / file).unlink()
     metrics_md = _write_metrics(groups, names, out)
-    verdicts = claims.evaluate_claims(groups)
-    claims_md = claims.claims_markdown(verdicts, PROTOCOLS[protocol])
-    if others:
-        by_protocol = {PROTOCOLS[protocol]: verdicts}
-        by_protocol.update({PROTOCOLS[p]: claims.evaluate_claims(g) for p, g in others.items()})
-        where = ", ".join(f"{PROTOCOLS[p]}: `{d}`" for p, d in beside.items())
-        claims_md = (f"### Both protocols\n\nEach protocol's verdicts come from its own runs "
-                     f"(this report's: `{runs_dir}`; {where}), each with its own Holm family.\n\n"
-                     + claims.claims_side_by_side(by_protocol)
-                     + f"\n### {PROTOCOLS[protocol].capitalize()}, row by row\n\n" + claims_md)
-    (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
+    verdicts, claims_md = _write_claims(groups, runs_dir, protocol, others, out)
     (out / "index.md").write_text(page.page_markdown(runs_dir, groups, names, figs, metrics_md,
                                                      claims_md, evaluated_now, **extra_md))
     files = [out / "index.md", out / "metrics.md", out / "metrics.csv", out / "claims.md"]
@@ -133,6 +124,28 @@ def build_report(runs_dir: Path | str = "runs", out: Path | str = "report",
     files += [f.path for f in figs.values() if f is not None]
     log(f"wrote {out / 'index.md'} ({len(files)} files)")
     return Report(out, tuple(files), verdicts, evaluated_now)
+
+
+def _write_claims(groups: dict, runs_dir: Path, protocol: str, others: dict,
+                  out: Path) -> tuple[list, str]:
+    """``claims.md``: the claims of ``groups`` under ``protocol``, with those of ``others``
+    (``{protocol: (runs directory, groups)}``) beside them when given; returns the verdicts
+    and the claims' markdown for the page."""
+    from textile_mjx.report import claims
+
+    verdicts = claims.evaluate_claims(groups)
+    claims_md = claims.claims_markdown(verdicts, PROTOCOLS[protocol])
+    if others:
+        by_protocol = {PROTOCOLS[protocol]: verdicts}
+        by_protocol.update({PROTOCOLS[p]: claims.evaluate_claims(g)
+                            for p, (_, g) in others.items()})
+        where = ", ".join(f"{PROTOCOLS[p]}: `{d}`" for p, (d, _) in others.items())
+        claims_md = (f"### Both protocols\n\nEach protocol's verdicts come from its own runs "
+                     f"(this report's: `{runs_dir}`; {where}), each with its own Holm family.\n\n"
+                     + claims.claims_side_by_side(by_protocol)
+                     + f"\n### {PROTOCOLS[protocol].capitalize()}, row by row\n\n" + claims_md)
+    (out / "claims.md").write_text("# The paper's claims (Section 6.3)\n\n" + claims_md)
+    return verdicts, claims_md
 
 
 def _write_metrics(groups: dict, names: list[str], out: Path) -> str:

@@ -12,12 +12,10 @@ import math
 from typing import NamedTuple
 
 from textile_mjx.report import verdicts as vd
+from textile_mjx.report.quantities import LEARNED, MARGINS, EvalMetric
 from textile_mjx.report.rules import (
-    LEARNED,
-    MARGINS,
     RULES,
     Claim,
-    EvalMetric,
     Groups,
     at_least,
     compare,

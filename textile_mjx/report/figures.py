@@ -92,12 +92,13 @@ def _plot_band(ax, cs: CurveSet, color: str, label: str, smooth: bool = True,
     return n
 
 
-def _note(ax, text: str) -> None:
+def note(ax, text: str) -> None:
+    """``text`` in grey in the middle of ``ax``, where a panel has nothing to draw."""
     ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=10,
             color="0.4", wrap=True)
 
 
-def _steps_label(v: float, _pos=None) -> str:
+def steps_label(v: float, _pos=None) -> str:
     """Tick label of an env-step axis: ``250k``, ``1.5M``."""
     if abs(v) >= 1e6:
         return f"{v / 1e6:g}M"
@@ -108,7 +109,7 @@ def _steps_label(v: float, _pos=None) -> str:
 
 def _steps_axis(ax, drawn: bool = True) -> None:
     if drawn:
-        ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
+        ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
         ax.set_xlabel("env steps per seed")
         ax.grid(alpha=0.3)
     else:
@@ -145,7 +146,7 @@ def _curve_panels(groups: Groups, axes_rows, keys, variants) -> list[str]:
             if msg and drawn:
                 ax.set_title(msg.replace("\n", "; "), fontsize=8, color="0.4", loc="right")
             elif msg:
-                _note(ax, msg)
+                note(ax, msg)
             if drawn:
                 ax.legend(fontsize=8, loc="best")
             _steps_axis(ax, drawn > 0)

@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from textile_mjx.report import evals
-from textile_mjx.report.figures import VARIANTS, FigureOut, Groups, _note, _save, source_line
+from textile_mjx.report.figures import VARIANTS, FigureOut, Groups, _save, note, source_line
 from textile_mjx.report.tables import display
 
 __all__ = ["PATH_EXPERIMENTS", "Box", "fig13_paths", "fig14_joint_angles", "frame_axes",
@@ -164,7 +164,7 @@ def fig14_joint_angles(groups: Groups, out: Path) -> FigureOut | None:
         ax.set_title(f"({'abcd'[i]}) {display(name)}")
         p = picks.get(name)
         if p is None:
-            _note(ax, "no evaluated runs")
+            note(ax, "no evaluated runs")
             ax.set_xticks([])
             ax.set_yticks([])
             continue

@@ -1,23 +1,7 @@
-"""The quantities, margins and decision rules of the report's claims
-(:mod:`textile_mjx.report.claims`).
-
-Every claim compares values per seed (the unit of replication):
-
-* held-out evaluation metrics of ``eval.json`` (a seed's mean over its held-out episodes; for
-  the properties of the planned paths the ``<name>_success`` means over the successful
-  episodes, so a seed without a success gives no value);
-* ``steps to 50% success``: the first env step at which a seed's training success rate (the
-  trailing mean of Figure 10) reaches :data:`LEARNED`; a seed that never does is right-censored
-  at its budget;
-* ``change of S``: on a stability curve over training (Figure 11), the mean of its last
-  quarter minus the mean of its first quarter;
-* ``error band``: the mean over training of the across-seed standard deviation of the training
-  success rate (one number per experiment).
-
-Each rule turns the values into a :class:`~textile_mjx.report.verdicts.Trial` whose tests grant
-the verdicts reproduced / contradicted / equivalent; :mod:`textile_mjx.report.verdicts` decides
-the rows (Holm's correction, bootstrap stability). :data:`RULES` states the rules and
-:data:`MARGINS` the equivalence margins.
+"""The decision rules of the report's claims (:mod:`textile_mjx.report.claims`): each turns
+per-seed values (:mod:`textile_mjx.report.quantities`) into a
+:class:`~textile_mjx.report.verdicts.Trial` whose tests grant reproduced / contradicted /
+equivalent; :mod:`textile_mjx.report.verdicts` decides the rows. :data:`RULES` states them.
 """
 
 from __future__ import annotations
@@ -29,7 +13,20 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats as _sp
 
-from textile_mjx.report import evals, stats
+from textile_mjx.report import stats
+from textile_mjx.report.quantities import (
+    LEARNED,
+    MARGINS,
+    EvalMetric,
+    Margin,
+    Values,
+    band_width,
+    band_widths,
+    s_change,
+    s_quarters,
+    smoothed_success,
+    steps_to_learn,
+)
 from textile_mjx.report.runs import ExperimentRuns
 from textile_mjx.report.tables import display
 from textile_mjx.report.verdicts import (
@@ -45,158 +42,10 @@ from textile_mjx.report.verdicts import (
     Trial,
 )
 
-__all__ = [
-    "LEARNED",
-    "MARGINS",
-    "RULES",
-    "Claim",
-    "EvalMetric",
-    "Evidence",
-    "Margin",
-    "Values",
-    "at_least",
-    "band_width",
-    "compare",
-    "compare_steps",
-    "decreases",
-    "not_lower",
-    "s_change",
-    "similar",
-    "steps_to_learn",
-    "wider_band",
-]
-
-#: Training success rate at which a seed counts as having found suitable paths.
-LEARNED = 0.5
+__all__ = ["RULES", "Claim", "Evidence", "at_least", "compare", "compare_steps", "decreases",
+           "not_lower", "similar", "wider_band"]
 
 Groups = dict[str, ExperimentRuns]
-
-
-class Values(NamedTuple):
-    """Values per seed of one quantity of one experiment, and how to say them."""
-
-    v: np.ndarray
-    note: str = ""  # e.g. "2 censored at the budget"
-    censored: np.ndarray | None = None  # (n,) bool: the value is a lower bound (right-censored)
-
-
-class Margin(NamedTuple):
-    """An equivalence margin: ``+-value`` in ``unit`` (``"absolute"``), ``+-value`` times the
-    reference experiment's mean (``"relative"``), or ``|log(a / b)| <= log(1 + value)``
-    (``"log"``)."""
-
-    value: float
-    unit: str
-    kind: str = "absolute"
-
-    def width(self, ref_mean: float = math.nan) -> float:
-        """The margin on the scale of the test: absolute, ``value |ref_mean|`` or
-        ``log(1 + value)``."""
-        if self.kind == "relative":
-            return self.value * abs(ref_mean)
-        if self.kind == "log":
-            return math.log1p(self.value)
-        return self.value
-
-    def text(self) -> str:
-        """E.g. ``"±0.05 m"``, ``"±10% of the reference mean (s)"``."""
-        if self.kind == "relative":
-            return f"±{self.value:.0%} of the reference mean ({self.unit})"
-        if self.kind == "log":
-            return f"±{self.value:.0%} of {self.unit} (|log ratio| <= log {1 + self.value:g})"
-        return f"±{self.value:g} {self.unit}"
-
-
-#: Equivalence margins per quantity (the reference is the compared-against experiment, e.g. the
-#: base algorithm of an EA-vs-base claim; for the change of S, the first quarter's mean S).
-MARGINS: dict[str, Margin] = {
-    "success": Margin(0.05, "(success rate, absolute)"),
-    "path_length_success": Margin(0.05, "m"),
-    "f1_success": Margin(0.10, "s, motion time", "relative"),
-    "steps_success": Margin(0.10, "steps per episode", "relative"),
-    "joint_speed_success": Margin(0.10, "rad/s", "relative"),
-    "stability_success": Margin(0.10, "S, dimensionless", "relative"),
-    "f2_success": Margin(0.10, "rad, joint mileage", "relative"),
-    "min_clearance_success": Margin(0.01, "m"),
-    "q_jitter_success": Margin(0.10, "rad", "relative"),
-    "steps_to_learn": Margin(0.10, "env steps", "log"),
-    "s_change": Margin(0.10, "S, of the first quarter's mean S", "relative"),
-}
-
-
-# ----------------------------------------------------------------------------- quantities
-#: Training success: of the episodes that started near A where logged (the exploring starts
-#: next to B left out), else of all episodes.
-TRAINING_SUCCESS = ("success_from_a", "success")
-
-
-def steps_to_learn(er: ExperimentRuns) -> Values:
-    """Env steps per seed until the trailing-mean training success reaches :data:`LEARNED`;
-    a seed that never does gets its budget, flagged in ``censored``."""
-    _, cs = er.first_curves(*TRAINING_SUCCESS)
-    if cs is None:
-        return Values(np.zeros(0), censored=np.zeros(0, dtype=bool))
-    window = stats.default_window(cs.x.size)
-    out, censored = [], []
-    for row in cs.y:
-        t = stats.steps_to_level(cs.x, stats.smooth(row, window), LEARNED)
-        censored.append(math.isnan(t))
-        out.append(float(cs.x[-1]) if math.isnan(t) else t)
-    k = sum(censored)
-    return Values(np.array(out), f"{k} censored at the budget" if k else "",
-                  np.array(censored, dtype=bool))
-
-
-def _s_quarters(er: ExperimentRuns) -> tuple[np.ndarray, np.ndarray]:
-    """Per stability curve over training: the means of its first and last quarters."""
-    cs = er.curves("eval/stability")
-    first, last = [], []
-    for row in [] if cs is None else cs.y:
-        y = row[np.isfinite(row)]
-        if y.size < 2:
-            continue
-        k = max(1, y.size // 4)
-        first.append(float(np.mean(y[:k])))
-        last.append(float(np.mean(y[-k:])))
-    return np.array(first), np.array(last)
-
-
-def s_change(er: ExperimentRuns) -> Values:
-    """Per stability curve over training: mean of its last quarter minus mean of its first
-    quarter."""
-    first, last = _s_quarters(er)
-    return Values(last - first)
-
-
-def _smoothed_success(er: ExperimentRuns) -> np.ndarray | None:
-    """The trailing-mean training success curves ``(n, T)``, None if never logged."""
-    _, cs = er.first_curves(*TRAINING_SUCCESS)
-    if cs is None:
-        return None
-    window = stats.default_window(cs.x.size)
-    return np.vstack([stats.smooth(r, window) for r in cs.y])
-
-
-def _band_widths(curves: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Band width of ``curves`` ``(n, T)`` with seed ``i`` drawn ``counts[..., i]`` times:
-    the mean over the points with >= 2 values of the across-seed std (ddof 1) ``(...,)``."""
-    ok = np.isfinite(curves)
-    x = np.where(ok, curves, 0.0)
-    cnt = counts @ ok.astype(np.float64)
-    s1, s2 = counts @ x, counts @ (x * x)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = np.maximum(s2 - s1 * s1 / cnt, 0.0) / (cnt - 1)
-        std = np.where(cnt >= 2, np.sqrt(var), np.nan)
-        use = np.isfinite(std)
-        return np.where(use.any(-1), np.where(use, std, 0).sum(-1) / use.sum(-1), np.nan)
-
-
-def band_width(er: ExperimentRuns) -> tuple[float, int]:
-    """Mean over training of the across-seed std of the training success (and the seeds)."""
-    sm = _smoothed_success(er)
-    if sm is None or sm.shape[0] < 2:
-        return math.nan, 0 if sm is None else sm.shape[0]
-    return float(_band_widths(sm, np.ones(sm.shape[0]))), sm.shape[0]
 
 
 # ----------------------------------------------------------------------------- formatting
@@ -225,15 +74,6 @@ def _diff(d: stats.Diff) -> str:
 
 # ----------------------------------------------------------------------------- rules
 Source = Callable[[ExperimentRuns], Values]
-
-
-class EvalMetric(NamedTuple):
-    """Source: a held-out evaluation metric per seed."""
-
-    metric: str
-
-    def __call__(self, er: ExperimentRuns) -> Values:
-        return Values(evals.values(er, self.metric))
 
 
 class Evidence(NamedTuple):
@@ -410,7 +250,7 @@ def decreases(name: str) -> Callable[[Groups], Evidence]:
         if vals is None:
             return Evidence(why.numbers.replace("no values", "no stability curve over training"),
                             missing=why.missing)
-        first, _ = _s_quarters(groups[name])
+        first, _ = s_quarters(groups[name])
         m = margin.width(float(np.mean(first)))
         ci = stats.mean_ci(vals[name].v)
         text = (f"change of S, last minus first quarter of training: "
@@ -489,12 +329,12 @@ def wider_band(a: str, b: str, resamples: int = RESAMPLES,
         if na < 3 or nb < 3 or not (math.isfinite(wa) and math.isfinite(wb)):
             return Evidence(text + "; need >= 3 seeds each with per-seed curves",
                             missing=NOT_ENOUGH)
-        ca, cb = _smoothed_success(groups[a]), _smoothed_success(groups[b])
+        ca, cb = smoothed_success(groups[a]), smoothed_success(groups[b])
 
         def diffs(ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
             counts = [(i[..., None] == np.arange(c.shape[0])).sum(-2).astype(np.float64)
                       for i, c in ((ia, ca), (ib, cb))]
-            return _band_widths(ca, counts[0]) - _band_widths(cb, counts[1])
+            return band_widths(ca, counts[0]) - band_widths(cb, counts[1])
 
         rng = np.random.default_rng(seed)
         boot = diffs(rng.integers(0, na, (resamples, na)), rng.integers(0, nb, (resamples, nb)))

@@ -104,6 +104,28 @@ class Run:
     def finished(self) -> bool:
         return (self.path / "policy").is_dir()
 
+    def selection(self) -> dict | None:
+        """``selection.json`` (:mod:`textile_mjx.selection`: the kept policies' update, env
+        steps and held-out evaluation per seed), None when the run has none.
+
+        Raises:
+            RunFormatError: it is not a JSON object with ``judged``, ``env_steps_per_seed``
+                and ``held_out.success`` lists covering the evaluated seeds.
+        """
+        path = self.path / "selection.json"
+        if not path.is_file():
+            return None
+        doc = _read_json(path)
+        try:
+            n = min(len(doc["held_out"]["success"]), len(doc["env_steps_per_seed"]))
+            str(doc["judged"])
+        except (KeyError, TypeError) as err:
+            raise RunFormatError(f"{path}: not a selection.json ({err!r})") from err
+        seeds = [int(s["seed_index"]) for s in (self.eval or {}).get("seeds", [])]
+        if any(i >= n for i in seeds):
+            raise RunFormatError(f"{path}: no entry for seed {max(seeds)}")
+        return doc
+
     def diverged(self) -> dict[int, int]:
         """``{seed index: env steps}``: the seeds whose training losses turned non-finite (a
         ``*loss_per_seed`` entry of a metrics row NaN or infinite), each with the env steps of

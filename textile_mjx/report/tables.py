@@ -184,33 +184,22 @@ def kept_markdown(groups: dict[str, ExperimentRuns], experiments: list[str]) -> 
     seeds kept their policy (median [min, max]).
 
     Raises:
-        RunFormatError: a ``selection.json`` that is not JSON or lacks its per-seed lists.
+        RunFormatError: a malformed ``selection.json`` (:meth:`.runs.Run.selection`).
     """
-    import json
-
-    from textile_mjx.report.runs import RunFormatError
-
     lines = []
     for name in experiments:
         er = groups.get(name)
         last, kept, steps, judged = [], [], [], set()
         for r in er.evaluated if er is not None else []:
-            path = r.path / "selection.json"
-            if not path.is_file():
+            doc = r.selection()
+            if doc is None:
                 continue
-            try:
-                doc = json.loads(path.read_text())
-                held, at = doc["held_out"]["success"], doc["env_steps_per_seed"]
-                judged.add(str(doc["judged"]))
-            except (json.JSONDecodeError, KeyError, TypeError) as err:
-                raise RunFormatError(f"{path}: not a selection.json ({err!r})") from err
+            judged.add(str(doc["judged"]))
             for s in r.eval["seeds"]:
                 i = int(s["seed_index"])
-                if i >= len(held) or i >= len(at):
-                    raise RunFormatError(f"{path}: no entry for seed {i}")
                 last.append(float(s["metrics"]["success"]))
-                kept.append(float(held[i]))
-                steps.append(int(at[i]))
+                kept.append(float(doc["held_out"]["success"][i]))
+                steps.append(int(doc["env_steps_per_seed"][i]))
         if not last:
             continue
         d = stats.mean_ci(list(map(float.__sub__, kept, last)))
